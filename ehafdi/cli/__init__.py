@@ -1,0 +1,1 @@
+"""The ``ehafdi`` command line: a thin typer layer over the library."""

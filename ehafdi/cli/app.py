@@ -1,0 +1,67 @@
+"""The ``ehafdi`` typer app: one module per command group, one error handler.
+
+Each module named in ``COMMAND_MODULES`` exposes ``register(app: typer.Typer) -> None``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+import typer
+
+from ehafdi.errors import EhafdiError
+
+COMMAND_MODULES = [
+    # one entry per line; each module is ehafdi.cli.<name> with a register(app) function
+]
+
+app = typer.Typer(
+    name="ehafdi",
+    help="Design and validate fault detection and isolation for an electro-hydraulic actuator.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+@app.callback()
+def _root() -> None:
+    """ehafdi: numba EHA plant, dual-EKF residuals, D-matrix, isolation logic, hypotheses, ROC."""
+
+
+for _name in COMMAND_MODULES:
+    importlib.import_module(f"ehafdi.cli.{_name}").register(app)
+
+
+def fail(message: str) -> typer.Exit:
+    """Print one red line on stderr and return the exit (code 2) to raise."""
+    from rich.console import Console
+
+    Console(stderr=True, highlight=False, soft_wrap=True).print(f"[red]error:[/red] {message}", markup=True)
+    return typer.Exit(code=2)
+
+
+def main() -> None:
+    """Console-script entry point: run the app, turning every EhafdiError into one line + exit 2."""
+    try:
+        app(standalone_mode=False)
+    except EhafdiError as exc:
+        from rich.console import Console
+        from rich.markup import escape
+
+        Console(stderr=True, highlight=False, soft_wrap=True).print(
+            f"[red]error:[/red] {escape(exc.render())}"
+        )
+        sys.exit(2)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except typer.Abort:
+        sys.exit(1)
+    except Exception as exc:  # click usage errors carry their own exit code
+        import click
+
+        if isinstance(exc, click.exceptions.ClickException):
+            exc.show()
+            sys.exit(2)
+        raise

@@ -1,0 +1,106 @@
+"""The one error tree of ehafdi.
+
+::
+
+    EhafdiError                 anything a user can cause; the CLI prints one line, exit code 2
+    ├── ConfigError             a scenario / option value is wrong (names the key path and the value)
+    ├── PluginError             an estimator plugin failed to load, register or run (names the plugin)
+    ├── HypothesisError         a hypothesis text or .hyp file is wrong (carries a source span)
+    ├── BankError               the residual bank cannot be read or written (names the path)
+    └── ExecutorError           a Monte Carlo executor cannot be reached or failed (names the address)
+
+Any other exception escaping to the CLI is a bug in ehafdi and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = [
+    "BankError",
+    "ConfigError",
+    "EhafdiError",
+    "ExecutorError",
+    "HypothesisError",
+    "PluginError",
+    "Span",
+]
+
+
+class EhafdiError(Exception):
+    """Base class of every error a user can cause."""
+
+    def render(self) -> str:
+        """The message as the CLI prints it (may span several lines for source excerpts)."""
+        return str(self)
+
+
+class ConfigError(EhafdiError, ValueError):
+    """A configuration value is wrong: unknown key, wrong type, non-physical value."""
+
+
+class PluginError(EhafdiError):
+    """An estimator plugin failed to import, register or produce valid residuals."""
+
+
+class BankError(EhafdiError):
+    """The residual bank cache cannot be used (not writable, unreadable)."""
+
+
+class ExecutorError(EhafdiError):
+    """A Monte Carlo executor (process pool, Dask scheduler) cannot be used."""
+
+
+@dataclass(frozen=True)
+class Span:
+    """A half-open character range ``[start, end)`` in a source text, with 1-based line/column."""
+
+    start: int
+    end: int
+    line: int
+    column: int
+
+
+class HypothesisError(EhafdiError):
+    """An error in a hypothesis expression or a ``.hyp`` file, located by a :class:`Span`.
+
+    Parameters
+    ----------
+    message
+        What is wrong and what was expected.
+    span
+        Where, in ``source``; ``None`` when no position is known.
+    source
+        The whole text the span refers to.
+    filename
+        Shown in the ``file:line:col:`` prefix; ``"<hypothesis>"`` for inline text.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        span: Span | None = None,
+        source: str | None = None,
+        filename: str | None = None,
+    ) -> None:
+        super().__init__(message)
+        self.message = message
+        self.span = span
+        self.source = source
+        self.filename = filename or "<hypothesis>"
+
+    def __str__(self) -> str:
+        if self.span is None:
+            return f"{self.filename}: {self.message}"
+        return f"{self.filename}:{self.span.line}:{self.span.column}: {self.message}"
+
+    def render(self) -> str:
+        head = str(self)
+        if self.span is None or self.source is None:
+            return head
+        lines = self.source.splitlines() or [""]
+        idx = min(self.span.line - 1, len(lines) - 1)
+        text = lines[idx] if idx >= 0 else ""
+        width = max(1, min(self.span.end - self.span.start, len(text) - self.span.column + 1))
+        carets = " " * (self.span.column - 1) + "^" * width
+        return f"{head}\n    {text}\n    {carets}"

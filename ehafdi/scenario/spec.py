@@ -1,0 +1,175 @@
+"""Frozen specs of a study: plant parameters, sensors, noise, reference, timing, faults, Monte Carlo.
+
+The defaults are the paper's scenario with the nominal parameter set of ``notes/eha-model.md`` §2
+(the paper does not publish its values). Units follow the paper: x [cm], v [cm/s], P_m [kgf/cm² = ksc],
+flows [cm³/s], currents [mA], K_SD [kgf·m/deg], β [kgf/cm²].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+__all__ = [
+    "FAULTS",
+    "NF",
+    "FaultCase",
+    "FaultInfo",
+    "FaultTiming",
+    "MonteCarloSpec",
+    "PlantParams",
+    "ProcessNoise",
+    "ReferenceSpec",
+    "Scenario",
+    "SensorSpec",
+    "TimingSpec",
+]
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Physical parameters of the EHA (eha-model.md §2)."""
+
+    K_SD: float = 800.0  # seal stiffness [kgf·m/deg] (Table 1)
+    beta: float = 7000.0  # effective bulk modulus [kgf/cm²] (Table 1)
+    P_s: float = 210.0  # supply pressure [ksc]
+    l_T: float = 60.0  # torque arm [cm]
+    a: float = 40.0  # piston area [cm²]
+    m: float = 400.0  # equivalent mass [kg]
+    b_eq: float = 40.0  # viscous friction [kgf/(cm/s)]
+    V_o: float = 600.0  # total entrapped volume [cm³]
+    C_2g: float = 0.08  # leakage coefficient [cm³/s per ksc]
+    Co: float = 6.9  # spool flow gain [cm⁴/(√kgf·s·mA)]
+    omega_v: float = 2.0 * math.pi * 100.0  # servo-valve bandwidth [rad/s]
+    rks: float = 1.0  # r·k_s, implied by Estimator 2 [-]
+    K_v: float = 10.0  # servo amplifier gain [mA/V]
+    K_p: float = 2.4  # PI proportional gain [-]
+    K_i: float = 6.0  # PI integral gain [1/s]
+    K_pfb: float = 1.0  # LVDT gain [V/cm]
+    i_max: float = 10.0  # servo-current saturation ±[mA]
+    Q_max: float = 1000.0  # flow saturation ±[cm³/s]
+    dead_zone: float = 0.10  # spool overlap dead zone ±[mA-equivalent]
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """FDI sensor channels x_m, P_mm, i_cm (Table 1 noise, per output sample by default)."""
+
+    sigma_x_m: float = 0.05  # LVDT noise σ [V]
+    sigma_P_mm: float = 2.0  # pressure-sensor noise σ [ksc]
+    sigma_i_cm: float = 0.032  # current-sensor noise σ [mA]
+    # "output": σ per output sample (Table 1). "plant": σ at every plant step, averaged over each
+    # output period as an anti-alias filter would (per-sample σ lower by √decimation).
+    noise_at: str = "output"
+
+
+@dataclass(frozen=True)
+class ProcessNoise:
+    """Process noise w1..w6 of Eq. 1 as spectral densities [units²/s]; all zero (off) by default."""
+
+    q: tuple[float, float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """x_c: white noise N(mean, variance) held ``hold`` s, then a first-order low-pass."""
+
+    mean: float = 2.0  # [cm]
+    variance: float = 0.5  # before the filter (eha-model.md §5.1) [cm²]
+    hold: float = 0.1  # [s]
+    cutoff_hz: float = 0.5  # first-order low-pass -3 dB [Hz]
+    x0: float = 2.0  # initial filter state and equilibrium position [cm]
+
+
+@dataclass(frozen=True)
+class TimingSpec:
+    """Integration and output timing."""
+
+    dt: float = 1e-5  # plant step [s] (the paper's 10 µs)
+    integrator: str = "rk4"  # "rk4" or "euler"
+    output_rate: float = 1000.0  # measurement / estimator rate [Hz]
+    t_end: float = 12.0  # run length [s]
+    steady_start: float = 8.0  # start of the steady window [s]; it ends at t_end
+
+
+@dataclass(frozen=True)
+class FaultTiming:
+    """Every fault ramps linearly from ``onset`` to full size at ``full`` and stays (Section 3.1)."""
+
+    onset: float = 6.0  # [s]
+    full: float = 8.0  # [s]
+
+
+@dataclass(frozen=True)
+class MonteCarloSpec:
+    """Seed and default number of runs per case."""
+
+    seed: int = 2019
+    runs: int = 400
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole study; the defaults are the paper's scenario."""
+
+    plant: PlantParams = field(default_factory=PlantParams)
+    sensors: SensorSpec = field(default_factory=SensorSpec)
+    process_noise: ProcessNoise = field(default_factory=ProcessNoise)
+    reference: ReferenceSpec = field(default_factory=ReferenceSpec)
+    timing: TimingSpec = field(default_factory=TimingSpec)
+    faults: FaultTiming = field(default_factory=FaultTiming)
+    monte_carlo: MonteCarloSpec = field(default_factory=MonteCarloSpec)
+
+
+@dataclass(frozen=True)
+class FaultInfo:
+    """One row of Table 1."""
+
+    code: str
+    variable: str  # the faulty channel or parameter
+    kind: str  # "bias" (sensor channel) or "parameter" (plant)
+    unit: str
+    magnitudes: tuple[float, ...]  # Table 1 range and step, without the 0
+    description: str
+
+    @property
+    def largest(self) -> float:
+        """The largest Table 1 magnitude (used by the D-matrix by default)."""
+        return max(self.magnitudes, key=abs)
+
+
+FAULTS: dict[str, FaultInfo] = {
+    "F1": FaultInfo("F1", "x_m", "bias", "V", (0.03, 0.05, 0.07, 0.09, 0.11), "LVDT bias"),
+    "F2": FaultInfo("F2", "P_mm", "bias", "ksc", (1.0, 2.0, 3.0, 4.0, 5.0), "pressure-sensor bias"),
+    "F3": FaultInfo("F3", "i_cm", "bias", "mA", (0.2, 0.4, 0.6, 0.8, 1.0), "current-sensor bias"),
+    "F4": FaultInfo(
+        "F4", "K_SD", "parameter", "kgf·m/deg", (20.0, 40.0, 60.0, 80.0, 100.0), "seal stiffness up"
+    ),
+    "F5": FaultInfo(
+        "F5", "beta", "parameter", "kgf/cm²", (-400.0, -800.0, -1200.0, -1600.0, -2000.0),
+        "bulk modulus down",
+    ),
+}
+
+
+@dataclass(frozen=True)
+class FaultCase:
+    """One fault at one magnitude, or no fault (``fault=None``)."""
+
+    fault: str | None = None
+    magnitude: float = 0.0
+
+    @property
+    def is_nominal(self) -> bool:
+        return self.fault is None
+
+    @property
+    def label(self) -> str:
+        """``"NF"`` or ``"F1=+0.09"``."""
+        return "NF" if self.fault is None else f"{self.fault}={self.magnitude:+g}"
+
+    def __str__(self) -> str:
+        return self.label
+
+
+NF = FaultCase()

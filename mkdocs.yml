@@ -1,0 +1,6 @@
+site_name: ehafdi
+site_description: Fault detection and isolation design for an electro-hydraulic actuator
+docs_dir: docs
+strict: true
+nav:
+  - Home: index.md
