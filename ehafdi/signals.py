@@ -165,7 +165,9 @@ class SignalSet:
             if not same_base or s.values.shape[:-2] != first.values.shape[:-2]:
                 raise ConfigError("SignalSet.merge(): sets differ in time base or runs")
         names = tuple(n for s in sets for n in s.names)
-        return SignalSet(names, np.concatenate([s.values for s in sets], axis=-2), first.dt, first.t0)
+        return SignalSet(
+            names, np.concatenate([s.values for s in sets], axis=-2), first.dt, first.t0
+        )
 
     def __repr__(self) -> str:
         shape = "x".join(str(d) for d in self.values.shape)

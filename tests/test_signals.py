@@ -35,7 +35,12 @@ def test_select_stack_merge():
 
 @pytest.mark.parametrize(
     "names, shape, dt",
-    [(("a",), (5,), 1e-3), (("a", "b"), (1, 5), 1e-3), (("a", "a"), (2, 5), 1e-3), (("a",), (1, 5), 0.0)],
+    [
+        (("a",), (5,), 1e-3),
+        (("a", "b"), (1, 5), 1e-3),
+        (("a", "a"), (2, 5), 1e-3),
+        (("a",), (1, 5), 0.0),
+    ],
 )
 def test_bad_input(names, shape, dt):
     with pytest.raises(ConfigError):

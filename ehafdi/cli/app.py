@@ -38,7 +38,9 @@ def fail(message: str) -> typer.Exit:
     """Print one red line on stderr and return the exit (code 2) to raise."""
     from rich.console import Console
 
-    Console(stderr=True, highlight=False, soft_wrap=True).print(f"[red]error:[/red] {message}", markup=True)
+    Console(stderr=True, highlight=False, soft_wrap=True).print(
+        f"[red]error:[/red] {message}", markup=True
+    )
     return typer.Exit(code=2)
 
 

@@ -65,4 +65,8 @@ class Estimator(ABC):
         """Everything that determines this estimator's numbers besides the data (for cache keys)."""
         from dataclasses import asdict
 
-        return {"estimator": self.name, "class": type(self).__qualname__, "config": asdict(self.config)}
+        return {
+            "estimator": self.name,
+            "class": type(self).__qualname__,
+            "config": asdict(self.config),
+        }

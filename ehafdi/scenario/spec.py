@@ -146,7 +146,11 @@ FAULTS: dict[str, FaultInfo] = {
         "F4", "K_SD", "parameter", "kgf·m/deg", (20.0, 40.0, 60.0, 80.0, 100.0), "seal stiffness up"
     ),
     "F5": FaultInfo(
-        "F5", "beta", "parameter", "kgf/cm²", (-400.0, -800.0, -1200.0, -1600.0, -2000.0),
+        "F5",
+        "beta",
+        "parameter",
+        "kgf/cm²",
+        (-400.0, -800.0, -1200.0, -1600.0, -2000.0),
         "bulk modulus down",
     ),
 }
