@@ -1,0 +1,19 @@
+"""The public surface is explicit: ``ehafdi.__all__`` is sorted and every name in it exists."""
+
+import ehafdi
+from ehafdi.errors import HypothesisError, Span
+
+
+def test_all_sorted_and_importable():
+    assert list(ehafdi.__all__) == sorted(ehafdi.__all__)
+    for name in ehafdi.__all__:
+        assert hasattr(ehafdi, name), name
+
+
+def test_hypothesis_error_renders_carets():
+    src = "hypothesis X targets F1\n  Rx9 > T\n"
+    err = HypothesisError("unknown residual 'Rx9'", Span(26, 29, 2, 3), src, "x.hyp")
+    assert str(err) == "x.hyp:2:3: unknown residual 'Rx9'"
+    lines = err.render().splitlines()
+    assert lines[1].strip() == "Rx9 > T"
+    assert lines[2] == "    " + "  " + "^^^"
