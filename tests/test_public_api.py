@@ -4,8 +4,14 @@ import ehafdi
 from ehafdi.errors import HypothesisError, Span
 
 
+def _isort_key(name: str) -> tuple[int, str]:
+    # ruff RUF022 "isort-style": CONSTANTS, then Classes, then functions/modules
+    kind = 0 if name.isupper() else 1 if name[:1].isupper() else 2
+    return kind, name
+
+
 def test_all_sorted_and_importable():
-    assert list(ehafdi.__all__) == sorted(ehafdi.__all__)
+    assert list(ehafdi.__all__) == sorted(ehafdi.__all__, key=_isort_key)
     for name in ehafdi.__all__:
         assert hasattr(ehafdi, name), name
 
