@@ -113,13 +113,13 @@ def test_random_matrices_match_brute_force(seed):
         # sound: true on its own row, false on every other row and on NF
         for r in g.rules:
             assert r.holds(g.signature, res)
-            for row in list(matrix) + [nf]:
+            for row in [*list(matrix), nf]:
                 if tuple(row) != g.signature:
                     assert not r.holds(row, res)
             # no literal can be dropped
             for k in range(len(r.literals)):
                 sub = r.literals[:k] + r.literals[k + 1 :]
-                others = [row for row in list(matrix) + [nf] if tuple(row) != g.signature]
+                others = [row for row in [*list(matrix), nf] if tuple(row) != g.signature]
                 idx = {x: i for i, x in enumerate(res)}
                 assert any(
                     all(bool(row[idx[x.residual]]) != x.negated for x in sub) for row in others
