@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 __all__ = [
     "FAULTS",
     "NF",
+    "PLANT_MODEL_VERSION",
     "FaultCase",
     "FaultInfo",
     "FaultTiming",
@@ -24,6 +25,21 @@ __all__ = [
     "SensorSpec",
     "TimingSpec",
 ]
+
+# Bump when the plant equations or random streams change: it enters Scenario.fingerprint().
+PLANT_MODEL_VERSION = 1
+
+
+def _validate_section(section: str, spec: object) -> None:
+    from ehafdi.scenario.validate import validate_section
+
+    validate_section(section, spec)
+
+
+def _config_error(message: str) -> Exception:
+    from ehafdi.errors import ConfigError
+
+    return ConfigError(message)
 
 
 @dataclass(frozen=True)
@@ -50,6 +66,9 @@ class PlantParams:
     Q_max: float = 1000.0  # flow saturation ±[cm³/s]
     dead_zone: float = 0.10  # spool overlap dead zone ±[mA-equivalent]
 
+    def __post_init__(self) -> None:
+        _validate_section("plant", self)
+
 
 @dataclass(frozen=True)
 class SensorSpec:
@@ -62,12 +81,18 @@ class SensorSpec:
     # output period as an anti-alias filter would (per-sample σ lower by √decimation).
     noise_at: str = "output"
 
+    def __post_init__(self) -> None:
+        _validate_section("sensors", self)
+
 
 @dataclass(frozen=True)
 class ProcessNoise:
     """Process noise w1..w6 of Eq. 1 as spectral densities [units²/s]; all zero (off) by default."""
 
     q: tuple[float, float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        _validate_section("process_noise", self)
 
 
 @dataclass(frozen=True)
@@ -80,6 +105,9 @@ class ReferenceSpec:
     cutoff_hz: float = 0.5  # first-order low-pass -3 dB [Hz]
     x0: float = 2.0  # initial filter state and equilibrium position [cm]
 
+    def __post_init__(self) -> None:
+        _validate_section("reference", self)
+
 
 @dataclass(frozen=True)
 class TimingSpec:
@@ -91,6 +119,9 @@ class TimingSpec:
     t_end: float = 12.0  # run length [s]
     steady_start: float = 8.0  # start of the steady window [s]; it ends at t_end
 
+    def __post_init__(self) -> None:
+        _validate_section("timing", self)
+
 
 @dataclass(frozen=True)
 class FaultTiming:
@@ -99,6 +130,9 @@ class FaultTiming:
     onset: float = 6.0  # [s]
     full: float = 8.0  # [s]
 
+    def __post_init__(self) -> None:
+        _validate_section("faults", self)
+
 
 @dataclass(frozen=True)
 class MonteCarloSpec:
@@ -106,6 +140,9 @@ class MonteCarloSpec:
 
     seed: int = 2019
     runs: int = 400
+
+    def __post_init__(self) -> None:
+        _validate_section("monte_carlo", self)
 
 
 @dataclass(frozen=True)
@@ -119,6 +156,56 @@ class Scenario:
     timing: TimingSpec = field(default_factory=TimingSpec)
     faults: FaultTiming = field(default_factory=FaultTiming)
     monte_carlo: MonteCarloSpec = field(default_factory=MonteCarloSpec)
+
+    def __post_init__(self) -> None:
+        for name, cls in _SECTIONS.items():
+            if not isinstance(getattr(self, name), cls):
+                raise _config_error(
+                    f"{name}: expected a {cls.__name__}, got {type(getattr(self, name)).__name__}"
+                )
+        from ehafdi.scenario.validate import validate_scenario
+
+        validate_scenario(self)
+
+    def to_dict(self) -> dict[str, dict[str, object]]:
+        """Section -> key -> value (floats, ints, strings, a list for ``process_noise.q``)."""
+        out: dict[str, dict[str, object]] = {}
+        for name in _SECTIONS:
+            spec = getattr(self, name)
+            out[name] = {
+                k: (list(v) if isinstance(v, tuple) else v)
+                for k, v in ((f, getattr(spec, f)) for f in spec.__dataclass_fields__)
+            }
+        return out
+
+    def fingerprint(self) -> str:
+        """A stable hash (sha256 hex) of everything that determines a run's simulated numbers.
+
+        Covers every section and the plant-model version; leaves out ``monte_carlo.runs`` and
+        ``timing.steady_start``, which choose how many runs and which samples are analysed, not
+        the numbers of a run. Floats enter by their shortest round-trip repr.
+        """
+        import hashlib
+        import json
+
+        d = self.to_dict()
+        d["monte_carlo"].pop("runs")
+        d["timing"].pop("steady_start")
+        payload = json.dumps(
+            {"model": PLANT_MODEL_VERSION, "scenario": d}, sort_keys=True, separators=(",", ":")
+        )
+        return hashlib.sha256(payload.encode()).hexdigest()
+
+
+_SECTIONS: dict[str, type] = {
+    "plant": PlantParams,
+    "sensors": SensorSpec,
+    "process_noise": ProcessNoise,
+    "reference": ReferenceSpec,
+    "timing": TimingSpec,
+    "faults": FaultTiming,
+    "monte_carlo": MonteCarloSpec,
+}
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,341 @@
+"""Public plant API: :func:`simulate` N Monte Carlo runs of the EHA at once.
+
+>>> from ehafdi.plant import simulate
+>>> from ehafdi.scenario import Scenario, FaultCase
+>>> sim = simulate(Scenario(), FaultCase("F4", 100.0), runs=4)  # doctest: +SKIP
+>>> sim.measurements["P_mm"].shape                               # doctest: +SKIP
+(4, 12000)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ehafdi.errors import ConfigError
+from ehafdi.plant.faults import fault_code
+from ehafdi.plant.reference import reference_draws
+from ehafdi.scenario.spec import NF, FaultCase, Scenario
+from ehafdi.scenario.validate import validate_fault, validate_scenario
+from ehafdi.signals import SignalSet
+
+__all__ = [
+    "MEASUREMENTS",
+    "STATES",
+    "Equilibrium",
+    "Simulation",
+    "equilibrium",
+    "noise_streams",
+    "simulate",
+    "timing_grid",
+]
+
+MEASUREMENTS = ("x_c", "x_m", "P_mm", "i_cm")
+STATES = ("x", "v", "P_m", "d_a", "d_b", "x_n", "i_c")
+
+# Random streams of run r: SeedSequence([seed, r, stream]) -- never keyed by the fault case.
+STREAM_REFERENCE, STREAM_SENSORS, STREAM_PROCESS = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Equilibrium:
+    """The steady state at x = x0 under a constant reference x_c = x0 (eha-model.md §2)."""
+
+    x: float  # [cm]
+    v: float  # [cm/s]
+    P_m: float  # [ksc]
+    d_a: float  # [mA-equivalent]
+    d_b: float  # [mA/s]
+    x_n: float  # [V]
+    i_c: float  # [mA]
+    Q_d: float  # [cm³/s]
+
+    def vector(self) -> np.ndarray:
+        """(x, v, P_m, d_a, d_b, x_n), shape (6,)."""
+        return np.array([self.x, self.v, self.P_m, self.d_a, self.d_b, self.x_n])
+
+
+def equilibrium(scenario: Scenario) -> Equilibrium:
+    """Derive the equilibrium at ``x = scenario.reference.x0``.
+
+    v = 0; the seal spring is held by the pressure (a P_m = k_seal x); the valve supplies the
+    leakage (Q_d = C_2g P_m); the spool opening s solves the orifice law for that flow and d_a sits
+    outside the dead zone by dz; the valve at rest gives i_c = d_a / (r k_s); x_n makes the PI
+    law produce that current at x_c = x0 (and dx_n/dt = 0 there).
+    """
+    p = scenario.plant
+    x0 = scenario.reference.x0
+    k_seal = 5730.0 * p.K_SD / p.l_T**2
+    P0 = k_seal * x0 / p.a
+    Q0 = p.C_2g * P0
+    drop = p.P_s - abs(P0)
+    if drop <= 0.0:
+        raise ConfigError(
+            f"reference.x0 = {x0!r}: the seal load needs P_m = {P0:.4g} ksc, beyond plant.P_s = "
+            f"{p.P_s!r}; expected a position the supply pressure can hold"
+        )
+    s0 = Q0 / (p.Co * math.sqrt(drop))
+    d_a = s0 + math.copysign(p.dead_zone, s0) if s0 != 0.0 else 0.0
+    i_c = d_a / p.rks
+    if abs(i_c) >= p.i_max or abs(Q0) >= p.Q_max:
+        raise ConfigError(
+            f"reference.x0 = {x0!r}: holding it needs i_c = {i_c:.4g} mA, Q_d = {Q0:.4g} cm³/s, "
+            "beyond the saturation limits plant.i_max / plant.Q_max"
+        )
+    x_n = i_c / p.K_v - p.K_p * p.K_pfb * x0
+    return Equilibrium(x=x0, v=0.0, P_m=P0, d_a=d_a, d_b=0.0, x_n=x_n, i_c=i_c, Q_d=Q0)
+
+
+def timing_grid(scenario: Scenario) -> tuple[int, int, int]:
+    """(n_out, decim, steps_per_hold): output samples, plant steps per output period and per hold."""
+    t = scenario.timing
+    n_out = round(t.t_end * t.output_rate)
+    decim = round(1.0 / (t.output_rate * t.dt))
+    steps_per_hold = round(scenario.reference.hold / t.dt)
+    return n_out, decim, steps_per_hold
+
+
+def _pack_params(scenario: Scenario) -> np.ndarray:
+    p = scenario.plant
+    h = scenario.timing.dt
+    tau = 1.0 / (2.0 * math.pi * scenario.reference.cutoff_hz)  # 1st-order LPF time constant
+    vec = np.array(
+        [
+            p.K_SD,
+            p.beta,
+            p.P_s,
+            p.l_T,
+            p.a,
+            p.m,
+            p.b_eq,
+            p.V_o,
+            p.C_2g,
+            p.Co,
+            p.omega_v,
+            p.rks,
+            p.K_v,
+            p.K_p,
+            p.K_i,
+            p.K_pfb,
+            p.i_max,
+            p.Q_max,
+            p.dead_zone,
+            h,
+            math.exp(-0.5 * h / tau),
+            math.exp(-h / tau),
+        ],
+        dtype=np.float64,
+    )
+    return vec
+
+
+def _run_indices(runs: int | Sequence[int] | range) -> tuple[int, ...]:
+    if isinstance(runs, bool):
+        raise ConfigError(f"runs = {runs!r}: expected a count or a sequence of run indices")
+    if isinstance(runs, int | np.integer):
+        if runs < 1:
+            raise ConfigError(f"runs = {runs!r}: expected a positive number of runs")
+        return tuple(range(int(runs)))
+    try:
+        idx = tuple(int(r) for r in runs)
+    except TypeError:
+        raise ConfigError(
+            f"runs = {runs!r}: expected a count or a sequence of run indices"
+        ) from None
+    if not idx or min(idx) < 0:
+        raise ConfigError(f"runs = {runs!r}: expected non-negative run indices, at least one")
+    return idx
+
+
+def noise_streams(
+    scenario: Scenario, run: int, n_out: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The random inputs of run ``run``: reference draws, sensor noise, process-noise normals.
+
+    Returns
+    -------
+    ref_u : (n_hold,) held reference values [cm]
+    sensor : (3, n_out) sensor noise of x_m, P_mm, i_cm, scaled to its per-sample σ
+    process : (6, n_out) standard normals, one per output period, or ``None`` when it is off
+    """
+    seed = scenario.monte_carlo.seed
+    t = scenario.timing
+    _, decim, steps_per_hold = timing_grid(scenario)
+    n_hold = -(-(n_out * decim) // steps_per_hold)
+    ref_u = reference_draws(scenario, run, n_hold)
+    s = scenario.sensors
+    sig = np.array([s.sigma_x_m, s.sigma_P_mm, s.sigma_i_cm])
+    if s.noise_at == "plant":
+        # noise at every plant step averaged over the output period: the mean of `decim` iid
+        # N(0, σ²) is exactly N(0, σ²/decim), so it is drawn in that form (same distribution).
+        sig = sig / math.sqrt(decim)
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, run, STREAM_SENSORS])))
+    # drawn sample-major so a longer run extends (not reshuffles) the same noise sequence
+    sensor = rng.standard_normal((n_out, 3)).T * sig[:, None]
+    process = None
+    if any(q > 0.0 for q in scenario.process_noise.q):
+        rng = np.random.Generator(
+            np.random.PCG64(np.random.SeedSequence([seed, run, STREAM_PROCESS]))
+        )
+        process = rng.standard_normal((n_out, 6)).T
+    del t
+    return ref_u, sensor, process
+
+
+@dataclass(frozen=True, eq=False)
+class Simulation:
+    """The result of :func:`simulate`.
+
+    Attributes
+    ----------
+    measurements
+        Batched :class:`SignalSet` ``("x_c", "x_m", "P_mm", "i_cm")``, values (runs, 4, n).
+    states
+        Batched :class:`SignalSet` ``("x", "v", "P_m", "d_a", "d_b", "x_n", "i_c")``, (runs, 7, n).
+    counts
+        (runs, 3) int: plant steps with i_c saturated, Q_d saturated, spool in the dead zone.
+    runs
+        The run indices, in the order of the runs axis.
+    scenario, fault
+        What was simulated.
+    """
+
+    measurements: SignalSet
+    states: SignalSet
+    counts: np.ndarray
+    runs: tuple[int, ...]
+    scenario: Scenario
+    fault: FaultCase
+
+    @property
+    def time_current_saturated(self) -> np.ndarray:
+        """Time with |i_c| at its limit, per run, shape (runs,) [s]."""
+        return self.counts[:, 0] * self.scenario.timing.dt
+
+    @property
+    def time_flow_saturated(self) -> np.ndarray:
+        """Time with |Q_d| at its limit, per run, shape (runs,) [s]."""
+        return self.counts[:, 1] * self.scenario.timing.dt
+
+    @property
+    def time_in_dead_zone(self) -> np.ndarray:
+        """Time with the spool inside the overlap dead zone, per run, shape (runs,) [s]."""
+        return self.counts[:, 2] * self.scenario.timing.dt
+
+
+def simulate(
+    scenario: Scenario,
+    fault: FaultCase = NF,
+    runs: int | Sequence[int] | range = 1,
+    *,
+    threads: int | None = None,
+    block: int = 8,
+) -> Simulation:
+    """Simulate Monte Carlo runs of the EHA under one fault case.
+
+    Parameters
+    ----------
+    scenario
+        The study (plant, sensors, noise, reference, timing, fault timing, seed).
+    fault
+        The fault case; ``NF`` for none. Validated by :func:`ehafdi.scenario.validate_fault`.
+    runs
+        A count ``n`` (run indices 0..n-1) or a sequence of run indices.
+    threads
+        numba threads for this call (default: numba's current setting). Never changes the numbers.
+    block
+        Runs per SIMD block (a performance knob; never changes the numbers).
+
+    Returns
+    -------
+    Simulation
+        Measurements (runs, 4, n) and true states (runs, 7, n) at the output rate, sample k at
+        t = k / output_rate, plus saturation / dead-zone step counts.
+
+    Run r's reference, sensor noise and process noise come from
+    ``SeedSequence([seed, r, stream])`` and do not depend on the fault, the batch or the threads.
+    """
+    if not isinstance(scenario, Scenario):
+        raise ConfigError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
+    validate_scenario(scenario)
+    if not isinstance(fault, FaultCase):
+        raise ConfigError(f"fault: expected a FaultCase, got {fault!r}")
+    validate_fault(fault, scenario)
+    idx = _run_indices(runs)
+    if isinstance(block, bool) or not isinstance(block, int) or not 1 <= block <= 64:
+        raise ConfigError(f"block = {block!r}: expected an integer in 1..64")
+    n_out, decim, steps_per_hold = timing_grid(scenario)
+    eq = equilibrium(scenario)
+    y0 = np.append(eq.vector(), scenario.reference.x0)  # filter state starts at x0 too
+
+    R = len(idx)
+    draws = [noise_streams(scenario, r, n_out) for r in idx]
+    ref_u = np.ascontiguousarray(np.stack([d[0] for d in draws]))
+    sens = np.ascontiguousarray(np.stack([d[1] for d in draws]))
+    T_out = 1.0 / scenario.timing.output_rate
+    q = np.asarray(scenario.process_noise.q, dtype=np.float64)
+    if draws[0][2] is None:
+        proc = np.zeros((R, 6, 1))
+        proc_amp = np.zeros(6)
+    else:
+        proc = np.ascontiguousarray(np.stack([d[2] for d in draws]))
+        # white noise of spectral density q held over T_out has variance q / T_out
+        proc_amp = np.sqrt(q / T_out)
+
+    meas = np.empty((R, len(MEASUREMENTS), n_out))
+    states = np.empty((R, len(STATES), n_out))
+    counts = np.zeros((R, 3), dtype=np.int64)
+    code = fault_code(fault)
+    ft = scenario.faults
+
+    from ehafdi.plant import _kernels  # lazy: numba is imported only when a run is simulated
+
+    _call_kernel(
+        _kernels,
+        threads,
+        _pack_params(scenario),
+        y0,
+        ref_u,
+        sens,
+        proc_amp,
+        proc,
+        n_out,
+        decim,
+        steps_per_hold,
+        scenario.timing.integrator == "euler",
+        code,
+        float(fault.magnitude),
+        float(ft.onset),
+        float(ft.full),
+        block,
+        meas,
+        states,
+        counts,
+    )
+    return Simulation(
+        measurements=SignalSet(MEASUREMENTS, meas, T_out, 0.0),
+        states=SignalSet(STATES, states, T_out, 0.0),
+        counts=counts,
+        runs=idx,
+        scenario=scenario,
+        fault=fault,
+    )
+
+
+def _call_kernel(kernels, threads: int | None, *args) -> None:
+    import numba
+
+    if threads is None:
+        kernels.simulate_batch(*args)
+        return
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ConfigError(f"threads = {threads!r}: expected a positive integer")
+    before = numba.get_num_threads()
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        kernels.simulate_batch(*args)
+    finally:
+        numba.set_num_threads(before)

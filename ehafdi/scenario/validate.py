@@ -1,0 +1,261 @@
+"""Validation of scenario specs and fault cases; every failure is a ConfigError naming the key path.
+
+Each spec dataclass validates itself on construction (``plant.K_SD = -5.0: expected ...``); the
+scenario adds the checks that involve several sections (the plant step must divide the output
+period and the reference hold). :func:`parse_fault` / :func:`validate_fault` serve every command
+that takes ``--fault F1=0.09``.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import re
+from typing import Any
+
+from ehafdi.errors import ConfigError
+from ehafdi.scenario.spec import FAULTS, NF, FaultCase, Scenario
+
+__all__ = [
+    "FIELD_RULES",
+    "SENSOR_SPAN",
+    "check_field",
+    "parse_fault",
+    "validate_fault",
+    "validate_scenario",
+    "validate_section",
+]
+
+# (kind, lower bound, lower inclusive, expectation text) per key path. kind: "float", "int",
+# "choice:<a>|<b>", "floats6".
+_POS = ("float", 0.0, False, "a positive number")
+_NONNEG = ("float", 0.0, True, "a number >= 0")
+_ANY = ("float", None, True, "a finite number")
+FIELD_RULES: dict[str, tuple[str, float | None, bool, str]] = {
+    "plant.K_SD": (*_POS[:3], "a positive number [kgf·m/deg]"),
+    "plant.beta": (*_POS[:3], "a positive number [kgf/cm²]"),
+    "plant.P_s": (*_POS[:3], "a positive number [ksc]"),
+    "plant.l_T": (*_POS[:3], "a positive number [cm]"),
+    "plant.a": (*_POS[:3], "a positive number [cm²]"),
+    "plant.m": (*_POS[:3], "a positive number [kg]"),
+    "plant.b_eq": (*_NONNEG[:3], "a number >= 0 [kgf/(cm/s)]"),
+    "plant.V_o": (*_POS[:3], "a positive number [cm³]"),
+    "plant.C_2g": (*_NONNEG[:3], "a number >= 0 [cm³/s per ksc]"),
+    "plant.Co": (*_POS[:3], "a positive number [cm⁴/(√kgf·s·mA)]"),
+    "plant.omega_v": (*_POS[:3], "a positive number [rad/s]"),
+    "plant.rks": (*_POS[:3], "a positive number [-]"),
+    "plant.K_v": (*_POS[:3], "a positive number [mA/V]"),
+    "plant.K_p": (*_NONNEG[:3], "a number >= 0 [-]"),
+    "plant.K_i": (*_NONNEG[:3], "a number >= 0 [1/s]"),
+    "plant.K_pfb": (*_POS[:3], "a positive number [V/cm]"),
+    "plant.i_max": (*_POS[:3], "a positive number [mA]"),
+    "plant.Q_max": (*_POS[:3], "a positive number [cm³/s]"),
+    "plant.dead_zone": (*_NONNEG[:3], "a number >= 0 [mA]"),
+    "sensors.sigma_x_m": (*_NONNEG[:3], "a noise σ >= 0 [V]"),
+    "sensors.sigma_P_mm": (*_NONNEG[:3], "a noise σ >= 0 [ksc]"),
+    "sensors.sigma_i_cm": (*_NONNEG[:3], "a noise σ >= 0 [mA]"),
+    "sensors.noise_at": ("choice:output|plant", None, True, '"output" or "plant"'),
+    "process_noise.q": (
+        "floats6",
+        0.0,
+        True,
+        "6 spectral densities >= 0 [units²/s] for w1..w6",
+    ),
+    "reference.mean": (*_ANY[:3], "a finite number [cm]"),
+    "reference.variance": (*_NONNEG[:3], "a variance >= 0 [cm²]"),
+    "reference.hold": (*_POS[:3], "a positive duration [s]"),
+    "reference.cutoff_hz": (*_POS[:3], "a positive frequency [Hz]"),
+    "reference.x0": (*_ANY[:3], "a finite position [cm]"),
+    "timing.dt": (*_POS[:3], "a positive plant step [s]"),
+    "timing.integrator": ("choice:rk4|euler", None, True, '"rk4" or "euler"'),
+    "timing.output_rate": (*_POS[:3], "a positive rate [Hz]"),
+    "timing.t_end": (*_POS[:3], "a positive duration [s]"),
+    "timing.steady_start": (*_NONNEG[:3], "a time >= 0 [s]"),
+    "faults.onset": (*_NONNEG[:3], "a time >= 0 [s]"),
+    "faults.full": (*_POS[:3], "a positive time [s]"),
+    "monte_carlo.seed": ("int", 0.0, True, "an integer >= 0"),
+    "monte_carlo.runs": ("int", 1.0, True, "an integer >= 1"),
+}
+
+# Sensor spans (Table 1): a bias must be smaller than the span, or the channel leaves it
+# whatever the true value.
+SENSOR_SPAN = {"F1": 5.0, "F2": 208.0, "F3": 10.0}
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def check_field(path: str, value: Any) -> Any:
+    """Check one value against the rule of key path ``path``; return it normalised.
+
+    Raises
+    ------
+    ConfigError
+        ``"<path> = <value>: expected <what>"``.
+    """
+    kind, low, incl, what = FIELD_RULES[path]
+
+    def bad() -> ConfigError:
+        return ConfigError(f"{path} = {value!r}: expected {what}")
+
+    if kind.startswith("choice:"):
+        if not isinstance(value, str) or value not in kind[7:].split("|"):
+            raise bad()
+        return value
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise bad()
+        if low is not None and value < low:
+            raise bad()
+        return int(value)
+    if kind == "floats6":
+        if isinstance(value, str) or not hasattr(value, "__len__") or len(value) != 6:
+            raise bad()
+        out = []
+        for v in value:
+            if not _is_number(v) or not math.isfinite(v) or v < 0.0:
+                raise bad()
+            out.append(float(v))
+        return tuple(out)
+    if not _is_number(value) or not math.isfinite(value):
+        raise bad()
+    if low is not None and (value < low or (value == low and not incl)):
+        raise bad()
+    return float(value)
+
+
+def validate_section(section: str, spec: Any) -> None:
+    """Validate (and normalise in place) every field of one frozen spec instance."""
+    for name, rule_path in ((n, f"{section}.{n}") for n in spec.__dataclass_fields__):
+        if rule_path not in FIELD_RULES:
+            continue
+        value = check_field(rule_path, getattr(spec, name))
+        object.__setattr__(spec, name, value)
+
+
+def _divides(step: float, period: float) -> bool:
+    n = round(period / step)
+    return n >= 1 and abs(n * step - period) <= 1e-9 * period
+
+
+def validate_scenario(sc: Scenario) -> None:
+    """Checks across sections (each section validated itself on construction).
+
+    Raises
+    ------
+    ConfigError
+        A plant step that does not divide the output period or the reference hold, a run length
+        that is not a whole number of output periods, a steady window or fault ramp out of order,
+        an equilibrium the plant cannot hold.
+    """
+    t = sc.timing
+    period = 1.0 / t.output_rate
+    if not _divides(t.dt, period):
+        raise ConfigError(
+            f"timing.dt = {t.dt!r}: expected a step that divides the output period "
+            f"1/timing.output_rate = {period!r} s a whole number of times"
+        )
+    if not _divides(t.dt, sc.reference.hold):
+        raise ConfigError(
+            f"timing.dt = {t.dt!r}: expected a step that divides reference.hold = "
+            f"{sc.reference.hold!r} s a whole number of times"
+        )
+    if not _divides(period, t.t_end):
+        raise ConfigError(
+            f"timing.t_end = {t.t_end!r}: expected a whole number of output periods ({period!r} s)"
+        )
+    if t.steady_start >= t.t_end:
+        raise ConfigError(
+            f"timing.steady_start = {t.steady_start!r}: expected a time before timing.t_end = "
+            f"{t.t_end!r}"
+        )
+    if sc.faults.full <= sc.faults.onset:
+        raise ConfigError(
+            f"faults.full = {sc.faults.full!r}: expected a time after faults.onset = "
+            f"{sc.faults.onset!r}"
+        )
+    if t.t_end / t.dt > 5e8:
+        raise ConfigError(
+            f"timing.dt = {t.dt!r}: expected at most 5e8 plant steps per run "
+            f"(timing.t_end / timing.dt = {t.t_end / t.dt:.3g})"
+        )
+    from ehafdi.plant.simulate import equilibrium
+
+    equilibrium(sc)
+
+
+_FAULT_RE = re.compile(r"^\s*([A-Za-z0-9_]+)\s*=\s*(.*?)\s*$")
+
+
+def parse_fault(text: str) -> FaultCase:
+    """Parse ``"F1=0.09"`` (or ``"NF"``) into a :class:`FaultCase`; magnitudes in Table 1 units.
+
+    Raises
+    ------
+    ConfigError
+        Unknown code (lists F1–F5), a magnitude that is not a finite number, bad syntax.
+    """
+    s = text.strip()
+    if s.upper() == "NF":
+        return NF
+    m = _FAULT_RE.match(s)
+    codes = ", ".join(f"{c} ({FAULTS[c].description}, {FAULTS[c].unit})" for c in FAULTS)
+    if m is None:
+        raise ConfigError(
+            f"fault {text!r}: expected CODE=MAGNITUDE such as F1=0.09 (codes: {codes}) or NF"
+        )
+    code, mag = m.group(1).upper(), m.group(2)
+    if code not in FAULTS:
+        raise ConfigError(
+            f"fault {text!r}: unknown fault code {m.group(1)!r}; expected one of {codes}"
+        )
+    try:
+        value = float(mag)
+    except ValueError:
+        raise ConfigError(
+            f"fault {text!r}: magnitude {mag!r} is not a number; expected e.g. "
+            f"{code}={FAULTS[code].largest:g} [{FAULTS[code].unit}]"
+        ) from None
+    if not math.isfinite(value):
+        raise ConfigError(f"fault {text!r}: magnitude must be a finite number")
+    return FaultCase(code, value)
+
+
+def validate_fault(case: FaultCase, scenario: Scenario) -> FaultCase:
+    """Check that a fault case is physical for ``scenario``; return it unchanged.
+
+    K_SD and β must stay positive after the fault; a sensor bias must be smaller than the span of
+    its sensor (0–5 V, 0–208 ksc, ±10 mA), or the channel leaves its span whatever the plant does.
+
+    Raises
+    ------
+    ConfigError
+        Naming the fault, its value and the admissible range.
+    """
+    if case.fault is None:
+        return case
+    if case.fault not in FAULTS:
+        codes = ", ".join(FAULTS)
+        raise ConfigError(f"fault {case.fault!r}: unknown fault code; expected one of {codes}")
+    mag = case.magnitude
+    info = FAULTS[case.fault]
+    if not _is_number(mag) or not math.isfinite(mag):
+        raise ConfigError(f"fault {case.label}: magnitude must be a finite number")
+    if case.fault == "F4" and scenario.plant.K_SD + mag <= 0.0:
+        raise ConfigError(
+            f"fault {case.label}: K_SD would be {scenario.plant.K_SD + mag:g} {info.unit} after the "
+            f"fault; expected a magnitude > {-scenario.plant.K_SD:g} (K_SD stays positive)"
+        )
+    if case.fault == "F5" and scenario.plant.beta + mag <= 0.0:
+        raise ConfigError(
+            f"fault {case.label}: β would be {scenario.plant.beta + mag:g} {info.unit} after the "
+            f"fault; expected a magnitude > {-scenario.plant.beta:g} (β stays positive)"
+        )
+    if case.fault in SENSOR_SPAN and abs(mag) >= SENSOR_SPAN[case.fault]:
+        span = SENSOR_SPAN[case.fault]
+        raise ConfigError(
+            f"fault {case.label}: a bias of {mag:g} {info.unit} takes {info.variable} out of its "
+            f"sensor span; expected |magnitude| < {span:g} {info.unit}"
+        )
+    return case
