@@ -14,6 +14,8 @@ from ehafdi.errors import EhafdiError
 
 COMMAND_MODULES = [
     # one entry per line; each module is ehafdi.cli.<name> with a register(app) function
+    "scenario",
+    "simulate",
 ]
 
 app = typer.Typer(

@@ -1,0 +1,83 @@
+"""``ehafdi simulate``: Monte Carlo runs of the EHA plant, summary, npz, plot."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import typer
+
+__all__ = ["register"]
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``simulate`` command to ``app``."""
+
+    @app.command("simulate")
+    def simulate_cmd(
+        scenario: Path | None = typer.Option(
+            None, "--scenario", help="Scenario TOML (default: the paper's scenario)."
+        ),
+        fault: str = typer.Option("NF", "--fault", help="Fault case, e.g. F1=0.09 or NF."),
+        seed: int | None = typer.Option(None, "--seed", help="Override monte_carlo.seed."),
+        runs: int = typer.Option(1, "--runs", help="Number of runs (indices 0..N-1)."),
+        out: Path | None = typer.Option(None, "--out", help="Write the signals to FILE.npz."),
+        plot: Path | None = typer.Option(
+            None, "--plot", help="Plot x_c/x_m, P_mm, i_cm of run 0 to FILE.png."
+        ),
+        as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    ) -> None:
+        """Simulate the EHA; print ranges and time in saturation / dead zone."""
+        from ehafdi.errors import ConfigError
+        from ehafdi.plant import simulate
+        from ehafdi.reports.simulate import plot_simulation, save_npz, summarize
+        from ehafdi.scenario import MonteCarloSpec, load_scenario, parse_fault, validate_fault
+
+        sc = load_scenario(scenario)
+        if seed is not None:
+            if seed < 0:
+                raise ConfigError(f"--seed {seed}: expected an integer >= 0")
+            sc = replace(sc, monte_carlo=MonteCarloSpec(seed=seed, runs=sc.monte_carlo.runs))
+        if runs < 1:
+            raise ConfigError(f"--runs {runs}: expected a positive number of runs")
+        case = validate_fault(parse_fault(fault), sc)
+        sim = simulate(sc, case, runs)
+        summary = summarize(sim)
+        if out is not None:
+            summary["npz"] = str(save_npz(sim, out))
+        if plot is not None:
+            summary["plot"] = str(plot_simulation(sim, plot))
+        if as_json:
+            typer.echo(json.dumps(summary, indent=2))
+            return
+        _print_summary(summary)
+
+    del simulate_cmd
+
+
+def _print_summary(summary: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    n = len(summary["runs"])
+    title = (
+        f"{summary['fault']}: {n} run{'s' if n != 1 else ''}, seed {summary['seed']}, "
+        f"{summary['t_end_s']:g} s, {summary['integrator']} at {summary['plant_step_s'] * 1e6:g} µs"
+    )
+    table = Table(title=title)
+    for col in ("signal", "unit", "min", "max", "mean"):
+        table.add_column(col, justify="left" if col in ("signal", "unit") else "right")
+    for name, r in summary["ranges"].items():
+        table.add_row(name, r["unit"], f"{r['min']:.4g}", f"{r['max']:.4g}", f"{r['mean']:.4g}")
+    con.print(table)
+    times = Table(title="time per run")
+    for col in ("condition", "mean (s)", "max (s)", "mean (% of run)"):
+        times.add_column(col, justify="left" if col == "condition" else "right")
+    for name, r in summary["time"].items():
+        times.add_row(name, f"{r['mean_s']:.4g}", f"{r['max_s']:.4g}", f"{r['mean_percent']:.3g}")
+    con.print(times)
+    for key in ("npz", "plot"):
+        if key in summary:
+            con.print(f"wrote {summary[key]}")
