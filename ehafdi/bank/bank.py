@@ -1,0 +1,453 @@
+"""The residual bank: Monte Carlo runs (scenario, fault case, run) → residuals, cached on disk.
+
+A request names a scenario, a fault case, the runs and the estimators it needs. The bank splits
+the runs into aligned chunks (chunk ``c`` holds runs ``c·chunk_runs .. (c+1)·chunk_runs - 1``),
+reads every chunk it already has, and computes the missing ones on an executor: the plant is
+simulated once per chunk and only the estimators whose chunk is missing are run on it. Each
+estimator's residuals are a separate cache entry, keyed by :func:`entry_key`.
+
+Sensor faults (F1–F3) bias one FDI channel and leave the plant and the other channels
+bit-identical (the plant contract: run streams do not depend on the fault case). An estimator
+that does not consume the biased channel therefore gives exactly its NF residuals, and the bank
+reuses the NF entry for it (:func:`effective_case`) instead of running it again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+import threading
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor, Future, as_completed
+from dataclasses import asdict, dataclass, is_dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ehafdi.bank.cache import ChunkStore, resolve_cache_dir
+from ehafdi.bank.executors import InlineExecutor
+from ehafdi.errors import ConfigError, PluginError
+from ehafdi.estimators.base import Estimator
+from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
+from ehafdi.signals import SignalSet
+
+__all__ = [
+    "DEFAULT_CHUNK_RUNS",
+    "Progress",
+    "Request",
+    "ResidualBank",
+    "effective_case",
+    "entry_key",
+    "scenario_fingerprint",
+    "source_hash",
+]
+
+DEFAULT_CHUNK_RUNS = 5  # runs per chunk: small enough to balance 2-8 workers on a 20-run D-matrix
+BANK_FORMAT = 1  # bump when the meaning of a stored chunk changes
+
+Progress = Callable[[int, int], None]
+"""``progress(runs_done, runs_total)``, called once before work starts and after every chunk."""
+
+
+@dataclass(frozen=True)
+class Request:
+    """One batch the bank should deliver: ``runs`` of ``case`` under ``scenario``."""
+
+    scenario: Scenario
+    case: FaultCase
+    runs: int | range | Sequence[int]
+    estimators: Sequence[Estimator]
+
+
+# --- keys -----------------------------------------------------------------------------------------
+
+
+def _jsonable(obj: Any) -> Any:
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return {k: _jsonable(v) for k, v in asdict(obj).items()}
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float):
+        return repr(obj)  # exact: repr round-trips every float
+    if isinstance(obj, np.generic):
+        return _jsonable(obj.item())
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if obj is None or isinstance(obj, str | int | bool):
+        return obj
+    return repr(obj)
+
+
+def _digest(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(_jsonable(obj), sort_keys=True).encode()).hexdigest()
+
+
+def scenario_fingerprint(scenario: Scenario) -> dict[str, Any]:
+    """Every field of the scenario, as exact JSON-ready values."""
+    fp = getattr(scenario, "fingerprint", None)
+    if callable(fp):  # a scenario that knows its own fingerprint
+        return _jsonable(fp())
+    return _jsonable(scenario)
+
+
+@lru_cache(maxsize=1)
+def source_hash() -> str | None:
+    """SHA-256 of the package source in a development install (``None`` in an installed wheel).
+
+    A development install is one whose package directory sits next to a ``pyproject.toml``
+    (an editable install or a checkout on ``sys.path``); any edit of a ``.py`` or ``.lark``
+    file changes the hash and so invalidates the cache.
+    """
+    pkg = Path(__file__).resolve().parents[1]
+    if not (pkg.parent / "pyproject.toml").is_file():
+        return None
+    h = hashlib.sha256()
+    for p in sorted(pkg.rglob("*")):
+        if p.suffix in (".py", ".lark") and "__pycache__" not in p.parts:
+            h.update(str(p.relative_to(pkg)).encode())
+            h.update(b"\0")
+            h.update(p.read_bytes())
+            h.update(b"\0")
+    return h.hexdigest()
+
+
+@lru_cache(maxsize=64)
+def _file_hash(path: str) -> str:
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return "unreadable"
+
+
+def _estimator_fingerprint(est: Estimator) -> dict[str, Any]:
+    fp = dict(est.fingerprint())
+    fp["residuals"] = list(est.residuals)
+    fp["consumes"] = list(est.consumes)
+    src = inspect.getsourcefile(type(est))
+    # a plugin's own source file counts too (it may live outside the package)
+    fp["module"] = type(est).__module__
+    fp["module_sha256"] = _file_hash(src) if src else None
+    return fp
+
+
+def effective_case(case: FaultCase, estimator: Estimator) -> FaultCase:
+    """The case whose residuals ``estimator`` gives under ``case``.
+
+    NF when ``case`` is a sensor bias on a channel the estimator does not consume (its inputs
+    are then bit-identical to NF), else ``case`` itself.
+    """
+    if case.is_nominal:
+        return case
+    info = FAULTS.get(case.fault or "")
+    if info is not None and info.kind == "bias" and info.variable not in estimator.consumes:
+        return NF
+    return case
+
+
+def entry_key(
+    scenario: Scenario, case: FaultCase, estimator: Estimator, chunk_runs: int
+) -> tuple[str, dict[str, Any]]:
+    """The cache key of one estimator's residuals under one case, and its description.
+
+    The key hashes the bank format, the package version, the package source hash (development
+    installs), the scenario fingerprint, the fault case, the estimator fingerprint (class,
+    config, residual names, module source) and the chunk size.
+    """
+    import ehafdi
+
+    case = effective_case(case, estimator)
+    content = {
+        "format": BANK_FORMAT,
+        "version": ehafdi.__version__,
+        "source": source_hash(),
+        "scenario": scenario_fingerprint(scenario),
+        "case": {"fault": case.fault, "magnitude": repr(float(case.magnitude))},
+        "estimator": _estimator_fingerprint(estimator),
+        "chunk_runs": chunk_runs,
+    }
+    key = _digest(content)
+    info = {
+        "case": case.label,
+        "estimator": estimator.name,
+        "residuals": list(estimator.residuals),
+        "chunk_runs": chunk_runs,
+        "seed": scenario.monte_carlo.seed,
+        "version": ehafdi.__version__,
+        "content": _jsonable(content),
+    }
+    return key, info
+
+
+# --- the worker -----------------------------------------------------------------------------------
+
+_WORKER_LOCK = (
+    threading.Lock()
+)  # one chunk at a time per process (numba's workqueue is not reentrant)
+
+
+def compute_chunk(
+    scenario: Scenario,
+    case: FaultCase,
+    runs: tuple[int, ...],
+    estimators: tuple[Estimator, ...],
+) -> list[tuple[tuple[str, ...], np.ndarray, float, float]]:
+    """Simulate ``runs`` of ``case`` once and run each estimator on the measurements.
+
+    A pure function of its arguments (the plant's random streams are keyed by scenario seed and
+    run index), so any executor, any worker and any order give the same bits.
+
+    Returns
+    -------
+    list of (names, values, dt, t0)
+        One per estimator; ``values`` float64, shape ``(len(runs), len(names), n_samples)``.
+    """
+    from ehafdi.plant import simulate
+
+    with _WORKER_LOCK:
+        sim = simulate(scenario, fault=case, runs=list(runs))
+        out = []
+        for est in estimators:
+            res = est.run(sim.measurements)
+            out.append(
+                (
+                    tuple(res.names),
+                    np.ascontiguousarray(res.values, dtype=np.float64),
+                    res.dt,
+                    res.t0,
+                )
+            )
+        return out
+
+
+# --- the bank -------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Task:
+    scenario: Scenario
+    case: FaultCase
+    chunk: int
+    runs: tuple[int, ...]
+    estimators: list[tuple[Estimator, str, dict[str, Any]]]  # (estimator, key, info)
+
+
+class ResidualBank:
+    """Cached Monte Carlo residuals.
+
+    Parameters
+    ----------
+    cache_dir
+        Cache root; default ``$EHAFDI_CACHE`` or the user cache directory (``platformdirs``).
+    chunk_runs
+        Runs per chunk (part of every key: banks with different chunk sizes do not share chunks).
+    """
+
+    def __init__(
+        self, cache_dir: str | Path | None = None, *, chunk_runs: int = DEFAULT_CHUNK_RUNS
+    ):
+        if not isinstance(chunk_runs, int) or chunk_runs < 1:
+            raise ConfigError(f"chunk_runs must be a positive integer, got {chunk_runs!r}")
+        self.root = resolve_cache_dir(cache_dir)
+        self.chunk_runs = chunk_runs
+        self.store = ChunkStore(self.root)
+        self.computed_chunks = 0  # chunks computed (not read) by this bank object, for tests/bench
+
+    # public API ---------------------------------------------------------------------------------
+    def residuals(
+        self,
+        scenario: Scenario,
+        case: FaultCase,
+        runs: int | range | Sequence[int],
+        estimators: Sequence[Estimator],
+        *,
+        executor: Executor | None = None,
+        progress: Progress | None = None,
+    ) -> SignalSet:
+        """Residuals of ``runs`` under ``case``, computing and caching what is missing.
+
+        Parameters
+        ----------
+        scenario, case
+            What to simulate.
+        runs
+            A count ``n`` (runs ``0..n-1``), a ``range`` or a sequence of run indices.
+        estimators
+            The estimators to run; their residual names must not overlap.
+        executor
+            Where missing chunks are computed; ``None`` computes them in this process.
+        progress
+            ``progress(runs_done, runs_total)`` for the runs that must be computed.
+
+        Returns
+        -------
+        SignalSet
+            Shape ``(len(runs), n_residuals, n_samples)``, residual names in estimator order.
+        """
+        return self.residuals_many(
+            [Request(scenario, case, runs, estimators)], executor=executor, progress=progress
+        )[0]
+
+    def residuals_many(
+        self,
+        requests: Sequence[Request],
+        *,
+        executor: Executor | None = None,
+        progress: Progress | None = None,
+    ) -> list[SignalSet]:
+        """Several requests at once, so that their missing chunks share one executor queue."""
+        plans = [self._plan(req) for req in requests]
+        tasks = self._missing(plans)
+        if tasks:
+            self.store.ensure_writable()
+            self._run(tasks, executor, progress)
+        return [self._assemble(plan) for plan in plans]
+
+    def info(self) -> dict[str, Any]:
+        """What the cache holds (see :meth:`ChunkStore.info`)."""
+        return self.store.info()
+
+    def clear(self) -> int:
+        """Remove every cached entry; returns the bytes freed."""
+        return self.store.clear()
+
+    # planning -----------------------------------------------------------------------------------
+    def _plan(self, req: Request) -> dict[str, Any]:
+        runs = _run_indices(req.runs)
+        ests = list(req.estimators)
+        if not ests:
+            raise ConfigError("a residual request needs at least one estimator")
+        seen: dict[str, str] = {}
+        for est in ests:
+            if not isinstance(est, Estimator):
+                raise ConfigError(f"{est!r} is not an Estimator instance")
+            for r in est.residuals:
+                if r in seen:
+                    raise ConfigError(
+                        f"residual {r!r} is produced by both {seen[r]} and {est.name}"
+                    )
+                seen[r] = est.name
+        keys = [entry_key(req.scenario, req.case, e, self.chunk_runs) for e in ests]
+        return {"req": req, "runs": runs, "ests": ests, "keys": keys}
+
+    def _missing(self, plans: list[dict[str, Any]]) -> list[_Task]:
+        tasks: dict[tuple[str, int], _Task] = {}
+        for plan in plans:
+            req = plan["req"]
+            chunks = sorted({r // self.chunk_runs for r in plan["runs"]})
+            for est, (key, info) in zip(plan["ests"], plan["keys"], strict=True):
+                case = effective_case(req.case, est)
+                for c in chunks:
+                    if self._read(key, c, est) is not None:
+                        continue
+                    tkey = (_digest([scenario_fingerprint(req.scenario), case.label]), c)
+                    runs = tuple(range(c * self.chunk_runs, (c + 1) * self.chunk_runs))
+                    task = tasks.setdefault(tkey, _Task(req.scenario, case, c, runs, []))
+                    if all(k != key for _, k, _ in task.estimators):
+                        task.estimators.append((est, key, info))
+        return list(tasks.values())
+
+    def _read(self, key: str, chunk: int, est: Estimator):
+        ch = self.store.read_chunk(key, chunk)
+        if ch is not None and ch.names != tuple(est.residuals):
+            return None
+        return ch
+
+    # computing ----------------------------------------------------------------------------------
+    def _run(
+        self, tasks: list[_Task], executor: Executor | None, progress: Progress | None
+    ) -> None:
+        total = sum(len(t.runs) for t in tasks)
+        done = 0
+        if progress:
+            progress(0, total)
+        for t in tasks:
+            for _, key, info in t.estimators:
+                self.store.write_entry_info(key, info)
+
+        def finish(task: _Task, result) -> None:
+            nonlocal done
+            for (est, key, _), (names, values, dt, t0) in zip(task.estimators, result, strict=True):
+                _check_output(est, names, values, len(task.runs))
+                # each chunk is written as soon as it exists: a killed build keeps it
+                self.store.write_chunk(key, task.chunk, values, names, dt, t0, task.runs)
+            self.computed_chunks += 1
+            done += len(task.runs)
+            if progress:
+                progress(done, total)
+
+        def args(task: _Task):
+            return (task.scenario, task.case, task.runs, tuple(e for e, _, _ in task.estimators))
+
+        if executor is None or isinstance(executor, InlineExecutor):
+            for task in tasks:  # one at a time, so each finished chunk is on disk before the next
+                finish(task, compute_chunk(*args(task)))
+            return
+        futures: dict[Future, _Task] = {}
+        try:
+            for task in tasks:
+                futures[executor.submit(compute_chunk, *args(task))] = task
+            for fut in as_completed(futures):
+                finish(futures[fut], fut.result())
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+
+    # assembling ---------------------------------------------------------------------------------
+    def _assemble(self, plan: dict[str, Any]) -> SignalSet:
+        runs = plan["runs"]
+        sets = []
+        for est, (key, _) in zip(plan["ests"], plan["keys"], strict=True):
+            parts: dict[int, Any] = {}
+            for c in sorted({r // self.chunk_runs for r in runs}):
+                ch = self._read(key, c, est)
+                if ch is None:  # removed or corrupted between build and read: build it again
+                    self._run(
+                        self._missing([{**plan, "ests": [est], "keys": [(key, _)]}]), None, None
+                    )
+                    ch = self._read(key, c, est)
+                    if ch is None:
+                        raise PluginError(
+                            f"{est.name}: chunk {c} could not be stored and read back from "
+                            f"{self.store.entry_dir(key)}"
+                        )
+                parts[c] = ch
+            rows = [parts[r // self.chunk_runs].values[r % self.chunk_runs] for r in runs]
+            first = parts[runs[0] // self.chunk_runs]
+            sets.append(SignalSet(first.names, np.stack(rows), first.dt, first.t0))
+        return SignalSet.merge(sets) if len(sets) > 1 else sets[0]
+
+
+def _run_indices(runs: int | range | Sequence[int]) -> list[int]:
+    if isinstance(runs, bool):
+        raise ConfigError(f"runs must be a count or run indices, got {runs!r}")
+    if isinstance(runs, int | np.integer):
+        if runs < 1:
+            raise ConfigError(f"runs must be a positive count, got {runs}")
+        return list(range(int(runs)))
+    try:
+        idx = [int(r) for r in runs]
+    except (TypeError, ValueError):
+        raise ConfigError(f"runs must be a count or run indices, got {runs!r}") from None
+    if not idx:
+        raise ConfigError("runs is empty")
+    if min(idx) < 0:
+        raise ConfigError(f"run indices must be non-negative, got {min(idx)}")
+    return idx
+
+
+def _check_output(est: Estimator, names, values: np.ndarray, n_runs: int) -> None:
+    if tuple(names) != tuple(est.residuals):
+        raise PluginError(
+            f"estimator {est.name} produced residuals {list(names)}, declared {list(est.residuals)}"
+        )
+    if values.ndim != 3 or values.shape[0] != n_runs:
+        raise PluginError(
+            f"estimator {est.name} returned shape {values.shape}, expected ({n_runs}, "
+            f"{len(est.residuals)}, samples)"
+        )

@@ -1,0 +1,255 @@
+"""The residual bank's on-disk cache: keyed entries of checksummed, atomically written chunks.
+
+Layout under the cache root::
+
+    <root>/bank-v1/<entry key>/entry.json          what the entry holds (human-readable)
+    <root>/bank-v1/<entry key>/c<index>.chunk      runs [index·chunk_runs, (index+1)·chunk_runs)
+
+An entry key is the SHA-256 of everything that determines its numbers (see
+:func:`ehafdi.bank.bank.entry_key`). A chunk file is::
+
+    b"EHAFDI-CHUNK-1\\n" | uint32 header length | JSON header | payload (C-order array bytes)
+
+The header carries the array's shape, dtype, signal names, time base, run indices and the SHA-256
+of the payload. A file whose magic, header, length or checksum does not match is *corrupt*: it is
+deleted and recomputed, never used. Every write goes to a temporary file in the same directory
+and is moved into place with :func:`os.replace` (atomic on POSIX and Windows), so a killed build
+leaves finished chunks whole and no partial chunk under a chunk's name.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import shutil
+import struct
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ehafdi.errors import BankError
+
+__all__ = [
+    "FORMAT_DIR",
+    "Chunk",
+    "ChunkStore",
+    "default_cache_dir",
+    "resolve_cache_dir",
+]
+
+FORMAT_DIR = "bank-v1"
+MAGIC = b"EHAFDI-CHUNK-1\n"
+_TMP_PREFIX = ".tmp-"
+
+
+def default_cache_dir() -> Path:
+    """``$EHAFDI_CACHE`` if set, else the platform's user cache directory for ``ehafdi``."""
+    env = os.environ.get("EHAFDI_CACHE")
+    if env:
+        return Path(env).expanduser()
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("ehafdi"))
+
+
+def resolve_cache_dir(cache_dir: str | os.PathLike[str] | None) -> Path:
+    """The cache root to use: the argument, else :func:`default_cache_dir`."""
+    return Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One chunk read back: ``values`` (runs, signals, samples) and its metadata."""
+
+    values: np.ndarray
+    names: tuple[str, ...]
+    dt: float
+    t0: float
+    runs: tuple[int, ...]
+
+
+class ChunkStore:
+    """Read and write checksummed chunks under ``root/bank-v1``.
+
+    Parameters
+    ----------
+    root
+        The cache root directory (created on first write).
+    """
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        self.root = Path(root)
+        self.base = self.root / FORMAT_DIR
+
+    # paths --------------------------------------------------------------------------------------
+    def entry_dir(self, key: str) -> Path:
+        """The directory of one entry."""
+        return self.base / key
+
+    def chunk_path(self, key: str, index: int) -> Path:
+        """The file of chunk ``index`` of entry ``key``."""
+        return self.entry_dir(key) / f"c{index:06d}.chunk"
+
+    # writability --------------------------------------------------------------------------------
+    def ensure_writable(self) -> None:
+        """Create the cache directory and prove it writable, or raise :class:`BankError`.
+
+        Leaves nothing behind when it fails (the probe file is removed either way).
+        """
+        try:
+            self.base.mkdir(parents=True, exist_ok=True)
+            fd, probe = tempfile.mkstemp(prefix=_TMP_PREFIX, dir=self.base)
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as exc:
+            reason = exc.strerror or type(exc).__name__
+            raise BankError(
+                f"cache directory {self.root} is not writable ({reason}); choose another with "
+                f"--cache-dir or EHAFDI_CACHE"
+            ) from None
+
+    # entries ------------------------------------------------------------------------------------
+    def write_entry_info(self, key: str, info: dict[str, Any]) -> None:
+        """Write ``entry.json`` (atomically) describing an entry."""
+        d = self.entry_dir(key)
+        d.mkdir(parents=True, exist_ok=True)
+        self._atomic_write(d / "entry.json", json.dumps(info, indent=1, sort_keys=True).encode())
+
+    # chunks -------------------------------------------------------------------------------------
+    def write_chunk(
+        self,
+        key: str,
+        index: int,
+        values: np.ndarray,
+        names: tuple[str, ...],
+        dt: float,
+        t0: float,
+        runs: tuple[int, ...],
+    ) -> Path:
+        """Write one chunk atomically; ``values`` has shape (len(runs), len(names), samples)."""
+        arr = np.ascontiguousarray(values)
+        if arr.ndim != 3 or arr.shape[0] != len(runs) or arr.shape[1] != len(names):
+            raise BankError(
+                f"chunk {index} of entry {key[:12]}: values of shape {arr.shape} do not match "
+                f"{len(runs)} runs × {len(names)} signals"
+            )
+        payload = arr.tobytes(order="C")
+        header = {
+            "shape": list(arr.shape),
+            "dtype": arr.dtype.str,
+            "names": list(names),
+            "dt": float(dt),
+            "t0": float(t0),
+            "runs": [int(r) for r in runs],
+            "sha256": hashlib.sha256(payload).hexdigest(),
+        }
+        hb = json.dumps(header, sort_keys=True).encode()
+        path = self.chunk_path(key, index)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._atomic_write(path, MAGIC + struct.pack("<I", len(hb)) + hb + payload)
+        return path
+
+    def read_chunk(self, key: str, index: int) -> Chunk | None:
+        """The chunk, or ``None`` when it is missing or corrupt (a corrupt file is deleted)."""
+        path = self.chunk_path(key, index)
+        try:
+            data = path.read_bytes()
+        except (FileNotFoundError, NotADirectoryError):
+            return None
+        except OSError as exc:
+            raise BankError(f"cannot read cache chunk {path}: {exc.strerror}") from None
+        chunk = _decode(data)
+        if chunk is None:
+            # corrupt or partial: never used; removed so it is recomputed
+            with contextlib.suppress(OSError):
+                path.unlink()
+        return chunk
+
+    # info / clear -------------------------------------------------------------------------------
+    def info(self) -> dict[str, Any]:
+        """Entries, chunk counts and sizes under the root (nothing is modified)."""
+        entries = []
+        total = 0
+        if self.base.is_dir():
+            for d in sorted(p for p in self.base.iterdir() if p.is_dir()):
+                chunks = sorted(d.glob("c*.chunk"))
+                size = sum(p.stat().st_size for p in d.iterdir() if p.is_file())
+                total += size
+                try:
+                    meta = json.loads((d / "entry.json").read_text())
+                except (OSError, ValueError):
+                    meta = {}
+                entries.append(
+                    {
+                        "key": d.name,
+                        "chunks": len(chunks),
+                        "bytes": size,
+                        "case": meta.get("case"),
+                        "estimator": meta.get("estimator"),
+                        "residuals": meta.get("residuals"),
+                        "chunk_runs": meta.get("chunk_runs"),
+                    }
+                )
+        return {"path": str(self.root), "entries": entries, "bytes": total}
+
+    def clear(self) -> int:
+        """Remove every entry (only ehafdi's own ``bank-v1`` directory); returns bytes freed."""
+        freed = self.info()["bytes"]
+        if self.base.exists():
+            try:
+                shutil.rmtree(self.base)
+            except OSError as exc:
+                raise BankError(f"cannot clear cache {self.base}: {exc.strerror}") from None
+        return int(freed)
+
+    # internals ----------------------------------------------------------------------------------
+    @staticmethod
+    def _atomic_write(path: Path, data: bytes) -> None:
+        # temp file in the same directory, fsync, then os.replace: readers see old or new, never half
+        fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX, dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException as exc:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            if isinstance(exc, OSError):
+                raise BankError(f"cannot write cache file {path}: {exc.strerror}") from None
+            raise
+
+
+def _decode(data: bytes) -> Chunk | None:
+    """Parse and verify a chunk file's bytes; ``None`` when anything does not match."""
+    n = len(MAGIC)
+    if len(data) < n + 4 or data[:n] != MAGIC:
+        return None
+    (hlen,) = struct.unpack("<I", data[n : n + 4])
+    start = n + 4 + hlen
+    if start > len(data):
+        return None
+    try:
+        header = json.loads(data[n + 4 : start])
+        shape = tuple(int(s) for s in header["shape"])
+        dtype = np.dtype(header["dtype"])
+        expected = int(np.prod(shape)) * dtype.itemsize
+        payload = data[start:]
+        if len(payload) != expected:
+            return None
+        if hashlib.sha256(payload).hexdigest() != header["sha256"]:
+            return None
+        values = np.frombuffer(payload, dtype=dtype).reshape(shape)
+        names = tuple(header["names"])
+        runs = tuple(int(r) for r in header["runs"])
+        if len(shape) != 3 or shape[0] != len(runs) or shape[1] != len(names):
+            return None
+        return Chunk(values, names, float(header["dt"]), float(header["t0"]), runs)
+    except (ValueError, KeyError, TypeError):
+        return None

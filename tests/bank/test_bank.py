@@ -1,0 +1,212 @@
+"""The residual bank: exact against direct computation, cache hits, corruption, resume, reuse."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from bank_fakes import CurrentResidual, PosConfig, PosResidual, short_scenario
+
+from ehafdi.bank import ChunkStore, ResidualBank, effective_case, make_executor
+from ehafdi.errors import BankError, ConfigError
+from ehafdi.plant import simulate
+from ehafdi.scenario import NF, FaultCase
+
+HERE = Path(__file__).parent
+
+
+@pytest.fixture
+def sc():
+    return short_scenario()
+
+
+def direct(sc, case, runs, ests):
+    """The residuals computed without the bank: plant then each estimator, all runs at once."""
+    meas = simulate(sc, fault=case, runs=list(runs)).measurements
+    return np.concatenate([e.run(meas).values for e in ests], axis=1)
+
+
+def test_matches_direct_computation_and_hits_cache(tmp_path, sc):
+    ests = [PosResidual(sc), CurrentResidual(sc)]
+    bank = ResidualBank(tmp_path, chunk_runs=3)
+    case = FaultCase("F4", 100.0)
+    got = bank.residuals(sc, case, range(2, 8), ests)
+    assert got.names == ("Ra", "Rb", "Rc")
+    assert got.values.shape == (6, 3, 1200) and got.values.dtype == np.float64
+    np.testing.assert_array_equal(got.values, direct(sc, case, range(2, 8), ests))
+    assert bank.computed_chunks == 3  # chunks 0, 1, 2 (runs 0-8)
+    again = ResidualBank(tmp_path, chunk_runs=3)
+    seen = []
+    got2 = again.residuals(sc, case, [7, 0, 4], ests, progress=lambda d, t: seen.append((d, t)))
+    assert again.computed_chunks == 0 and seen == []
+    # runs 7, 0, 4 are rows 5, (outside), 2 of the first request; compare with direct runs
+    np.testing.assert_array_equal(got2.values, direct(sc, case, [7, 0, 4], ests))
+    np.testing.assert_array_equal(got2.values[[0, 2]], got.values[[5, 2]])
+
+
+def test_key_changes_with_everything_that_matters(tmp_path, sc):
+    bank = ResidualBank(tmp_path, chunk_runs=2)
+    bank.residuals(sc, NF, 2, [PosResidual(sc)])
+    for other_sc, est, case in [
+        (short_scenario(seed=8), PosResidual(short_scenario(seed=8)), NF),
+        (sc, PosResidual(sc, PosConfig(gain=2.0)), NF),
+        (sc, PosResidual(sc), FaultCase("F1", 0.05)),
+    ]:
+        b = ResidualBank(tmp_path, chunk_runs=2)
+        b.residuals(other_sc, case, 2, [est])
+        assert b.computed_chunks == 1
+
+
+def test_sensor_fault_reuses_nf_for_estimators_that_do_not_read_the_channel(tmp_path, sc):
+    pos, cur = PosResidual(sc), CurrentResidual(sc)
+    f3 = FaultCase("F3", 1.0)
+    assert effective_case(f3, pos) == NF and effective_case(f3, cur) == f3
+    # the premise, checked on the plant: a current-sensor bias leaves x_c and x_m bit-identical
+    a, b = simulate(sc, NF, runs=2).measurements, simulate(sc, f3, runs=2).measurements
+    for name in ("x_c", "x_m", "P_mm"):
+        np.testing.assert_array_equal(a[name], b[name])
+    bank = ResidualBank(tmp_path, chunk_runs=2)
+    bank.residuals(sc, NF, 2, [pos])
+    n0 = bank.computed_chunks
+    got = bank.residuals(sc, f3, 2, [pos, cur])
+    assert bank.computed_chunks == n0 + 1  # only the current estimator's chunk is new
+    np.testing.assert_array_equal(got.values, direct(sc, f3, range(2), [pos, cur]))
+
+
+def test_corrupted_chunk_is_detected_and_rebuilt(tmp_path, sc):
+    ests = [PosResidual(sc)]
+    bank = ResidualBank(tmp_path, chunk_runs=2)
+    ref = bank.residuals(sc, NF, 4, ests).values.copy()
+    files = sorted(tmp_path.rglob("*.chunk"))
+    assert len(files) == 2
+    # flip one payload byte in the first chunk, truncate the second
+    data = bytearray(files[0].read_bytes())
+    data[-5] ^= 0xFF
+    files[0].write_bytes(bytes(data))
+    files[1].write_bytes(files[1].read_bytes()[:-100])
+    store = ChunkStore(tmp_path)
+    key = files[0].parent.name
+    assert store.read_chunk(key, 0) is None and not files[0].exists()  # detected, removed
+    bank2 = ResidualBank(tmp_path, chunk_runs=2)
+    got = bank2.residuals(sc, NF, 4, ests)
+    assert bank2.computed_chunks == 2
+    np.testing.assert_array_equal(got.values, ref)
+
+
+def test_garbage_files_are_never_used(tmp_path, sc):
+    ests = [PosResidual(sc)]
+    bank = ResidualBank(tmp_path, chunk_runs=2)
+    ref = bank.residuals(sc, NF, 2, ests).values.copy()
+    f = next(tmp_path.rglob("*.chunk"))
+    for junk in (b"", b"EHAFDI-CHUNK-1\n", b"EHAFDI-CHUNK-1\n\xff\xff\xff\x00{", os.urandom(300)):
+        f.write_bytes(junk)
+        b = ResidualBank(tmp_path, chunk_runs=2)
+        np.testing.assert_array_equal(b.residuals(sc, NF, 2, ests).values, ref)
+        assert b.computed_chunks == 1
+
+
+def test_interrupted_build_keeps_finished_chunks_and_resumes(tmp_path, sc):
+    ests = [PosResidual(sc), CurrentResidual(sc)]
+    case = FaultCase("F5", -2000.0)
+    whole = ResidualBank(tmp_path / "whole", chunk_runs=2).residuals(sc, case, 8, ests).values
+
+    def stop_after_two(done, total):
+        if done >= 4:
+            raise KeyboardInterrupt
+
+    bank = ResidualBank(tmp_path / "cut", chunk_runs=2)
+    with pytest.raises(KeyboardInterrupt):
+        bank.residuals(sc, case, 8, ests, progress=stop_after_two)
+    assert bank.computed_chunks == 2
+    resumed = ResidualBank(tmp_path / "cut", chunk_runs=2)
+    got = resumed.residuals(sc, case, 8, ests)
+    assert resumed.computed_chunks == 2  # only the two missing chunks
+    np.testing.assert_array_equal(got.values, whole)
+
+
+def test_killed_process_resumes_with_the_same_bits(tmp_path, sc):
+    # a real SIGKILL in the middle of a build: no cleanup code runs at all
+    script = textwrap.dedent(
+        f"""
+        import os, signal, sys
+        sys.path.insert(0, {str(HERE)!r})
+        from bank_fakes import PosResidual, short_scenario
+        from ehafdi.bank import ResidualBank
+        from ehafdi.scenario import NF
+        sc = short_scenario()
+        def kill(done, total):
+            if done >= 6:
+                os.kill(os.getpid(), signal.SIGKILL)
+        ResidualBank({str(tmp_path / "cut")!r}, chunk_runs=2).residuals(
+            sc, NF, 10, [PosResidual(sc)], progress=kill)
+        """
+    )
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=120)
+    assert proc.returncode == -9, proc.stderr.decode()
+    assert len(list((tmp_path / "cut").rglob("*.chunk"))) == 3
+    assert not list((tmp_path / "cut").rglob(".tmp-*"))
+    resumed = ResidualBank(tmp_path / "cut", chunk_runs=2)
+    got = resumed.residuals(sc, NF, 10, [PosResidual(sc)])
+    assert resumed.computed_chunks == 2
+    whole = ResidualBank(tmp_path / "whole", chunk_runs=2).residuals(sc, NF, 10, [PosResidual(sc)])
+    np.testing.assert_array_equal(got.values, whole.values)
+
+
+def test_process_pool_gives_the_same_bits(tmp_path, sc):
+    ests = [PosResidual(sc), CurrentResidual(sc)]
+    case = FaultCase("F2", 5.0)
+    inline = ResidualBank(tmp_path / "a", chunk_runs=2).residuals(sc, case, 6, ests)
+    ex = make_executor(jobs=2)
+    try:
+        pooled = ResidualBank(tmp_path / "b", chunk_runs=2).residuals(
+            sc, case, 6, ests, executor=ex
+        )
+    finally:
+        ex.shutdown()
+    np.testing.assert_array_equal(inline.values, pooled.values)
+
+
+def test_not_writable_cache_dir(tmp_path, sc):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    bank = ResidualBank(blocker / "cache")
+    with pytest.raises(BankError, match="not writable"):
+        bank.residuals(sc, NF, 1, [PosResidual(sc)])
+    assert blocker.read_text() == "not a directory"
+    if os.geteuid() != 0:  # root ignores permission bits
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        with pytest.raises(BankError, match="not writable"):
+            ResidualBank(ro).residuals(sc, NF, 1, [PosResidual(sc)])
+        assert list(ro.iterdir()) == []
+
+
+def test_info_and_clear(tmp_path, sc):
+    bank = ResidualBank(tmp_path, chunk_runs=2)
+    bank.residuals(sc, NF, 3, [PosResidual(sc), CurrentResidual(sc)])
+    info = bank.info()
+    assert len(info["entries"]) == 2 and sum(e["chunks"] for e in info["entries"]) == 4
+    assert {e["estimator"] for e in info["entries"]} == {"FAKEPOS", "FAKECUR"}
+    assert info["bytes"] > 4 * 2 * 1200 * 8
+    assert bank.clear() == info["bytes"]
+    assert bank.info()["entries"] == [] and tmp_path.exists()
+
+
+def test_bad_requests(tmp_path, sc):
+    bank = ResidualBank(tmp_path)
+    with pytest.raises(ConfigError, match="positive count"):
+        bank.residuals(sc, NF, 0, [PosResidual(sc)])
+    with pytest.raises(ConfigError, match="non-negative"):
+        bank.residuals(sc, NF, [-1], [PosResidual(sc)])
+    with pytest.raises(ConfigError, match="at least one estimator"):
+        bank.residuals(sc, NF, 1, [])
+    with pytest.raises(ConfigError, match="produced by both"):
+        bank.residuals(sc, NF, 1, [PosResidual(sc), PosResidual(sc)])
+    with pytest.raises(ConfigError, match="chunk_runs"):
+        ResidualBank(tmp_path, chunk_runs=0)
