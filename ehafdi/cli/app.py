@@ -16,6 +16,8 @@ COMMAND_MODULES = [
     # one entry per line; each module is ehafdi.cli.<name> with a register(app) function
     "scenario",
     "simulate",
+    "estimators",
+    "residuals",
 ]
 
 app = typer.Typer(

@@ -9,31 +9,89 @@ measurement runs into a batch of residual runs::
     residuals = est.run(measurements)      # SignalSet (runs, len(est.residuals), samples)
 
 Measurement residuals are measured − predicted; parameter residuals are nominal − estimated.
-Estimators run at their own ``rate`` (default: the scenario's output rate, 1 kHz), decimating the
-measurements when the measurement rate is an integer multiple of it.
+Estimators run at their own :attr:`Estimator.rate` (default: the scenario's output rate, 1 kHz),
+decimating the measurements when the measurement rate is an integer multiple of it. The helpers
+:meth:`Estimator.inputs` (validate, batch, select, decimate) and :meth:`Estimator.output` (wrap the
+residual array on the estimator's time base) do the bookkeeping so that ``run`` is only numerics::
+
+    def run(self, measurements):
+        u = self.inputs(measurements)              # (runs, len(consumes), n) at self.rate
+        r = my_filter(u["x_m"], u["P_mm"], ...)    # (runs, len(residuals), n)
+        return self.output(r, u)
+
+:func:`ehafdi.estimators.checks.check_estimator` checks the contract mechanically.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+import numpy as np
+
+from ehafdi.errors import ConfigError
 from ehafdi.scenario import Scenario
 from ehafdi.signals import SignalSet
 
-__all__ = ["Estimator", "EstimatorConfig"]
+__all__ = ["Estimator", "EstimatorConfig", "decimation_factor"]
 
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    """Base of every estimator's frozen tunables. ``rate`` of ``None`` means the measurement rate."""
+    """Base of every estimator's frozen tunables. ``rate`` of ``None`` means the scenario's
+    output (measurement) rate."""
 
-    rate: float | None = None
+    rate: float | None = None  # estimator rate [Hz]
+
+
+def decimation_factor(measurement_rate: float, rate: float, *, who: str = "estimator") -> int:
+    """The integer ``q`` with ``measurement_rate == q * rate``.
+
+    Parameters
+    ----------
+    measurement_rate
+        Rate of the measurements [Hz].
+    rate
+        Rate the estimator runs at [Hz].
+    who
+        Named in the error message.
+
+    Raises
+    ------
+    ConfigError
+        When ``rate`` is not positive or does not divide ``measurement_rate``.
+    """
+    if not (math.isfinite(rate) and rate > 0):
+        raise ConfigError(f"{who}: rate must be a positive number of Hz, got {rate!r}")
+    ratio = measurement_rate / rate
+    q = round(ratio)
+    # 1e-9 relative: rates are given in decimal Hz, so 1000/333.3333 must not pass as 3.
+    if q < 1 or abs(ratio - q) > 1e-9 * max(q, 1):
+        raise ConfigError(
+            f"{who}: rate {rate:g} Hz must divide the measurement rate {measurement_rate:g} Hz "
+            f"by a whole number (got a ratio of {ratio:.6g})"
+        )
+    return int(q)
 
 
 class Estimator(ABC):
-    """Base class of residual generators. Subclasses set the class attributes and ``run``."""
+    """Base class of residual generators. Subclasses set the class attributes and ``run``.
+
+    Class attributes
+    ----------------
+    name
+        Unique estimator name (``"E1"``); what ``--estimators`` takes.
+    consumes
+        Measurement signal names ``run`` reads (a subset of ``x_c, x_m, P_mm, i_cm``).
+    residuals
+        Residual names ``run`` produces, in order; unique across all registered estimators.
+    Config
+        Frozen dataclass of tunables, a subclass of :class:`EstimatorConfig`; ``Config()`` must
+        give the default tuning.
+    """
 
     name: ClassVar[str]
     consumes: ClassVar[tuple[str, ...]]
@@ -41,8 +99,19 @@ class Estimator(ABC):
     Config: ClassVar[type[EstimatorConfig]] = EstimatorConfig
 
     def __init__(self, scenario: Scenario, config: EstimatorConfig | None = None) -> None:
+        if config is not None and not isinstance(config, self.Config):
+            raise ConfigError(
+                f"estimator {self.name}: config must be a {self.Config.__qualname__}, "
+                f"got {type(config).__qualname__}"
+            )
         self.scenario = scenario
         self.config = config if config is not None else self.Config()
+
+    @property
+    def rate(self) -> float:
+        """The rate the estimator runs at [Hz]: ``config.rate``, else the scenario's output rate."""
+        rate = getattr(self.config, "rate", None)
+        return float(rate) if rate is not None else float(self.scenario.timing.output_rate)
 
     @abstractmethod
     def run(self, measurements: SignalSet) -> SignalSet:
@@ -52,21 +121,82 @@ class Estimator(ABC):
         ----------
         measurements
             Batched ``SignalSet`` holding at least :attr:`consumes`, shape
-            ``(n_runs, n_signals, n_samples)``.
+            ``(n_runs, n_signals, n_samples)``, at the measurement rate.
 
         Returns
         -------
         SignalSet
             Shape ``(n_runs, len(residuals), n_out)`` with names :attr:`residuals`, on the
-            estimator's time base.
+            estimator's time base (``dt = 1/rate``, the measurements' ``t0``,
+            ``n_out = ceil(n_samples / q)`` with ``q`` the decimation factor).
         """
 
-    def fingerprint(self) -> dict[str, Any]:
-        """Everything that determines this estimator's numbers besides the data (for cache keys)."""
-        from dataclasses import asdict
+    # Helpers for subclasses -----------------------------------------------------------------
+    def inputs(self, measurements: SignalSet) -> SignalSet:
+        """The consumed signals at the estimator rate, batched.
 
+        Parameters
+        ----------
+        measurements
+            ``SignalSet`` of shape ``(n_signals, n)`` or ``(n_runs, n_signals, n)``.
+
+        Returns
+        -------
+        SignalSet
+            Names :attr:`consumes`, shape ``(n_runs, len(consumes), ceil(n / q))``,
+            ``dt = q * measurements.dt``, same ``t0``; a read-only float64 array.
+
+        Raises
+        ------
+        ConfigError
+            A consumed signal is missing, or the rate does not divide the measurement rate.
+        """
+        missing = [s for s in self.consumes if s not in measurements]
+        if missing:
+            raise ConfigError(
+                f"estimator {self.name} consumes {list(self.consumes)} but the measurements lack "
+                f"{missing} (they hold {list(measurements.names)})"
+            )
+        q = decimation_factor(measurements.rate, self.rate, who=f"estimator {self.name}")
+        sel = measurements.select(self.consumes)
+        values = sel.values if sel.batched else sel.values[None]
+        # Point sampling (every q-th sample, no anti-alias filter): Table 1 noise is stated per
+        # sample, so kept samples keep their σ, which the filter's R assumes.
+        values = np.ascontiguousarray(values[..., ::q], dtype=np.float64)
+        return SignalSet(self.consumes, values, measurements.dt * q, measurements.t0)
+
+    def output(self, values: np.ndarray, like: SignalSet) -> SignalSet:
+        """Wrap a residual array on the time base of ``like`` (what :meth:`inputs` returned).
+
+        Parameters
+        ----------
+        values
+            Array ``(n_runs, len(residuals), like.n_samples)``.
+        like
+            The estimator-rate input set whose ``dt`` and ``t0`` the residuals share.
+        """
+        return SignalSet(self.residuals, values, like.dt, like.t0)
+
+    def fingerprint(self) -> dict[str, Any]:
+        """Everything that determines this estimator's numbers besides the data (for cache keys).
+
+        JSON-serialisable: the name, the class's import path, the config and the rate. The
+        scenario is not included: callers key on it separately.
+        """
         return {
             "estimator": self.name,
-            "class": type(self).__qualname__,
-            "config": asdict(self.config),
+            "class": f"{type(self).__module__}.{type(self).__qualname__}",
+            "config": _jsonable(dataclasses.asdict(self.config)),
+            "rate": self.rate,
         }
+
+
+def _jsonable(obj: Any) -> Any:
+    """Tuples → lists, numpy scalars → Python numbers, recursively (for JSON cache keys)."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj

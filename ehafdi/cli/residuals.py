@@ -1,0 +1,138 @@
+"""``ehafdi residuals``: simulate a fault and no fault with the same seed, run the estimators,
+print per-residual statistics over the steady window, plot the residual grid."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+__all__ = ["register"]
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``residuals`` command to ``app``."""
+
+    @app.command("residuals")
+    def residuals_cmd(
+        fault: str = typer.Option("F1=0.09", "--fault", help="Fault case, e.g. F1=0.09 or NF."),
+        estimators: str | None = typer.Option(
+            None,
+            "--estimators",
+            metavar="E1,E3",
+            help="Comma-separated estimator names (default: every registered one).",
+        ),
+        seed: int | None = typer.Option(None, "--seed", help="Override monte_carlo.seed."),
+        runs: int = typer.Option(1, "--runs", help="Number of runs (indices 0..N-1)."),
+        plot: Path | None = typer.Option(
+            None, "--plot", help="Plot the residual grid of run 0 to FILE.png."
+        ),
+        out: Path | None = typer.Option(
+            None, "--out", help="Write both cases' residuals to FILE.npz."
+        ),
+        as_json: bool = typer.Option(False, "--json", help="Print the statistics as JSON."),
+        scenario: Path | None = typer.Option(
+            None, "--scenario", help="Scenario TOML (default: the paper's scenario)."
+        ),
+        plugins: list[Path] | None = typer.Option(
+            None,
+            "--plugins",
+            metavar="DIR",
+            help="Also load plugins from DIR (repeatable; also $EHAFDI_PLUGINS).",
+        ),
+    ) -> None:
+        """Residual mean and σ over the steady window, fault vs the same seed without fault."""
+        from ehafdi.cli.estimators import print_load_errors
+        from ehafdi.errors import ConfigError
+        from ehafdi.estimators.registry import load_registry
+        from ehafdi.scenario import load_scenario, parse_fault, validate_fault
+        from ehafdi.study.residuals import residual_study, save_study
+
+        sc = load_scenario(scenario)
+        if seed is not None and seed < 0:
+            raise ConfigError(f"--seed {seed}: expected an integer >= 0")
+        if runs < 1:
+            raise ConfigError(f"--runs {runs}: expected a positive number of runs")
+        case = validate_fault(parse_fault(fault), sc)
+        names = None
+        if estimators is not None:
+            names = [n.strip() for n in estimators.split(",") if n.strip()]
+            if not names:
+                raise ConfigError(f"--estimators {estimators!r}: expected names such as E1,E3")
+        registry = load_registry([str(p) for p in plugins or ()])
+        if registry.errors:
+            print_load_errors(registry, warn=True)
+        with _progress(disable=as_json) as progress:
+            study = residual_study(
+                sc,
+                case,
+                estimators=names,
+                runs=runs,
+                seed=seed,
+                registry=registry,
+                progress=progress,
+            )
+        doc = study.as_dict()
+        if out is not None:
+            doc["npz"] = str(save_study(study, out))
+        if plot is not None:
+            from ehafdi.reports.residuals import plot_residual_grid
+
+            doc["plot"] = str(plot_residual_grid(study, plot))
+        if as_json:
+            typer.echo(json.dumps(doc, indent=2))
+            return
+        _print_stats(study, doc)
+
+    del residuals_cmd
+
+
+class _progress:
+    """A rich progress bar on stderr driven by the study's ``progress(what, done, total)``."""
+
+    def __init__(self, disable: bool) -> None:
+        from rich.console import Console
+        from rich.progress import Progress
+
+        console = Console(stderr=True)
+        self._bar = Progress(console=console, transient=True, disable=disable)
+        self._task = None
+
+    def __enter__(self):
+        self._bar.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._bar.__exit__(*exc)
+
+    def __call__(self, what: str, done: int, total: int) -> None:
+        if self._task is None:
+            self._task = self._bar.add_task(what, total=total)
+        self._bar.update(self._task, completed=done, total=total, description=what)
+
+
+def _print_stats(study, doc: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from ehafdi.reports.residuals import stats_rows
+
+    headers, rows = stats_rows(study)
+    n = len(study.runs)
+    title = (
+        f"{study.case.label} vs NF: {n} run{'s' if n != 1 else ''}, seed {study.seed}, "
+        f"steady window {study.window[0]:g}–{study.window[1]:g} s at {study.fault.rate:g} Hz"
+    )
+    table = Table(title=title)
+    for h in headers:
+        table.add_column(h, justify="left" if h in ("residual", "est.") else "right")
+    for row in rows:
+        table.add_row(*row)
+    con = Console()
+    if not con.is_terminal:  # piped: do not squeeze nine numeric columns into 80
+        con = Console(width=140)
+    con.print(table)
+    for key in ("npz", "plot"):
+        if key in doc:
+            con.print(f"wrote {doc[key]}")

@@ -1,0 +1,202 @@
+"""A mechanical check of the estimator contract (in the spirit of scikit-learn's
+``check_estimator``).
+
+:func:`check_estimator` builds the estimator with its default config and runs it on nominal
+measurements; every failure is a :class:`~ehafdi.errors.PluginError` naming the estimator and the
+plugin it came from. :func:`validate_output` is the cheap part (names, shape, time base) that the
+study and the bank apply to every estimator output.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+
+from ehafdi.errors import EhafdiError, PluginError
+from ehafdi.estimators.base import Estimator, decimation_factor
+from ehafdi.scenario import Scenario
+from ehafdi.signals import SignalSet
+
+__all__ = ["check_estimator", "expected_samples", "validate_output"]
+
+
+def _label(est: Estimator | type[Estimator], origin: str | None) -> str:
+    cls = est if isinstance(est, type) else type(est)
+    name = getattr(cls, "name", cls.__qualname__)
+    where = origin or f"module {cls.__module__}"
+    return f"estimator {name} (plugin {where})"
+
+
+def expected_samples(n_samples: int, q: int) -> int:
+    """Number of estimator-rate samples from ``n_samples`` measurements decimated by ``q``."""
+    return -(-n_samples // q)  # ceil: samples 0, q, 2q, ... below n_samples
+
+
+def validate_output(
+    estimator: Estimator,
+    measurements: SignalSet,
+    out: object,
+    *,
+    origin: str | None = None,
+) -> SignalSet:
+    """Check one ``run`` result against the contract; return it.
+
+    Parameters
+    ----------
+    estimator
+        The estimator that produced ``out``.
+    measurements
+        What it was given, ``(n_runs, n_signals, n)`` (or unbatched, counted as one run).
+    out
+        What ``estimator.run(measurements)`` returned.
+    origin
+        The plugin's origin, for the message (default: the class's module).
+
+    Raises
+    ------
+    PluginError
+        ``out`` is not a batched SignalSet with the declared residual names, one run per
+        measurement run, ``ceil(n / q)`` samples at ``dt = 1/rate`` from the measurements' ``t0``.
+    """
+    who = _label(estimator, origin)
+    if not isinstance(out, SignalSet):
+        raise PluginError(f"{who}: run() must return a SignalSet, got {type(out).__name__}")
+    if out.names != tuple(estimator.residuals):
+        raise PluginError(
+            f"{who}: run() produced residuals {list(out.names)} but declares "
+            f"{list(estimator.residuals)}"
+        )
+    try:
+        q = decimation_factor(measurements.rate, estimator.rate, who=who)
+    except EhafdiError as exc:
+        raise PluginError(str(exc)) from None
+    n_expected = expected_samples(measurements.n_samples, q)
+    shape = (measurements.n_runs, len(estimator.residuals), n_expected)
+    if not out.batched or out.values.shape != shape:
+        raise PluginError(
+            f"{who}: run() returned residuals of shape {out.values.shape}, expected {shape} "
+            f"(runs, residuals, samples at {estimator.rate:g} Hz)"
+        )
+    # 1e-9 relative on the time base: dt is derived as q·dt_in or 1/rate, equal up to rounding.
+    dt_expected = measurements.dt * q
+    if not math.isclose(out.dt, dt_expected, rel_tol=1e-9):
+        raise PluginError(f"{who}: residual dt {out.dt:g} s, expected {dt_expected:g} s")
+    if not math.isclose(out.t0, measurements.t0, rel_tol=0, abs_tol=1e-9 * dt_expected):
+        raise PluginError(f"{who}: residual t0 {out.t0:g} s, expected {measurements.t0:g} s")
+    if out.values.dtype.kind != "f":
+        raise PluginError(f"{who}: residuals must be floating point, got dtype {out.values.dtype}")
+    return out
+
+
+def _run(est: Estimator, measurements: SignalSet, who: str) -> SignalSet:
+    try:
+        return est.run(measurements)
+    except EhafdiError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"{who}: run() raised {type(exc).__name__}: {exc}") from exc
+
+
+def check_estimator(
+    cls: type[Estimator],
+    scenario: Scenario,
+    measurements: SignalSet,
+    *,
+    origin: str | None = None,
+) -> SignalSet:
+    """Check that ``cls`` keeps the estimator contract on nominal ``measurements``.
+
+    Checks, in order: the declared attributes and a default ``Config()``; construction;
+    ``fingerprint()`` is JSON-serialisable and the same for two instances; the output of
+    ``run`` (names, shape, time base, float dtype: :func:`validate_output`); no NaN or inf on
+    nominal data; the input is not mutated; the result is deterministic (a fresh instance and a
+    second call on the same instance give the same bits); and batching does not change numbers
+    (each run alone gives the same bits as in the batch).
+
+    Parameters
+    ----------
+    cls
+        The estimator class.
+    scenario
+        The scenario the measurements come from.
+    measurements
+        Nominal (no-fault) measurements, batched ``(n_runs, n_signals, n)``, ``n_runs >= 2`` for
+        the batching check to mean anything.
+    origin
+        The plugin's origin, for the messages.
+
+    Returns
+    -------
+    SignalSet
+        The residuals of the batched run (for further, estimator-specific checks).
+
+    Raises
+    ------
+    PluginError
+        Naming the estimator, its plugin and what broke.
+    """
+    who = _label(cls, origin)
+    from ehafdi.estimators.registry import _validate_class
+
+    _validate_class(cls, f"plugin {origin or cls.__module__}")
+    try:
+        config = cls.Config()
+    except Exception as exc:
+        raise PluginError(
+            f"{who}: Config() with defaults raised {type(exc).__name__}: {exc}"
+        ) from exc
+    missing = [s for s in cls.consumes if s not in measurements]
+    if missing:
+        raise PluginError(
+            f"{who}: consumes {missing}, which the measurements {list(measurements.names)} lack"
+        )
+    try:
+        est, est2 = cls(scenario), cls(scenario, config)
+    except EhafdiError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"{who}: construction raised {type(exc).__name__}: {exc}") from exc
+    try:
+        fp = json.dumps(est.fingerprint(), sort_keys=True)
+    except TypeError as exc:
+        raise PluginError(f"{who}: fingerprint() is not JSON-serialisable: {exc}") from None
+    if fp != json.dumps(est2.fingerprint(), sort_keys=True):
+        raise PluginError(f"{who}: fingerprint() differs between two equal instances")
+    if dataclasses.asdict(est.config) != dataclasses.asdict(config):
+        raise PluginError(f"{who}: the default config changed between two Config() calls")
+
+    before = np.array(measurements.values, copy=True)
+    out = validate_output(est, measurements, _run(est, measurements, who), origin=origin)
+    if not np.array_equal(measurements.values, before, equal_nan=True):
+        raise PluginError(f"{who}: run() modified its input measurements")
+    bad = ~np.isfinite(out.values)
+    if bad.any():
+        r, s, k = np.argwhere(bad)[0]
+        raise PluginError(
+            f"{who}: residual {out.names[s]} is {out.values[r, s, k]} at run {r}, sample {k} "
+            f"(t = {out.t0 + k * out.dt:g} s) on nominal data ({int(bad.sum())} non-finite values)"
+        )
+    again = validate_output(est, measurements, _run(est, measurements, who), origin=origin)
+    fresh = validate_output(est2, measurements, _run(est2, measurements, who), origin=origin)
+    for label, other in (("a second call", again), ("a fresh instance", fresh)):
+        if not np.array_equal(out.values, other.values):
+            diff = np.nanmax(np.abs(out.values - other.values))
+            raise PluginError(
+                f"{who}: not deterministic: {label} on the same data differs by up to {diff:g}"
+            )
+    if measurements.batched and measurements.n_runs > 1:
+        for r in (0, measurements.n_runs - 1):
+            one = SignalSet(
+                measurements.names, measurements.values[r : r + 1], measurements.dt, measurements.t0
+            )
+            alone = validate_output(est, one, _run(est, one, who), origin=origin)
+            if not np.array_equal(alone.values[0], out.values[r]):
+                diff = np.nanmax(np.abs(alone.values[0] - out.values[r]))
+                raise PluginError(
+                    f"{who}: run {r} alone differs from run {r} in a batch by up to {diff:g} "
+                    f"(batching must not change numbers)"
+                )
+    return out

@@ -1,0 +1,415 @@
+"""``ehafdi residuals``: simulate one fault case and the no-fault case with the same seed, run the
+estimators on both, and summarise each residual over the steady window.
+
+Common random numbers: run r has the same reference and noise under the fault and under NF, so
+the paired per-run difference of the window means isolates the fault's effect with low variance.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ehafdi.errors import ConfigError, PluginError
+from ehafdi.estimators.base import Estimator, EstimatorConfig
+from ehafdi.estimators.checks import validate_output
+from ehafdi.estimators.registry import Registry, load_registry
+from ehafdi.scenario import NF, FaultCase, Scenario
+from ehafdi.signals import SignalSet
+
+__all__ = [
+    "Progress",
+    "ResidualStat",
+    "ResidualStudy",
+    "check_registered",
+    "residual_stats",
+    "residual_study",
+    "run_estimators",
+    "save_study",
+]
+
+Progress = Callable[[str, int, int], None]
+"""``progress(what, done, total)``: called before each stage and once at the end."""
+
+
+@dataclass(frozen=True)
+class ResidualStat:
+    """One residual over the steady window, fault case vs the same runs without fault.
+
+    Attributes
+    ----------
+    name, estimator
+        The residual and the estimator producing it.
+    fault_mean, fault_std
+        Mean and standard deviation over all runs' window samples, fault case.
+    nominal_mean, nominal_std
+        The same without fault (same seed, same runs).
+    shift
+        Mean over runs of (fault window mean − NF window mean), the paired fault effect.
+    shift_se
+        Standard error of ``shift`` over runs (NaN with one run).
+    effect
+        ``shift / nominal_std``: the shift in units of the no-fault σ.
+    identical
+        True when the fault and no-fault residuals are bit-identical over the whole run.
+    """
+
+    name: str
+    estimator: str
+    fault_mean: float
+    fault_std: float
+    nominal_mean: float
+    nominal_std: float
+    shift: float
+    shift_se: float
+    effect: float
+    identical: bool
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: _json_float(v) for k, v in dataclasses.asdict(self).items()}
+
+
+@dataclass(frozen=True, eq=False)
+class ResidualStudy:
+    """Residuals of one fault case and of NF on the same runs, with their statistics.
+
+    Attributes
+    ----------
+    scenario, case
+        What was simulated (``scenario.monte_carlo.seed`` is the seed used).
+    runs
+        Run indices, in the order of the runs axis.
+    estimators
+        Estimator names, in the order their residuals appear.
+    origins
+        Estimator name → plugin origin.
+    fault, nominal
+        Residual sets ``(n_runs, n_residuals, n)`` under the fault and without it.
+    window
+        The steady window ``[start, end)`` [s] and ``samples``, its slice on the residual base.
+    stats
+        One :class:`ResidualStat` per residual, in order.
+    """
+
+    scenario: Scenario
+    case: FaultCase
+    runs: tuple[int, ...]
+    estimators: tuple[str, ...]
+    origins: dict[str, str]
+    fault: SignalSet
+    nominal: SignalSet
+    window: tuple[float, float]
+    samples: slice
+    stats: tuple[ResidualStat, ...]
+
+    @property
+    def seed(self) -> int:
+        return self.scenario.monte_carlo.seed
+
+    def stat(self, residual: str) -> ResidualStat:
+        """The statistics of one residual."""
+        for s in self.stats:
+            if s.name == residual:
+                return s
+        raise KeyError(f"no residual {residual!r}; residuals are {[s.name for s in self.stats]}")
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (what ``ehafdi residuals --json`` prints)."""
+        return {
+            "fault": self.case.label,
+            "seed": self.seed,
+            "runs": list(self.runs),
+            "estimators": {n: {"origin": self.origins[n]} for n in self.estimators},
+            "window": {"start": self.window[0], "end": self.window[1]},
+            "rate": self.fault.rate,
+            "samples": self.fault.n_samples,
+            "residuals": {s.name: s.as_dict() for s in self.stats},
+        }
+
+
+def _json_float(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def residual_stats(
+    fault: SignalSet,
+    nominal: SignalSet,
+    window: slice,
+    owners: Mapping[str, str],
+) -> tuple[ResidualStat, ...]:
+    """Per-residual statistics of ``fault`` vs ``nominal`` over the sample slice ``window``.
+
+    Parameters
+    ----------
+    fault, nominal
+        Batched residual sets with the same names and shape ``(n_runs, n_residuals, n)``.
+    window
+        Sample slice of the steady window.
+    owners
+        Residual name → estimator name.
+    """
+    if fault.names != nominal.names or fault.values.shape != nominal.values.shape:
+        raise ConfigError("residual_stats: fault and nominal sets differ in names or shape")
+    stats = []
+    for name in fault.names:
+        f = np.asarray(fault[name], dtype=np.float64)
+        n = np.asarray(nominal[name], dtype=np.float64)
+        fw, nw = f[..., window], n[..., window]
+        # Pooled over runs and samples: the σ a threshold on single samples faces.
+        f_mean, f_std = float(np.mean(fw)), float(np.std(fw))
+        n_mean, n_std = float(np.mean(nw)), float(np.std(nw))
+        # Paired over runs (common random numbers): run-level differences are independent.
+        d = np.mean(fw, axis=-1) - np.mean(nw, axis=-1)
+        shift = float(np.mean(d))
+        se = float(np.std(d, ddof=1) / math.sqrt(d.size)) if d.size > 1 else math.nan
+        effect = shift / n_std if n_std > 0 else (0.0 if shift == 0 else math.inf)
+        stats.append(
+            ResidualStat(
+                name=name,
+                estimator=owners.get(name, "?"),
+                fault_mean=f_mean,
+                fault_std=f_std,
+                nominal_mean=n_mean,
+                nominal_std=n_std,
+                shift=shift,
+                shift_se=se,
+                effect=effect,
+                identical=bool(np.array_equal(f, n, equal_nan=True)),
+            )
+        )
+    return tuple(stats)
+
+
+def run_estimators(
+    estimators: Sequence[Estimator],
+    measurements: SignalSet,
+    *,
+    origins: Mapping[str, str] | None = None,
+    progress: Progress | None = None,
+    label: str = "",
+    offset: int = 0,
+    total: int | None = None,
+) -> SignalSet:
+    """Run each estimator on ``measurements``, check each output, merge the residual sets.
+
+    Raises
+    ------
+    PluginError
+        An estimator raised or returned something that breaks the contract (naming its plugin).
+    """
+    sets = []
+    total = total if total is not None else len(estimators)
+    for i, est in enumerate(estimators):
+        origin = (origins or {}).get(est.name)
+        if progress is not None:
+            progress(f"{est.name} {label}".strip(), offset + i, total)
+        try:
+            out = est.run(measurements)
+        except (PluginError, ConfigError):
+            raise
+        except Exception as exc:
+            where = origin or f"module {type(est).__module__}"
+            raise PluginError(
+                f"estimator {est.name} (plugin {where}): run() raised {type(exc).__name__}: {exc}"
+            ) from exc
+        sets.append(validate_output(est, measurements, out, origin=origin))
+    if len(sets) > 1 and len({(s.dt, s.t0, s.n_samples) for s in sets}) > 1:
+        rates = ", ".join(f"{e.name} {e.rate:g} Hz" for e in estimators)
+        raise ConfigError(f"the estimators run at different rates ({rates}); pick one rate")
+    return SignalSet.merge(sets)
+
+
+def _resolve(
+    registry: Registry, names: Sequence[str] | None
+) -> tuple[list[type[Estimator]], dict[str, str]]:
+    if names is None or len(names) == 0:
+        names = registry.names()
+        if not names:
+            raise PluginError(
+                "no estimators are registered"
+                + ("; " + "; ".join(str(e) for e in registry.errors) if registry.errors else "")
+            )
+    seen: list[str] = []
+    for n in names:
+        if n not in seen:
+            seen.append(n)
+    classes = [registry.get(n) for n in seen]
+    return classes, {n: registry.origin(n) for n in seen}
+
+
+def residual_study(
+    scenario: Scenario,
+    case: FaultCase,
+    *,
+    estimators: Sequence[str] | None = None,
+    runs: int | Sequence[int] = 1,
+    seed: int | None = None,
+    configs: Mapping[str, EstimatorConfig] | None = None,
+    registry: Registry | None = None,
+    plugin_dirs: Sequence[str] = (),
+    progress: Progress | None = None,
+) -> ResidualStudy:
+    """Simulate ``case`` and NF on the same runs, run the estimators, summarise the residuals.
+
+    Parameters
+    ----------
+    scenario
+        The study; its steady window ``[timing.steady_start, timing.t_end)`` is used.
+    case
+        The fault case (``NF`` compares no fault with itself).
+    estimators
+        Estimator names (default: every registered one), in the order wanted.
+    runs
+        A count or run indices.
+    seed
+        Replaces ``scenario.monte_carlo.seed``.
+    configs
+        Estimator name → config (default: each estimator's ``Config()``).
+    registry
+        Where the names are looked up (default: :func:`load_registry` of ``plugin_dirs``).
+    plugin_dirs
+        Plugin directories, when no ``registry`` is given.
+    progress
+        ``progress(what, done, total)`` callback.
+
+    Returns
+    -------
+    ResidualStudy
+        Residual sets of both cases, ``(n_runs, n_residuals, n)`` at the estimator rate, and
+        per-residual window statistics.
+    """
+    from ehafdi.plant import simulate  # the plant's numba kernels load only when simulating
+
+    if seed is not None:
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ConfigError(f"seed = {seed!r}: expected a non-negative integer")
+        scenario = dataclasses.replace(
+            scenario, monte_carlo=dataclasses.replace(scenario.monte_carlo, seed=seed)
+        )
+    if isinstance(runs, int) and not isinstance(runs, bool) and runs < 1:
+        raise ConfigError(f"runs = {runs!r}: expected a positive number of runs")
+    registry = registry if registry is not None else load_registry(plugin_dirs)
+    classes, origins = _resolve(registry, estimators)
+    configs = dict(configs or {})
+    unknown = sorted(set(configs) - set(origins))
+    if unknown:
+        raise ConfigError(f"configs given for estimators not run: {unknown}")
+    ests = [cls(scenario, configs.get(cls.name)) for cls in classes]
+
+    cases = [case] if case.is_nominal else [case, NF]
+    total = len(cases) * (1 + len(ests))
+    outs: dict[FaultCase, SignalSet] = {}
+    step = 0
+    sim_runs = None
+    for c in cases:
+        if progress is not None:
+            progress(f"simulate {c.label}", step, total)
+        sim = simulate(scenario, c, runs)
+        sim_runs = sim.runs
+        step += 1
+        outs[c] = run_estimators(
+            ests,
+            sim.measurements,
+            origins=origins,
+            progress=progress,
+            label=c.label,
+            offset=step,
+            total=total,
+        )
+        step += len(ests)
+    if progress is not None:
+        progress("done", total, total)
+    fault_set = outs[case]
+    nominal_set = outs[NF]
+    t = scenario.timing
+    window = fault_set.window(t.steady_start, t.t_end)
+    owners = {r: e.name for e in ests for r in e.residuals}
+    stats = residual_stats(fault_set, nominal_set, window, owners)
+    return ResidualStudy(
+        scenario=scenario,
+        case=case,
+        runs=tuple(sim_runs or ()),
+        estimators=tuple(e.name for e in ests),
+        origins=origins,
+        fault=fault_set,
+        nominal=nominal_set,
+        window=(float(t.steady_start), float(t.t_end)),
+        samples=window,
+        stats=stats,
+    )
+
+
+def save_study(study: ResidualStudy, path: str | Path) -> Path:
+    """Write the residuals of both cases and their description to a ``.npz`` file.
+
+    Arrays: ``fault`` and ``nominal`` ``(n_runs, n_residuals, n)``, ``time`` ``(n,)``,
+    ``names``, ``estimators``, ``runs``; scalars ``case``, ``seed``, ``dt``, ``t0``,
+    ``window_start``, ``window_end``.
+
+    Raises
+    ------
+    ConfigError
+        The file cannot be written (names the path).
+    """
+    p = Path(path)
+    if p.suffix != ".npz":
+        raise ConfigError(f"--out {str(path)!r}: expected a file name ending in .npz")
+    try:
+        np.savez_compressed(
+            p,
+            fault=study.fault.values,
+            nominal=study.nominal.values,
+            time=study.fault.time,
+            names=np.array(study.fault.names),
+            estimators=np.array([study.stat(n).estimator for n in study.fault.names]),
+            runs=np.array(study.runs),
+            case=np.array(study.case.label),
+            seed=np.array(study.seed),
+            dt=np.array(study.fault.dt),
+            t0=np.array(study.fault.t0),
+            window_start=np.array(study.window[0]),
+            window_end=np.array(study.window[1]),
+        )
+    except OSError as exc:
+        raise ConfigError(f"--out {str(path)!r}: cannot write: {exc.strerror or exc}") from None
+    return p
+
+
+def check_registered(
+    registry: Registry,
+    scenario: Scenario | None = None,
+    *,
+    runs: int = 2,
+    t_end: float = 2.0,
+) -> dict[str, str]:
+    """Run :func:`~ehafdi.estimators.checks.check_estimator` on every registered estimator.
+
+    The measurements are ``runs`` no-fault runs of ``t_end`` seconds of ``scenario`` (default:
+    the paper's). Returns estimator name → ``"ok"`` or the one-line failure message.
+    """
+    from ehafdi.estimators.checks import check_estimator
+    from ehafdi.plant import simulate
+
+    sc = scenario if scenario is not None else Scenario()
+    t = sc.timing
+    short = dataclasses.replace(
+        sc, timing=dataclasses.replace(t, t_end=t_end, steady_start=min(t.steady_start, t_end / 2))
+    )
+    meas = simulate(short, NF, runs).measurements
+    result = {}
+    for info in registry.entries():
+        try:
+            check_estimator(info.cls, short, meas, origin=f"{info.plugin!r}, {info.origin}")
+        except PluginError as exc:
+            result[info.name] = str(exc)
+        else:
+            result[info.name] = "ok"
+    return result
