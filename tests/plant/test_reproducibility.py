@@ -1,0 +1,88 @@
+"""Same seed, same bits: batch splits, SIMD block widths, thread counts, run order; the random
+streams (reference draws, sensor noise) have the stated statistics."""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import chi2
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ for naive.py
+from ehafdi.plant import reference_draws, simulate
+from ehafdi.scenario import Scenario
+from ehafdi.scenario.spec import ProcessNoise, SensorSpec, TimingSpec
+
+DEFAULT = Scenario()
+QUIET = SensorSpec(sigma_x_m=0.0, sigma_P_mm=0.0, sigma_i_cm=0.0)
+
+
+def short(t_end: float, **timing) -> Scenario:
+    """The default scenario cut to ``t_end`` seconds (steady window at t_end/2)."""
+    return replace(DEFAULT, timing=TimingSpec(t_end=t_end, steady_start=t_end / 2, **timing))
+
+
+def bits(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a).view(np.uint64)
+
+
+# ---- reproducibility ----------------------------------------------------------------------
+
+
+def test_same_seed_same_bits_whatever_the_batch_split_or_threads():
+    import numba
+
+    sc = short(1.0)
+    full = simulate(sc, runs=11)  # one block of 8 lanes + a remainder of 3
+    parts = [
+        simulate(sc, runs=[5]),
+        simulate(sc, runs=[10, 3, 7], block=3),
+        simulate(sc, runs=range(11), block=5, threads=1),
+        simulate(sc, runs=range(11), block=1, threads=min(2, numba.config.NUMBA_NUM_THREADS)),
+    ]
+    for part in parts:
+        for j, r in enumerate(part.runs):
+            assert np.array_equal(
+                bits(part.measurements.values[j]), bits(full.measurements.values[r])
+            )
+            assert np.array_equal(bits(part.states.values[j]), bits(full.states.values[r]))
+            assert np.array_equal(part.counts[j], full.counts[r])
+    other = simulate(replace(sc, monte_carlo=replace(sc.monte_carlo, seed=7)), runs=[5])
+    assert not np.array_equal(other.measurements["x_c"][0], full.measurements["x_c"][5])
+
+
+def test_reference_draws_have_the_stated_mean_and_variance():
+    draws = np.concatenate([reference_draws(DEFAULT, r, 100) for r in range(40)])
+    n = len(draws)
+    # mean: 4.4 σ/√n two-sided (p ≈ 1e-5); variance: χ² bounds at 1e-5 per side
+    assert abs(draws.mean() - 2.0) < 4.4 * math.sqrt(0.5 / n)
+    s2 = draws.var(ddof=1)
+    lo, hi = chi2.ppf([1e-5, 1 - 1e-5], n - 1) * 0.5 / (n - 1)
+    assert lo < s2 < hi
+
+
+def test_sensor_noise_sigma_per_output_sample_and_averaged_at_the_plant_step():
+    sc = short(2.0)
+    sim = simulate(sc, runs=2)
+    noise = sim.measurements["P_mm"] - sim.states["P_m"]
+    n = noise.size
+    lo, hi = chi2.ppf([1e-5, 1 - 1e-5], n) / n  # χ² bounds on σ̂²/σ², p = 1e-5 per side
+    assert lo < np.mean(noise**2) / 2.0**2 < hi
+    pl = simulate(replace(sc, sensors=SensorSpec(noise_at="plant")), runs=2)
+    noise = pl.measurements["x_m"] - pl.states["x"]
+    # averaging 100 plant-step samples: σ / √100
+    assert lo < np.mean(noise**2) / (0.05 / 10.0) ** 2 < hi
+
+
+def test_process_noise_changes_the_run_and_does_not_depend_on_the_step():
+    q = (0.0, 0.0, 1.0, 0.0, 0.0, 0.0)  # 1 ksc²/s on the pressure equation
+    sc = replace(short(1.0), sensors=QUIET, process_noise=ProcessNoise(q=q))
+    a = simulate(sc).states["P_m"]
+    quiet = simulate(replace(sc, process_noise=ProcessNoise())).states["P_m"]
+    b = simulate(replace(sc, timing=replace(sc.timing, dt=5e-6))).states["P_m"]
+    assert np.max(np.abs(a - quiet)) > 0.01  # the noise acts
+    # the same realisation at any step (held per output period): only integration error differs
+    assert np.max(np.abs(a - b)) < 1e-3
