@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "simulate",
     "estimators",
     "residuals",
+    "roc",
 ]
 
 app = typer.Typer(

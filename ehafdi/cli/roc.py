@@ -1,0 +1,314 @@
+"""``ehafdi roc``: joint ROC of a hypothesis over its threshold grid, or a single-residual ROC."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import typer
+
+__all__ = ["parse_duration", "parse_fault_list", "parse_sweep", "parse_window", "register"]
+
+_DUR = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(ms|s)?\s*$")
+
+
+def parse_duration(text: str, option: str) -> float:
+    """``"2s"``, ``"2"`` (seconds) or ``"500ms"`` → seconds."""
+    from ehafdi.errors import ConfigError
+
+    m = _DUR.match(text)
+    if m is None:
+        raise ConfigError(f"{option} {text!r}: expected a duration such as 2s, 2 or 500ms")
+    value = float(m.group(1))
+    return value / 1000.0 if m.group(2) == "ms" else value
+
+
+def parse_window(text: str) -> tuple[float, float]:
+    """``"8s:12s"`` → ``(8.0, 12.0)``."""
+    from ehafdi.errors import ConfigError
+
+    parts = text.split(":")
+    if len(parts) != 2:
+        raise ConfigError(f"--window {text!r}: expected START:END such as 8s:12s")
+    t0, t1 = (parse_duration(p, "--window") for p in parts)
+    return t0, t1
+
+
+def parse_fault_list(text: str, option: str) -> list:
+    """``"F1=0.07,0.09"`` → two :class:`FaultCase`; ``"NF"`` → ``[NF]``."""
+    from ehafdi.errors import ConfigError
+    from ehafdi.scenario import parse_fault
+
+    if "=" not in text:
+        return [parse_fault(text)]
+    code, mags = text.split("=", 1)
+    items = [m.strip() for m in mags.split(",")]
+    if not all(items):
+        raise ConfigError(f"{option} {text!r}: expected CODE=m1,m2,... such as F1=0.07,0.09")
+    return [parse_fault(f"{code}={m}") for m in items]
+
+
+def parse_sweep(text: str) -> tuple[str, tuple[float, ...]]:
+    """``"Tx3=0.1,0.15"`` or ``"Tx3=0:0.25:0.005"`` (start:stop:step, stop included)."""
+    import numpy as np
+
+    from ehafdi.errors import ConfigError
+
+    if "=" not in text:
+        raise ConfigError(f"--sweep {text!r}: expected NAME=v1,v2,... or NAME=start:stop:step")
+    name, spec = (s.strip() for s in text.split("=", 1))
+    try:
+        if ":" in spec:
+            a, b, step = (float(x) for x in spec.split(":"))
+            if step <= 0 or b < a:
+                raise ValueError
+            n = int(np.floor((b - a) / step + 1e-9)) + 1
+            # values from integer multiples of the step (no accumulated rounding)
+            vals = tuple(round(a + i * step, 12) for i in range(n))
+        else:
+            vals = tuple(float(x) for x in spec.split(",") if x.strip())
+    except ValueError:
+        raise ConfigError(
+            f"--sweep {text!r}: expected NAME=v1,v2,... or NAME=start:stop:step with step > 0"
+        ) from None
+    if not vals:
+        raise ConfigError(f"--sweep {text!r}: the sweep has no values; expected at least one")
+    return name, vals
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``roc`` command to ``app``."""
+
+    @app.command("roc")
+    def roc_cmd(
+        hyp: Path | None = typer.Option(None, "--hyp", help="A .hyp file (joint ROC)."),
+        residual: str | None = typer.Option(
+            None, "--residual", help="Single-residual ROC of RESIDUAL > T (e.g. Rx3)."
+        ),
+        fault: list[str] | None = typer.Option(
+            None, "--fault", help="Target magnitudes, e.g. F1=0.07,0.09 (repeatable)."
+        ),
+        fas: list[str] | None = typer.Option(
+            None, "--fas", help="False-alarm set: NF, F2=5 (repeatable) or all (default: NF)."
+        ),
+        runs: int | None = typer.Option(None, "--runs", help="Runs per case (default 400)."),
+        rate: str = typer.Option(
+            "sample", "--rate", help="Rate of the tables and plot: sample or run."
+        ),
+        window: str | None = typer.Option(
+            None, "--window", help="Per-sample window START:END (default 8s:12s)."
+        ),
+        deadline: str | None = typer.Option(
+            None,
+            "--deadline",
+            help="Per-run detection window from the onset (default: to the end).",
+        ),
+        sweep: list[str] | None = typer.Option(
+            None, "--sweep", help="Override a sweep: Tx3=0.1,0.15 or Tx3=0:0.25:0.005."
+        ),
+        pd_min: float = typer.Option(0.9, "--pd-min", help="Acceptance: P_D > this."),
+        pfa_max: float = typer.Option(0.1, "--pfa-max", help="Acceptance: P_FA < this."),
+        on_bounds: bool = typer.Option(
+            False, "--on-bounds", help="Apply the acceptance rule to the confidence bounds."
+        ),
+        level: float = typer.Option(0.95, "--level", help="Confidence level of the intervals."),
+        run_interval: str = typer.Option(
+            "wilson", "--run-interval", help="Per-run interval: wilson or exact."
+        ),
+        sample_interval: str = typer.Option(
+            "t", "--sample-interval", help="Per-sample interval over runs: t or bootstrap."
+        ),
+        as_json: bool = typer.Option(False, "--json", help="Print the results as JSON."),
+        csv_path: Path | None = typer.Option(None, "--csv", help="Write every grid point to FILE."),
+        plot: Path | None = typer.Option(None, "--plot", help="Plot the ROC to FILE.png."),
+        scenario: Path | None = typer.Option(None, "--scenario", help="Scenario TOML."),
+        jobs: int | None = typer.Option(None, "--jobs", help="Local worker processes."),
+        scheduler: str | None = typer.Option(None, "--scheduler", help="Dask scheduler address."),
+        cache_dir: Path | None = typer.Option(None, "--cache-dir", help="Residual bank directory."),
+        plugins: list[Path] | None = typer.Option(
+            None, "--plugins", metavar="DIR", help="Also load estimator plugins from DIR."
+        ),
+    ) -> None:
+        """P_D and P_FA per sample and per run over a hypothesis's threshold grid (or one residual)."""
+        from ehafdi.analysis.roc import RATES, Acceptance
+        from ehafdi.bank import ResidualBank, make_executor
+        from ehafdi.errors import ConfigError
+        from ehafdi.estimators.registry import load_registry
+        from ehafdi.scenario import load_scenario
+
+        if (hyp is None) == (residual is None):
+            raise ConfigError("give exactly one of --hyp FILE or --residual NAME")
+        if rate not in RATES:
+            raise ConfigError(f"--rate {rate!r}: expected one of {', '.join(RATES)}")
+        if jobs is not None and scheduler is not None:
+            raise ConfigError("give --jobs or --scheduler, not both")
+        sc = load_scenario(scenario)
+        faults = [c for f in fault or () for c in parse_fault_list(f, "--fault")] or None
+        win = parse_window(window) if window is not None else None
+        dl = parse_duration(deadline, "--deadline") if deadline is not None else None
+        registry = load_registry([str(p) for p in plugins or ()])
+        bank = ResidualBank(cache_dir)
+        from ehafdi.cli.residuals import _progress
+
+        if hyp is not None:
+            from ehafdi.study.roc import RocOptions, roc_study
+
+            if not hyp.is_file():
+                raise ConfigError(f"--hyp {hyp}: no such file")
+            fas_cases = None
+            if fas:
+                fas_cases = tuple(
+                    item
+                    for f in fas
+                    for item in (
+                        ["all"] if f.strip().lower() == "all" else parse_fault_list(f, "--fas")
+                    )
+                )
+            options = RocOptions(
+                faults=tuple(faults) if faults else None,
+                fas=fas_cases,
+                runs=runs,
+                window=win,
+                deadline=dl,
+                sweeps=dict(parse_sweep(s) for s in sweep or ()),
+                level=level,
+                acceptance=Acceptance(pd_min, pfa_max, "bounds" if on_bounds else "estimate"),
+                sample_method=sample_interval,
+                run_method=run_interval,
+            )
+            executor = make_executor(jobs, scheduler)
+            try:
+                with _progress(disable=as_json) as progress:
+                    study = roc_study(
+                        hyp,
+                        scenario=sc,
+                        options=options,
+                        registry=registry,
+                        bank=bank,
+                        executor=executor,
+                        progress=progress,
+                    )
+            finally:
+                executor.shutdown()
+            _outputs(study, rate, as_json, csv_path, plot)
+            return
+
+        from ehafdi.study.roc import residual_roc
+
+        if fas and [f.strip().upper() for f in fas] != ["NF"]:
+            raise ConfigError("--residual compares against NF only; drop --fas")
+        if sweep:
+            raise ConfigError("--residual chooses its own threshold grid; drop --sweep")
+        executor = make_executor(jobs, scheduler)
+        try:
+            with _progress(disable=as_json) as progress:
+                roc = residual_roc(
+                    residual,
+                    faults or [],
+                    scenario=sc,
+                    runs=runs,
+                    window=win,
+                    deadline=dl,
+                    level=level,
+                    registry=registry,
+                    bank=bank,
+                    executor=executor,
+                    progress=progress,
+                )
+        finally:
+            executor.shutdown()
+        _residual_outputs(roc, rate, as_json, csv_path, plot)
+
+    del roc_cmd
+
+
+def _console():
+    from rich.console import Console
+
+    con = Console()
+    if not con.is_terminal:  # piped: wide enough for a 13-column table
+        con = Console(width=200)
+    return con
+
+
+def _outputs(study, rate: str, as_json: bool, csv_path: Path | None, plot: Path | None) -> None:
+    from ehafdi.reports.roc import build_tables, plot_roc, rich_tables, study_json, summary_lines
+
+    if csv_path is not None:
+        from ehafdi.reports.roc import write_csv
+
+        write_csv(study, csv_path)
+    if plot is not None:
+        plot_roc(study, plot, rate)
+    if as_json:
+        typer.echo(json.dumps(study_json(study)))
+        return
+    from rich.markup import escape
+
+    con = _console()
+    tables = build_tables(study, rate)
+    if len(study.fas) > 1:  # each FAS case side by side with the maximum (Table 6)
+        for case in study.fas:
+            tables += build_tables(study, rate, case.label)
+    for t in rich_tables(tables):
+        con.print(t)
+    for line in summary_lines(study):
+        con.print(escape(line))
+    for path, what in ((csv_path, "csv"), (plot, "plot")):
+        if path is not None:
+            con.print(f"wrote {what} {path}")
+
+
+def _residual_outputs(
+    roc, rate: str, as_json: bool, csv_path: Path | None, plot: Path | None
+) -> None:
+    from ehafdi.reports.roc import plot_residual_roc, residual_roc_json, write_residual_csv
+
+    if csv_path is not None:
+        write_residual_csv(roc, csv_path)
+    if plot is not None:
+        plot_residual_roc(roc, plot, rate)
+    if as_json:
+        typer.echo(json.dumps(residual_roc_json(roc)))
+        return
+    from rich.table import Table
+
+    con = _console()
+    w = roc.windows
+    tab = Table(
+        title=(
+            f"ROC of {roc.residual} > {roc.threshold} vs NF: {roc.runs} runs per case; per-sample "
+            f"window [{w['sample'][0]:g} s, {w['sample'][1]:g} s), per-run window "
+            f"[{w['run'][0]:g} s, {w['run'][1]:g} s)"
+        ),
+        title_justify="left",
+    )
+    for h in (
+        "target",
+        "AUC (per sample)",
+        "P_D at P_FA ≈ 0.1 (per sample)",
+        "P_D at P_FA ≈ 0.1 (per run)",
+    ):
+        tab.add_column(h, justify="right")
+    import numpy as np
+
+    for lab, c in roc.curves.items():
+        row = [lab, f"{roc.auc[lab]:.3f}"]
+        for r in ("sample", "run"):
+            fa = roc.pfa[r].estimate
+            ok = np.flatnonzero(fa <= 0.1)
+            if ok.size:
+                i = ok[np.argmax(fa[ok])]  # the threshold whose P_FA is closest to 0.1 from below
+                row.append(
+                    f"{c[r].estimate[i]:.3f} (P_FA {fa[i]:.3f}, {roc.threshold} = {roc.thresholds[i]:.4g})"
+                )
+            else:
+                row.append("—")
+        tab.add_row(*row)
+    con.print(tab)
+    cfg = roc.estimator.get("config", {})
+    con.print(f"tunings (estimator defaults): {roc.estimator.get('estimator')} {cfg}")
+    for path, what in ((csv_path, "csv"), (plot, "plot")):
+        if path is not None:
+            con.print(f"wrote {what} {path}")

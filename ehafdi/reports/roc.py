@@ -1,0 +1,552 @@
+"""Reports of ``ehafdi roc``: tables like the paper's Tables 4–6, JSON, CSV, plots like Figures 5–13.
+
+Tables are built as plain data (:class:`RocTable`) and rendered with rich only on request
+(:func:`rich_tables`, imports rich lazily); plots use matplotlib's Agg backend.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ehafdi.analysis.intervals import Interval
+from ehafdi.analysis.roc import RATES, GridRoc, Recommendation, monotonicity
+from ehafdi.errors import ConfigError
+
+__all__ = [
+    "RATE_NAMES",
+    "RocTable",
+    "build_tables",
+    "ceiling_excess",
+    "plot_residual_roc",
+    "plot_roc",
+    "residual_roc_json",
+    "rich_tables",
+    "study_json",
+    "summary_lines",
+    "write_csv",
+    "write_residual_csv",
+]
+
+RATE_NAMES = {
+    "sample": "per-sample (fraction of window samples, mean over runs)",
+    "run": "per-run (≥ 1 alarm in the window)",
+}
+
+
+@dataclass(frozen=True)
+class RocTable:
+    """One table: rows = first swept threshold, columns = second; cells ``"P_D, P_FA"``.
+
+    ``accepted`` and ``recommended`` mark the cells meeting the acceptance rule and the
+    recommended one; ``fixed`` names the values of any further swept thresholds (one table per
+    combination).
+    """
+
+    title: str
+    row_axis: str
+    row_values: tuple[float, ...]
+    col_axis: str | None
+    col_values: tuple[float, ...]
+    cells: tuple[tuple[str, ...], ...]
+    accepted: tuple[tuple[bool, ...], ...]
+    recommended: tuple[int, int] | None
+    fixed: dict[str, float]
+
+
+def _fmt(x: float) -> str:
+    return "nan" if not math.isfinite(x) else f"{x:.3f}"
+
+
+def _pfa_for(grid: GridRoc, rate: str, fas_case: str | None) -> Interval:
+    if fas_case is None:
+        return grid.pfa(rate)
+    try:
+        return grid.false_alarm[fas_case].rate(rate)
+    except KeyError:
+        raise ConfigError(
+            f"no FAS case {fas_case!r}; cases: {', '.join(grid.false_alarm)}"
+        ) from None
+
+
+def build_tables(study: Any, rate: str = "sample", fas_case: str | None = None) -> list[RocTable]:
+    """Tables of one study: one per target magnitude and per value of the third+ thresholds.
+
+    ``fas_case`` selects one FAS case's P_FA; default the maximum over the FAS.
+    """
+    if rate not in RATES:
+        raise ConfigError(f"rate must be one of {RATES}, got {rate!r}")
+    tables = []
+    fas_label = fas_case or ("{" + ", ".join(c.label for c in study.fas) + "}")
+    for grid in study.grids:
+        pd, pfa = grid.pd(rate), _pfa_for(grid, rate, fas_case)
+        ok = study.acceptance.mask(pd, pfa)
+        rec = study_recommendation(study, grid, rate, fas_case)
+        axes, values = grid.axes, grid.values
+        extra = [range(len(v)) for v in values[2:]]
+        for combo in itertools.product(*extra) if extra else [()]:
+            fixed = {
+                a: float(values[2 + i][j])
+                for i, (a, j) in enumerate(zip(axes[2:], combo, strict=True))
+            }
+            n_rows = len(values[0])
+            n_cols = len(values[1]) if len(axes) > 1 else 1
+            cells, acc = [], []
+            for i in range(n_rows):
+                row, arow = [], []
+                for j in range(n_cols):
+                    idx = (i, j, *combo) if len(axes) > 1 else (i,)
+                    row.append(f"{_fmt(pd.estimate[idx])}, {_fmt(pfa.estimate[idx])}")
+                    arow.append(bool(ok[idx]))
+                cells.append(tuple(row))
+                acc.append(tuple(arow))
+            marked = None
+            if rec is not None and tuple(rec.index[2:]) == tuple(combo):
+                marked = (rec.index[0], rec.index[1] if len(axes) > 1 else 0)
+            extra_txt = "".join(f", {a} = {v:g}" for a, v in fixed.items())
+            title = (
+                f"{study.name}: (P_D, P_FA) for {grid.target} vs FAS {fas_label}{extra_txt} — "
+                f"{RATE_NAMES[rate]}"
+            )
+            tables.append(
+                RocTable(
+                    title=title,
+                    row_axis=axes[0],
+                    row_values=tuple(float(v) for v in values[0]),
+                    col_axis=axes[1] if len(axes) > 1 else None,
+                    col_values=tuple(float(v) for v in values[1]) if len(axes) > 1 else (),
+                    cells=tuple(cells),
+                    accepted=tuple(acc),
+                    recommended=marked,
+                    fixed=fixed,
+                )
+            )
+    return tables
+
+
+def study_recommendation(
+    study: Any, grid: GridRoc, rate: str, fas_case: str | None = None
+) -> Recommendation | None:
+    """The recommended point of one grid (against the FAS maximum or one FAS case)."""
+    from ehafdi.analysis.roc import recommend
+
+    return recommend(
+        grid.axes, grid.values, grid.pd(rate), _pfa_for(grid, rate, fas_case), study.acceptance
+    )
+
+
+def rich_tables(tables: Sequence[RocTable]) -> list[Any]:
+    """rich ``Table`` renderables; acceptable cells on green, the recommended one marked ★."""
+    from rich.table import Table
+
+    out = []
+    for t in tables:
+        tab = Table(title=t.title, title_justify="left", show_lines=False)
+        corner = f"{t.row_axis} \\ {t.col_axis}" if t.col_axis else t.row_axis
+        tab.add_column(corner, justify="right", style="bold")
+        for v in t.col_values or ("P_D, P_FA",):
+            tab.add_column(f"{v:g}" if isinstance(v, float) else str(v), justify="center")
+        for i, rv in enumerate(t.row_values):
+            row = []
+            for j, cell in enumerate(t.cells[i]):
+                star = t.recommended == (i, j)
+                text = f"★ {cell}" if star else cell
+                if t.accepted[i][j]:
+                    text = f"[bold black on green]{text}[/]"
+                row.append(text)
+            tab.add_row(f"{rv:g}", *row)
+        out.append(tab)
+    return out
+
+
+def ceiling_excess(study: Any, grid: GridRoc) -> np.ndarray | None:
+    """``P_D lower bound − ceiling(P_FA upper bound)`` per cell (per sample, NF), or ``None``.
+
+    Positive values are cells where the simulation beats the white-Gaussian ceiling beyond the
+    confidence intervals of both rates.
+    """
+    ceiling = study.ceilings.get(grid.target)
+    if ceiling is None or "NF" not in grid.false_alarm:
+        return None
+    pd = grid.pd("sample")
+    pfa = grid.false_alarm["NF"].rate("sample")
+    return pd.lo - ceiling.pd(pfa.hi)
+
+
+def _rec_text(rec: Recommendation | None, grid: GridRoc, rate: str) -> str:
+    if rec is None:
+        return "none"
+    ci = f"P_D {rec.pd:.3f} [{rec.pd_lo:.3f}, {rec.pd_hi:.3f}], P_FA {rec.pfa:.3f} [{rec.pfa_lo:.3f}, {rec.pfa_hi:.3f}]"
+    th = ", ".join(f"{a} = {v:g}" for a, v in rec.thresholds.items())
+    text = f"{th}: {ci}"
+    if rate == "run" and grid.detection.delays is not None:
+        d = grid.detection.delays
+        text += f", delay median {d.median[rec.index]:.3f} s, p90 {d.p90[rec.index]:.3f} s"
+    return text
+
+
+def summary_lines(study: Any) -> list[str]:
+    """Plain-text lines: set-up, tunings, and per target the recommendation for both rates."""
+    w = study.windows
+    lines = [
+        f"{study.name} ({study.path or 'inline'}) targets {', '.join(study.targets)}: {study.expression}",
+        f"{study.runs} runs per case, the same runs under every case (common random numbers); "
+        f"FAS: {', '.join(c.label for c in study.fas)}",
+        f"per-sample window [{w['sample'][0]:g} s, {w['sample'][1]:g} s); per-run window "
+        f"[{w['run'][0]:g} s, {w['run'][1]:g} s) from the onset (detection under the fault, "
+        f"false alarm under each FAS case)",
+        f"{study.level:.0%} intervals over runs: per-sample {study.grids[0].detection.sample.method}, "
+        f"per-run {study.grids[0].detection.run.method}; acceptable: {study.acceptance.describe()}",
+        "tunings (estimator defaults): "
+        + "; ".join(f"{e['estimator']} {_compact(e.get('config', {}))}" for e in study.estimators),
+    ]
+    for grid in study.grids:
+        for rate in RATES:
+            rec = grid.recommend(rate, study.acceptance)
+            if rec is not None:
+                lines.append(
+                    f"{grid.target}, {rate}: recommended {rec.paper_label()} — {_rec_text(rec, grid, rate)}"
+                )
+            else:
+                best = grid.best(rate, study.acceptance)
+                lines.append(
+                    f"{grid.target}, {rate}: no acceptable point; best with P_FA < "
+                    f"{study.acceptance.pfa_max:g}: "
+                    + (f"{best.paper_label()} — {_rec_text(best, grid, rate)}" if best else "none")
+                )
+            front = grid.pareto(rate, study.acceptance)
+            lines.append(
+                f"{grid.target}, {rate}: Pareto front ({len(front)} points, ascending P_FA): "
+                + ", ".join(p.paper_label() for p in front[:12])
+                + (" ..." if len(front) > 12 else "")
+            )
+        ceiling = study.ceilings.get(grid.target)
+        if ceiling is not None:
+            ex = ceiling_excess(study, grid)
+            lines.append(
+                f"{grid.target}: white-Gaussian ceiling of consec({ceiling.residual} > "
+                f"{ceiling.threshold}, {ceiling.n}) at the measured shift {ceiling.shift:.4g} and "
+                f"NF σ {ceiling.sigma:.4g} ({ceiling.shift / ceiling.sigma:.2f} σ): P_D ≤ "
+                f"{float(ceiling.pd(study.acceptance.pfa_max)):.3f} at P_FA = "
+                f"{study.acceptance.pfa_max:g}; cells above it beyond their intervals: "
+                f"{int((ex > 0).sum())} of {ex.size}"
+            )
+    return lines
+
+
+def _compact(cfg: dict[str, Any]) -> str:
+    return "{" + ", ".join(f"{k}={v}" for k, v in cfg.items()) + "}"
+
+
+def _iv(iv: Interval) -> dict[str, Any]:
+    return {
+        "estimate": _arr(iv.estimate),
+        "lo": _arr(iv.lo),
+        "hi": _arr(iv.hi),
+        "n": iv.n,
+        "method": iv.method,
+    }
+
+
+def _arr(a: np.ndarray) -> Any:
+    a = np.asarray(a, float)
+    return np.where(np.isfinite(a), a, np.nan).tolist() if a.ndim else float(a)
+
+
+def _nan_to_none(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return None if not math.isfinite(obj) else obj
+    if isinstance(obj, dict):
+        return {k: _nan_to_none(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_nan_to_none(v) for v in obj]
+    return obj
+
+
+def study_json(study: Any) -> dict[str, Any]:
+    """Everything the study holds, JSON-ready (NaN → null). Grid arrays are nested lists
+    indexed like ``values`` (first axis outermost)."""
+    g0 = study.grids[0]
+    out: dict[str, Any] = {
+        "hypothesis": {
+            "name": study.name,
+            "path": study.path,
+            "targets": list(study.targets),
+            "expression": study.expression,
+        },
+        "runs": study.runs,
+        "fas": [c.label for c in study.fas],
+        "onset": study.onset,
+        "windows": {k: list(v) for k, v in study.windows.items()},
+        "level": study.level,
+        "acceptance": {
+            "pd_min": study.acceptance.pd_min,
+            "pfa_max": study.acceptance.pfa_max,
+            "on": study.acceptance.on,
+        },
+        "estimators": list(study.estimators),
+        "axes": list(g0.axes),
+        "values": [list(map(float, v)) for v in g0.values],
+        "timings": dict(study.timings),
+        "targets": [],
+    }
+    for grid in study.grids:
+        entry: dict[str, Any] = {"case": grid.target, "rates": {}}
+        for rate in RATES:
+            pd, pfa = grid.pd(rate), grid.pfa(rate)
+            rec = grid.recommend(rate, study.acceptance)
+            best = grid.best(rate, study.acceptance)
+            r: dict[str, Any] = {
+                "name": RATE_NAMES[rate],
+                "pd": _iv(pd),
+                "pfa_max": _iv(pfa),
+                "pfa": {lab: _iv(c.rate(rate)) for lab, c in grid.false_alarm.items()},
+                "acceptable": study.acceptance.mask(pd, pfa).tolist(),
+                "recommendation": rec.as_dict() if rec else None,
+                "best": best.as_dict() if best else None,
+                "pareto": [p.as_dict() for p in grid.pareto(rate, study.acceptance)],
+                "monotone": {
+                    "pd": dict(zip(grid.axes, monotonicity(pd.estimate), strict=True)),
+                    "pfa_max": dict(zip(grid.axes, monotonicity(pfa.estimate), strict=True)),
+                },
+            }
+            if rate == "run" and grid.detection.delays is not None:
+                d = grid.detection.delays
+                r["delay_median"] = _arr(d.median)
+                r["delay_p90"] = _arr(d.p90)
+                r["n_detected"] = np.asarray(d.n_detected).tolist()
+            entry["rates"][rate] = r
+        ceiling = study.ceilings.get(grid.target)
+        if ceiling is not None:
+            ex = ceiling_excess(study, grid)
+            entry["ceiling"] = {
+                **ceiling.as_dict(),
+                "pd_at_pfa_max": float(ceiling.pd(study.acceptance.pfa_max)),
+                "cells_above": int((ex > 0).sum()),
+                "max_excess": float(ex.max()),
+            }
+        out["targets"].append(entry)
+    return _nan_to_none(out)
+
+
+def write_csv(study: Any, path: str | Path) -> None:
+    """One row per (target, rate, grid point): thresholds, P_D and P_FA with bounds, per FAS case."""
+    g0 = study.grids[0]
+    fas_labels = list(g0.false_alarm)
+    head = ["hypothesis", "target", "rate", *g0.axes, "pd", "pd_lo", "pd_hi"]
+    head += ["pfa_max", "pfa_max_lo", "pfa_max_hi"]
+    for lab in fas_labels:
+        head += [f"pfa[{lab}]", f"pfa[{lab}]_lo", f"pfa[{lab}]_hi"]
+    head += ["acceptable", "delay_median_s", "delay_p90_s"]
+    try:
+        fh = open(path, "w", newline="")
+    except OSError as exc:
+        raise ConfigError(f"--csv {path}: cannot write ({exc.strerror})") from None
+    with fh:
+        w = csv.writer(fh)
+        w.writerow(head)
+        for grid in study.grids:
+            for rate in RATES:
+                pd, pfa = grid.pd(rate), grid.pfa(rate)
+                ok = study.acceptance.mask(pd, pfa)
+                for idx in itertools.product(*(range(len(v)) for v in grid.values)):
+                    row: list[Any] = [study.name, grid.target, rate]
+                    row += [f"{v[i]:g}" for v, i in zip(grid.values, idx, strict=True)]
+                    for iv in (pd, pfa, *(grid.false_alarm[lab].rate(rate) for lab in fas_labels)):
+                        row += [f"{iv.estimate[idx]:.6f}", f"{iv.lo[idx]:.6f}", f"{iv.hi[idx]:.6f}"]
+                    row.append(int(ok[idx]))
+                    d = grid.detection.delays
+                    if rate == "run" and d is not None and np.isfinite(d.median[idx]):
+                        row += [f"{d.median[idx]:.6f}", f"{d.p90[idx]:.6f}"]
+                    else:
+                        row += ["", ""]
+                    w.writerow(row)
+
+
+def _figure(n_panels: int):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = min(n_panels, 3)
+    rows = math.ceil(n_panels / cols)
+    fig, axs = plt.subplots(rows, cols, figsize=(6.0 * cols, 5.0 * rows), squeeze=False)
+    return plt, fig, axs.ravel()
+
+
+def _save(plt: Any, fig: Any, path: str | Path) -> None:
+    try:
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+    except OSError as exc:
+        raise ConfigError(f"--plot {path}: cannot write ({exc.strerror})") from None
+    finally:
+        plt.close(fig)
+
+
+def plot_roc(study: Any, path: str | Path, rate: str = "sample") -> None:
+    """Joint ROC plots (Figures 7–9, 12, 13): one panel per target magnitude.
+
+    P_FA (maximum over the FAS) on x, P_D on y, one line per value of the second threshold,
+    points labelled with the first threshold's value, the acceptance box, the recommended point
+    annotated as ``(thresholds, P_FA, P_D)``, and per sample the analytical ceiling if any.
+    Further thresholds are held at the recommended (or first) value, named in the title.
+    """
+    from matplotlib.patches import Rectangle
+
+    plt, fig, axs = _figure(len(study.grids))
+    acc = study.acceptance
+    for ax, grid in zip(axs, study.grids, strict=False):
+        pd, pfa = grid.pd(rate), grid.pfa(rate)
+        rec = grid.recommend(rate, acc)
+        mark = rec or grid.best(rate, acc)
+        rest = tuple(mark.index[2:]) if mark is not None else (0,) * max(len(grid.axes) - 2, 0)
+        ncol = len(grid.values[1]) if len(grid.axes) > 1 else 1
+        step = max(1, len(grid.values[0]) // 8)
+        for j in range(ncol):
+            sel = (slice(None), j, *rest) if len(grid.axes) > 1 else (slice(None),)
+            x, y = pfa.estimate[sel], pd.estimate[sel]
+            lab = f"{grid.axes[1]} = {grid.values[1][j]:g}" if len(grid.axes) > 1 else grid.axes[0]
+            (line,) = ax.plot(x, y, marker=".", lw=1, label=lab)
+            for i in range(0, len(x), step):
+                ax.annotate(
+                    f"{grid.values[0][i]:g}",
+                    (x[i], y[i]),
+                    fontsize=6,
+                    color=line.get_color(),
+                    xytext=(2, 2),
+                    textcoords="offset points",
+                )
+        ax.add_patch(
+            Rectangle(
+                (0, acc.pd_min),
+                acc.pfa_max,
+                1 - acc.pd_min,
+                fill=True,
+                alpha=0.12,
+                color="green",
+                lw=1.5,
+                label=f"acceptable ({acc.describe()})",
+            )
+        )
+        ceiling = study.ceilings.get(grid.target)
+        if rate == "sample" and ceiling is not None:
+            xs = np.linspace(1e-4, 1.0, 400)
+            ax.plot(
+                xs,
+                ceiling.pd(xs),
+                "k--",
+                lw=1,
+                label=f"ceiling: consec({ceiling.residual} > T, {ceiling.n}), "
+                f"δ/σ = {ceiling.shift / ceiling.sigma:.2f}",
+            )
+        if mark is not None:
+            ax.plot([mark.pfa], [mark.pd], marker="*", ms=14, color="red", ls="none")
+            word = "recommended" if rec is not None else "best with P_FA < " + f"{acc.pfa_max:g}"
+            ax.annotate(
+                f"{word}\n{mark.paper_label()}",
+                (mark.pfa, mark.pd),
+                fontsize=8,
+                xytext=(15, -30),
+                textcoords="offset points",
+                arrowprops={"arrowstyle": "->", "color": "red"},
+            )
+        extra = "".join(
+            f", {a} = {grid.values[2 + k][i]:g}"
+            for k, (a, i) in enumerate(zip(grid.axes[2:], rest, strict=True))
+        )
+        ax.set_title(
+            f"{study.name}: {grid.target} vs FAS {{{', '.join(grid.false_alarm)}}}{extra}\n{RATE_NAMES[rate]}",
+            fontsize=9,
+        )
+        ax.set_xlabel("P_FA (max over FAS)")
+        ax.set_ylabel("P_D")
+        ax.set_xlim(-0.02, 1.02)
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, loc="lower right")
+    for ax in axs[len(study.grids) :]:
+        ax.set_visible(False)
+    _save(plt, fig, path)
+
+
+def residual_roc_json(roc: Any) -> dict[str, Any]:
+    """The single-residual ROC, JSON-ready."""
+    return _nan_to_none(
+        {
+            "residual": roc.residual,
+            "threshold": roc.threshold,
+            "thresholds": roc.thresholds.tolist(),
+            "runs": roc.runs,
+            "windows": {k: list(v) for k, v in roc.windows.items()},
+            "estimator": roc.estimator,
+            "pfa": {rate: _iv(roc.pfa[rate]) for rate in RATES},
+            "curves": {
+                lab: {rate: _iv(c[rate]) for rate in RATES} for lab, c in roc.curves.items()
+            },
+            "auc": dict(roc.auc),
+            "timings": dict(roc.timings),
+        }
+    )
+
+
+def write_residual_csv(roc: Any, path: str | Path) -> None:
+    """One row per (magnitude, threshold): P_FA and P_D per sample and per run."""
+    try:
+        fh = open(path, "w", newline="")
+    except OSError as exc:
+        raise ConfigError(f"--csv {path}: cannot write ({exc.strerror})") from None
+    with fh:
+        w = csv.writer(fh)
+        w.writerow(
+            ["residual", "target", roc.threshold, "pfa_sample", "pd_sample", "pfa_run", "pd_run"]
+        )
+        for lab, c in roc.curves.items():
+            for i, t in enumerate(roc.thresholds):
+                w.writerow(
+                    [
+                        roc.residual,
+                        lab,
+                        f"{t:.6g}",
+                        f"{roc.pfa['sample'].estimate[i]:.6f}",
+                        f"{c['sample'].estimate[i]:.6f}",
+                        f"{roc.pfa['run'].estimate[i]:.6f}",
+                        f"{c['run'].estimate[i]:.6f}",
+                    ]
+                )
+
+
+def plot_residual_roc(roc: Any, path: str | Path, rate: str = "sample") -> None:
+    """Single-residual ROC (Figures 5, 6): a curve per magnitude, thresholds along the lines."""
+    plt, fig, axs = _figure(1)
+    ax = axs[0]
+    pfa = roc.pfa[rate].estimate
+    n = len(roc.thresholds)
+    picks = np.unique(np.linspace(0, n - 1, 9).round().astype(int))
+    for lab, c in roc.curves.items():
+        y = c[rate].estimate
+        extra = f", AUC {roc.auc[lab]:.3f}" if rate == "sample" else ""
+        (line,) = ax.plot(pfa, y, lw=1.2, label=f"{lab}{extra}")
+        for i in picks:
+            ax.annotate(
+                f"{roc.thresholds[i]:.3g}",
+                (pfa[i], y[i]),
+                fontsize=6,
+                color=line.get_color(),
+                xytext=(2, -8),
+                textcoords="offset points",
+            )
+    ax.plot([0, 1], [0, 1], color="grey", lw=0.8, ls=":")
+    ax.set_title(f"ROC of {roc.residual} > {roc.threshold} vs NF — {RATE_NAMES[rate]}", fontsize=9)
+    ax.set_xlabel("P_FA (NF)")
+    ax.set_ylabel("P_D")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    _save(plt, fig, path)

@@ -1,0 +1,649 @@
+"""``ehafdi roc``: P_D and P_FA of a hypothesis over its threshold grid, from the residual bank.
+
+:func:`roc_study` loads a ``.hyp`` file, builds (or reuses) the bank for the target fault at each
+magnitude and for every false-alarm-set (FAS) case on the same runs (common random numbers),
+evaluates the hypothesis over its whole sweep grid in one pass per case and window, and returns a
+:class:`RocStudy` holding both rates (per sample and per run), their intervals, the detection
+delays and, where the hypothesis is a consecutive-sample test on one residual, the analytical
+white-Gaussian ceiling at the measured residual shift.
+
+:func:`residual_roc` is the single-residual ROC (one threshold on one residual, a curve per
+magnitude, AUC), the paper's Figures 5 and 6.
+
+Defaults come from the ``.hyp`` file, then from the paper: FAS = NF, ``scenario.monte_carlo.runs``
+(400) runs per case, per-sample rate over the steady window ``[8 s, 12 s)``, fault onset 6 s,
+per-run deadline to the end of the run.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ehafdi.analysis.roc import (
+    Acceptance,
+    GridRoc,
+    SweepCounts,
+    auc,
+    case_rates,
+    consec_gaussian_roc,
+    per_run_rate,
+    per_sample_rate,
+    shift_and_sigma,
+)
+from ehafdi.errors import ConfigError, HypothesisError
+from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
+from ehafdi.signals import SignalSet
+
+__all__ = [
+    "PAPER_MAGNITUDES",
+    "Ceiling",
+    "Progress",
+    "ResidualRoc",
+    "RocOptions",
+    "RocStudy",
+    "default_magnitudes",
+    "expand_fas",
+    "residual_roc",
+    "residual_sweep_counts",
+    "roc_study",
+]
+
+Progress = Callable[[str, int, int], None]
+"""``progress(what, done, total)``: the bank's runs while it builds, then one call per stage."""
+
+PAPER_MAGNITUDES: dict[str, tuple[float, ...]] = {
+    "F1": (0.07, 0.09),  # Tables 4 and 5, Figures 7 and 8
+    "F2": (2.0,),  # Figure 12
+    "F4": (60.0,),  # Figure 13
+}
+"""The magnitudes the paper's joint ROCs use; other faults default to their smallest Table 1 one."""
+
+
+def default_magnitudes(fault: str) -> tuple[float, ...]:
+    """The paper's ROC magnitudes for ``fault``, else its smallest Table 1 magnitude."""
+    if fault in PAPER_MAGNITUDES:
+        return PAPER_MAGNITUDES[fault]
+    return (min(FAULTS[fault].magnitudes, key=abs),)
+
+
+def expand_fas(fas: Sequence[FaultCase | str], targets: Sequence[str]) -> tuple[FaultCase, ...]:
+    """Resolve a FAS list: ``"all"`` is the paper's F − {targets}, every other fault at its largest
+    Table 1 magnitude, plus NF. Duplicates are dropped, order kept.
+
+    Raises
+    ------
+    ConfigError
+        A FAS case is one of the hypothesis's targets.
+    """
+    out: list[FaultCase] = []
+    for item in fas:
+        if isinstance(item, str):
+            if item.strip().lower() != "all":
+                raise ConfigError(f"--fas {item!r}: expected NF, CODE=MAGNITUDE or all")
+            cases = [NF] + [FaultCase(c, FAULTS[c].largest) for c in FAULTS if c not in targets]
+        else:
+            cases = [item]
+        for c in cases:
+            if c.fault in targets:
+                raise ConfigError(
+                    f"--fas {c.label}: {c.fault} is a target of the hypothesis "
+                    f"(targets: {', '.join(targets)}); a false-alarm case must be another fault or NF"
+                )
+            if c not in out:
+                out.append(c)
+    if not out:
+        raise ConfigError("the false-alarm set is empty; expected NF, CODE=MAGNITUDE or all")
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class RocOptions:
+    """What ``ehafdi roc --hyp`` may override; ``None`` means the .hyp file's value, then the paper's.
+
+    Attributes
+    ----------
+    faults
+        Target cases (a fault of the hypothesis's targets at one magnitude each).
+    fas
+        False-alarm set: :class:`FaultCase` items and/or the string ``"all"``.
+    runs
+        Runs per case (the same run indices under every case).
+    window
+        Per-sample window ``(t0, t1)`` [s], half-open.
+    deadline
+        Per-run detection window length from the onset [s].
+    sweeps
+        Threshold name → ascending values, replacing the file's sweep for that threshold.
+    level
+        Confidence level of every interval.
+    acceptance
+        The acceptance rule.
+    sample_method, run_method
+        Interval methods (``"t"``/``"bootstrap"``; ``"wilson"``/``"exact"``).
+    """
+
+    faults: tuple[FaultCase, ...] | None = None
+    fas: tuple[FaultCase | str, ...] | None = None
+    runs: int | None = None
+    window: tuple[float, float] | None = None
+    deadline: float | None = None
+    sweeps: Mapping[str, Sequence[float]] = field(default_factory=dict)
+    level: float = 0.95
+    acceptance: Acceptance = field(default_factory=Acceptance)
+    sample_method: str = "t"
+    run_method: str = "wilson"
+
+
+@dataclass(frozen=True)
+class Ceiling:
+    """The white-Gaussian ROC of ``consec(residual > T, n)`` at the measured shift and noise.
+
+    ``pd(pfa)`` is the largest per-sample P_D an i.i.d. Gaussian residual with this shift and σ
+    allows; added gates only lower it (see :func:`~ehafdi.analysis.roc.consec_gaussian_roc`).
+    """
+
+    residual: str
+    threshold: str
+    n: int
+    shift: float
+    sigma: float
+
+    def pd(self, pfa: np.ndarray | float) -> np.ndarray:
+        return consec_gaussian_roc(pfa, self.shift, self.sigma, self.n)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "residual": self.residual,
+            "threshold": self.threshold,
+            "n": self.n,
+            "shift": self.shift,
+            "sigma": self.sigma,
+            "shift_over_sigma": self.shift / self.sigma,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class RocStudy:
+    """Everything ``ehafdi roc --hyp`` reports.
+
+    Attributes
+    ----------
+    name, expression, path, targets
+        The hypothesis.
+    grids
+        One :class:`GridRoc` per target case, in order.
+    ceilings
+        Per target label, the per-sample analytical ceiling (absent when the hypothesis has no
+        ``consec(R > T, n)`` / ``R > T`` test on the first swept threshold's residual).
+    fas
+        The FAS cases.
+    runs
+        Runs per case.
+    onset
+        Fault onset [s] (delay origin, start of the per-run windows).
+    windows
+        ``{"sample": (t0, t1), "run": (t0, t1)}`` [s].
+    estimators
+        Fingerprint (name, class, config) of each estimator used: the tunings.
+    acceptance, level
+        The rule and the confidence level.
+    timings
+        Seconds spent per stage (``"residuals"``, ``"sweep"``, ``"rates"``).
+    """
+
+    name: str
+    expression: str
+    path: str
+    targets: tuple[str, ...]
+    grids: tuple[GridRoc, ...]
+    ceilings: Mapping[str, Ceiling]
+    fas: tuple[FaultCase, ...]
+    runs: int
+    onset: float
+    windows: Mapping[str, tuple[float, float]]
+    estimators: tuple[dict[str, Any], ...]
+    acceptance: Acceptance
+    level: float
+    timings: Mapping[str, float]
+    fixed: Mapping[str, float] = field(default_factory=dict)
+
+
+def _validate_window(window: tuple[float, float], t_end: float, what: str) -> None:
+    t0, t1 = window
+    if not (math.isfinite(t0) and math.isfinite(t1)) or not (0.0 <= t0 < t1 <= t_end + 1e-12):
+        raise ConfigError(
+            f"{what} [{t0:g} s, {t1:g} s) lies outside the run [0 s, {t_end:g} s]; "
+            f"expected 0 ≤ start < end ≤ {t_end:g} s"
+        )
+
+
+def _augment_unknown_residual(exc: HypothesisError, registry: Any) -> HypothesisError:
+    """Add the registered estimators and what each produces to an unknown-residual error."""
+    if "residual" not in exc.message:
+        return exc
+    listing = "; ".join(
+        f"{info.cls.name} produces {', '.join(info.cls.residuals)}" for info in registry.entries()
+    )
+    return HypothesisError(
+        f"{exc.message}; no registered estimator produces it (registered: {listing or 'none'})",
+        span=exc.span,
+        source=exc.source,
+        filename=exc.filename,
+    )
+
+
+def _consec_n(expression: str, residual: str, threshold: str) -> int | None:
+    """n of ``consec(residual > threshold, n)`` (or 1 for a bare ``residual > threshold``).
+
+    Only these two literal forms on the raw residual have the white-Gaussian ceiling; anything
+    else (``mean(residual, 30) > T``, ``abs(...)``) gets none.
+    """
+    r, t = re.escape(residual), re.escape(threshold)
+    m = re.search(rf"consec\(\s*{r}\s*>\s*(?:{t}|T)\s*,\s*(\d+)\s*\)", expression)
+    if m:
+        return int(m.group(1))
+    for m in re.finditer(rf"\b{r}\s*>\s*(?:{t}|T)\b", expression):
+        before = expression[: m.start()].rstrip()
+        # an argument of a function call (``f(Rx3 > T, ...)``, ``f(x, Rx3 > T)``) is not bare
+        if before.endswith(",") or re.search(r"\w\s*\($", before):
+            continue
+        return 1
+    return None
+
+
+def _window_slices(
+    sig: SignalSet, window: tuple[float, float], onset: float, deadline: float
+) -> tuple[slice, slice, int]:
+    sample_win = sig.window(*window)
+    onset_idx = sig.index_of(onset)
+    run_win = slice(onset_idx, min(sig.index_of(onset + deadline), sig.n_samples))
+    if sample_win.stop <= sample_win.start or run_win.stop <= run_win.start:
+        raise ConfigError(
+            f"window {window} or deadline {deadline:g} s covers no residual sample "
+            f"(residual rate {sig.rate:g} Hz, {sig.n_samples} samples)"
+        )
+    return sample_win, run_win, onset_idx
+
+
+def roc_study(
+    hyp: Any,
+    *,
+    scenario: Scenario | None = None,
+    options: RocOptions | None = None,
+    registry: Any = None,
+    bank: Any = None,
+    executor: Any = None,
+    progress: Progress | None = None,
+) -> RocStudy:
+    """Joint ROC of a hypothesis over its sweep grid, at each target magnitude, against the FAS.
+
+    Parameters
+    ----------
+    hyp
+        A ``.hyp`` path or a loaded ``HypFile`` (:func:`ehafdi.hypotheses.load_hyp`).
+    scenario
+        Default: the paper's embedded scenario.
+    options
+        Overrides (:class:`RocOptions`).
+    registry
+        Estimator registry; default :func:`ehafdi.estimators.registry.load_registry`.
+    bank
+        A :class:`ehafdi.bank.ResidualBank` (default: one on the default cache directory).
+    executor
+        Where missing bank chunks are computed (``None``: in this process).
+    progress
+        ``progress(what, done, total)``.
+
+    Returns
+    -------
+    RocStudy
+
+    Raises
+    ------
+    ConfigError, HypothesisError, PluginError
+        Bad options (a magnitude for a fault the hypothesis does not target, a window outside
+        the run, a sweep with no values), a residual no registered estimator produces.
+    """
+    options = options or RocOptions()
+    scenario = scenario or Scenario()
+    if isinstance(hyp, str | Path):
+        from ehafdi.hypotheses import load_hyp
+
+        hyp = load_hyp(hyp)
+    if registry is None:
+        from ehafdi.estimators.registry import load_registry
+
+        registry = load_registry()
+    if bank is None:
+        from ehafdi.bank import ResidualBank
+
+        bank = ResidualBank()
+    from ehafdi.scenario import validate_fault
+
+    targets = tuple(hyp.targets)
+    path = str(getattr(hyp, "path", "") or "")
+    try:
+        compiled = hyp.compile(list(registry.residual_names()))
+    except HypothesisError as exc:
+        raise _augment_unknown_residual(exc, registry) from None
+
+    # --- grid ------------------------------------------------------------------------------
+    sweeps = {k: tuple(v) for k, v in dict(hyp.sweeps).items()}
+    for name, vals in options.sweeps.items():
+        if name not in compiled.thresholds:
+            raise ConfigError(
+                f"--sweep {name}: the hypothesis has no threshold {name!r} "
+                f"(thresholds: {', '.join(compiled.thresholds) or 'none'})"
+            )
+        sweeps[name] = tuple(vals)
+    grid: dict[str, np.ndarray] = {}
+    for name in compiled.thresholds:
+        if name not in sweeps:
+            raise ConfigError(
+                f"{path or hyp.name}: threshold {name} has no sweep values; "
+                f"expected a line 'sweep {name} = ...' or --sweep {name}=v1,v2,..."
+            )
+        vals = np.asarray(sweeps[name], float)
+        if vals.size == 0:
+            raise ConfigError(
+                f"{path or hyp.name}: sweep {name} has no values; expected at least one"
+            )
+        if not np.all(np.isfinite(vals)) or np.any(np.diff(vals) <= 0):
+            raise ConfigError(
+                f"{path or hyp.name}: sweep {name} must be finite and strictly ascending, "
+                f"got {list(vals)}"
+            )
+        grid[name] = vals
+    if not grid:
+        raise ConfigError(f"{path or hyp.name}: the hypothesis has no threshold to sweep")
+
+    # --- cases -----------------------------------------------------------------------------
+    if options.faults is not None:
+        cases = tuple(options.faults)
+    elif getattr(hyp, "magnitudes", None):
+        cases = tuple(FaultCase(f, m) for f, mags in hyp.magnitudes.items() for m in mags)
+    else:
+        cases = tuple(FaultCase(f, m) for f in targets for m in default_magnitudes(f))
+    if not cases:
+        raise ConfigError("no target magnitude given; expected --fault CODE=m1,m2,...")
+    for c in cases:
+        if c.fault not in targets:
+            raise ConfigError(
+                f"--fault {c.label}: hypothesis {hyp.name} does not target "
+                f"{c.fault or 'NF'} (targets: {', '.join(targets)})"
+            )
+        validate_fault(c, scenario)
+    fas_in = options.fas if options.fas is not None else (getattr(hyp, "fas", None) or (NF,))
+    fas = expand_fas(fas_in, targets)
+    for c in fas:
+        validate_fault(c, scenario)
+
+    runs = options.runs if options.runs is not None else scenario.monte_carlo.runs
+    if not isinstance(runs, int) or isinstance(runs, bool) or runs < 2:
+        raise ConfigError(f"--runs must be an integer ≥ 2 (intervals need two runs), got {runs!r}")
+    t_end = scenario.timing.t_end
+    onset = scenario.faults.onset
+    window = options.window or (scenario.timing.steady_start, t_end)
+    _validate_window(window, t_end, "--window")
+    deadline = options.deadline if options.deadline is not None else t_end - onset
+    if not (math.isfinite(deadline) and deadline > 0 and onset + deadline <= t_end + 1e-12):
+        raise ConfigError(
+            f"--deadline {deadline:g} s: the detection window [{onset:g} s, {onset + deadline:g} s) "
+            f"must be non-empty and end by the end of the run ({t_end:g} s)"
+        )
+
+    # --- residuals -------------------------------------------------------------------------
+    classes = registry.for_residuals(compiled.residuals)
+    estimators = [cls(scenario) for cls in classes]
+    from ehafdi.bank import Request
+
+    all_cases = list(cases) + [c for c in fas if c not in cases]
+    requests = [Request(scenario, c, runs, estimators) for c in all_cases]
+    bank_progress = None
+    if progress is not None:
+        bank_progress = lambda done, total: progress("residuals", done, total)  # noqa: E731
+    t0 = time.perf_counter()
+    sets = bank.residuals_many(requests, executor=executor, progress=bank_progress)
+    t_res = time.perf_counter() - t0
+
+    # --- sweeps (one pass per case and window) ---------------------------------------------
+    t0 = time.perf_counter()
+    sig0 = sets[0]
+    sample_win, run_win, onset_idx = _window_slices(sig0, window, onset, deadline)
+    counts: dict[str, tuple[SweepCounts, SweepCounts]] = {}
+    window_values: dict[str, SignalSet] = {}
+    for i, (case, sig) in enumerate(zip(all_cases, sets, strict=True)):
+        if progress is not None:
+            progress("sweep", i, len(all_cases))
+        data = {name: sig[name] for name in compiled.residuals}
+        per = []
+        for win in (sample_win, run_win):
+            sw = compiled.sweep(data, grid, window=win, rate=sig.rate)
+            per.append(SweepCounts.from_sweep(sw, win, sig.dt))
+        counts[case.label] = (per[0], per[1])
+        window_values[case.label] = sig
+    t_sweep = time.perf_counter() - t0
+
+    # --- rates -----------------------------------------------------------------------------
+    t0 = time.perf_counter()
+    kw = {"level": options.level, "sample_method": options.sample_method}
+    kw["run_method"] = options.run_method
+    fa_rates = {c.label: case_rates(c.label, *counts[c.label], **kw) for c in fas}
+    windows = {"sample": (float(window[0]), float(window[1])), "run": (onset, onset + deadline)}
+    axes = tuple(grid)
+    values = tuple(grid[a] for a in axes)
+    grids = []
+    for c in cases:
+        det = case_rates(c.label, *counts[c.label], onset_index=onset_idx, **kw)
+        grids.append(GridRoc(c.label, axes, values, det, fa_rates, windows))
+
+    ceilings: dict[str, Ceiling] = {}
+    first_axis = axes[0]
+    residual = "R" + first_axis[1:]
+    n = _consec_n(hyp.expression, residual, first_axis) if residual in compiled.residuals else None
+    if n is not None and NF in fas:
+        nf_sig = window_values[NF.label]
+        for c in cases:
+            shift, sigma = shift_and_sigma(
+                window_values[c.label][residual][:, sample_win], nf_sig[residual][:, sample_win]
+            )
+            if sigma > 0:
+                ceilings[c.label] = Ceiling(residual, first_axis, n, shift, sigma)
+    t_rates = time.perf_counter() - t0
+    if progress is not None:
+        progress("done", 1, 1)
+
+    return RocStudy(
+        name=hyp.name,
+        expression=hyp.expression,
+        path=path,
+        targets=targets,
+        grids=tuple(grids),
+        ceilings=ceilings,
+        fas=fas,
+        runs=runs,
+        onset=onset,
+        windows=windows,
+        estimators=tuple(e.fingerprint() for e in estimators),
+        acceptance=options.acceptance,
+        level=options.level,
+        timings={"residuals": t_res, "sweep": t_sweep, "rates": t_rates},
+    )
+
+
+# --- single-residual ROC ------------------------------------------------------------------------
+
+
+def residual_sweep_counts(
+    values: np.ndarray, thresholds: np.ndarray, window: slice, dt: float, threshold: str = "T"
+) -> SweepCounts:
+    """Sweep counts of ``values > T`` for every ``T`` at once (one sort per run).
+
+    Parameters
+    ----------
+    values
+        One residual, shape ``(n_runs, n_samples)``.
+    thresholds
+        Ascending thresholds, shape ``(n_T,)``.
+    window
+        Absolute sample slice the counts cover.
+
+    Returns
+    -------
+    SweepCounts
+        One axis named ``threshold``.
+    """
+    x = np.asarray(values, float)[:, window]
+    t = np.asarray(thresholds, float)
+    n_runs, n = x.shape
+    # count of samples > T = n − #(samples ≤ T), from the sorted window (side='right')
+    xs = np.sort(x, axis=1)
+    alarms = np.empty((n_runs, t.size), np.int64)
+    first = np.full((n_runs, t.size), -1, np.int64)
+    # running max: the first sample with x > T is the first index where the running max > T
+    runmax = np.maximum.accumulate(x, axis=1)
+    for r in range(n_runs):
+        alarms[r] = n - np.searchsorted(xs[r], t, side="right")
+        idx = np.searchsorted(runmax[r], t, side="right")
+        first[r] = np.where(idx < n, window.start + idx, -1)
+    return SweepCounts((threshold,), (t,), alarms, first, window, dt)
+
+
+@dataclass(frozen=True, eq=False)
+class ResidualRoc:
+    """Single-residual ROC: ``residual > T`` over a threshold grid, a curve per magnitude.
+
+    Attributes
+    ----------
+    residual, threshold
+        The residual and the swept threshold's name (``Tx3`` for ``Rx3``).
+    thresholds
+        Ascending threshold values.
+    pfa
+        Per-sample and per-run P_FA against NF (``{"sample": Interval, "run": Interval}``).
+    curves
+        Target label → ``{"sample": Interval, "run": Interval}`` P_D.
+    auc
+        Target label → area under the per-sample ROC.
+    """
+
+    residual: str
+    threshold: str
+    thresholds: np.ndarray
+    pfa: Mapping[str, Any]
+    curves: Mapping[str, Mapping[str, Any]]
+    auc: Mapping[str, float]
+    runs: int
+    windows: Mapping[str, tuple[float, float]]
+    estimator: dict[str, Any]
+    timings: Mapping[str, float]
+
+
+def residual_roc(
+    residual: str,
+    faults: Sequence[FaultCase],
+    *,
+    scenario: Scenario | None = None,
+    runs: int | None = None,
+    window: tuple[float, float] | None = None,
+    deadline: float | None = None,
+    n_thresholds: int = 201,
+    level: float = 0.95,
+    registry: Any = None,
+    bank: Any = None,
+    executor: Any = None,
+    progress: Progress | None = None,
+) -> ResidualRoc:
+    """The ROC of one residual against NF (``residual > T``), a curve per fault magnitude.
+
+    The threshold grid is ``n_thresholds`` quantiles of the pooled window samples of every case,
+    so each curve is resolved where its samples lie; the AUC is the trapezoid area of the
+    per-sample curve closed with (0, 0) and (1, 1).
+    """
+    scenario = scenario or Scenario()
+    if registry is None:
+        from ehafdi.estimators.registry import load_registry
+
+        registry = load_registry()
+    if bank is None:
+        from ehafdi.bank import ResidualBank
+
+        bank = ResidualBank()
+    from ehafdi.bank import Request
+    from ehafdi.errors import PluginError
+    from ehafdi.scenario import validate_fault
+
+    try:
+        cls = registry.get(registry.owner_of(residual))
+    except PluginError as exc:
+        listing = "; ".join(
+            f"{i.cls.name} produces {', '.join(i.cls.residuals)}" for i in registry.entries()
+        )
+        raise ConfigError(
+            f"--residual {residual}: no registered estimator produces it ({listing or 'none'})"
+        ) from exc
+    if not faults:
+        raise ConfigError("--residual needs --fault CODE=m1,m2,... (the magnitudes to plot)")
+    for c in faults:
+        if c.is_nominal:
+            raise ConfigError("--fault NF: the single-residual ROC plots faults against NF")
+        validate_fault(c, scenario)
+    if n_thresholds < 2:
+        raise ConfigError(f"need at least 2 thresholds, got {n_thresholds}")
+    runs = runs if runs is not None else scenario.monte_carlo.runs
+    if not isinstance(runs, int) or runs < 2:
+        raise ConfigError(f"--runs must be an integer ≥ 2, got {runs!r}")
+    t_end, onset = scenario.timing.t_end, scenario.faults.onset
+    window = window or (scenario.timing.steady_start, t_end)
+    _validate_window(window, t_end, "--window")
+    deadline = deadline if deadline is not None else t_end - onset
+    if not (deadline > 0 and onset + deadline <= t_end + 1e-12):
+        raise ConfigError(f"--deadline {deadline:g} s must end by the end of the run ({t_end:g} s)")
+
+    est = cls(scenario)
+    cases = [NF, *faults]
+    t0 = time.perf_counter()
+    bank_progress = None
+    if progress is not None:
+        bank_progress = lambda done, total: progress("residuals", done, total)  # noqa: E731
+    sets = bank.residuals_many(
+        [Request(scenario, c, runs, [est]) for c in cases],
+        executor=executor,
+        progress=bank_progress,
+    )
+    t_res = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sample_win, run_win, _ = _window_slices(sets[0], window, onset, deadline)
+    pooled = np.concatenate([np.ravel(s[residual][:, sample_win]) for s in sets])
+    grid = np.unique(np.quantile(pooled, np.linspace(0.0, 1.0, n_thresholds)))
+    name = "T" + residual[1:] if residual.startswith("R") else "T" + residual
+    rates: dict[str, dict[str, Any]] = {}
+    for c, s in zip(cases, sets, strict=True):
+        sc = residual_sweep_counts(s[residual], grid, sample_win, s.dt, name)
+        rc = residual_sweep_counts(s[residual], grid, run_win, s.dt, name)
+        rates[c.label] = {
+            "sample": per_sample_rate(sc, level=level),
+            "run": per_run_rate(rc, level=level),
+        }
+    pfa = rates.pop(NF.label)
+    areas = {lab: auc(pfa["sample"].estimate, r["sample"].estimate) for lab, r in rates.items()}
+    return ResidualRoc(
+        residual=residual,
+        threshold=name,
+        thresholds=grid,
+        pfa=pfa,
+        curves=rates,
+        auc=areas,
+        runs=runs,
+        windows={"sample": tuple(window), "run": (onset, onset + deadline)},
+        estimator=est.fingerprint(),
+        timings={"residuals": t_res, "rates": time.perf_counter() - t0},
+    )
