@@ -1,0 +1,19 @@
+"""The dual EKF engine and the paper's Estimators 1-3, registered like any plugin.
+
+``register(registry)`` is the entry point ``ehafdi.estimators`` → ``ehafdi.estimators.dekf:register``.
+Importing this package does not import numba; the engine loads it when a filter first runs.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ehafdi.estimators.dekf.estimators import E1, E2, E3, DekfConfig, DualEKFEstimator
+
+__all__ = ["E1", "E2", "E3", "DekfConfig", "DualEKFEstimator", "register"]
+
+
+def register(registry: Any) -> None:
+    """Add E1, E2 and E3 to ``registry`` (anything with ``.add(estimator_class)``)."""
+    for cls in (E1, E2, E3):
+        registry.add(cls)

@@ -1,0 +1,587 @@
+"""numba kernels of the dual EKF engine: tangent-linear RK4, van Loan, the batched filter loop.
+
+Arrays and scalars only (numba's cache cannot hold function arguments); the model is selected by an
+integer and evaluated by :mod:`ehafdi.estimators.dekf.models`. Call these through
+:mod:`ehafdi.estimators.dekf.engine`, which validates shapes and dtypes. No ``fastmath``: every
+number here feeds a threshold decision.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from ehafdi.estimators.dekf.models import model_fj, model_jac
+
+MODE_DUAL, MODE_DUAL_STATIC, MODE_JOINT = 0, 1, 2
+
+
+@njit(cache=True)
+def _matmul(A, B, out):
+    """out = A @ B for small dense matrices (no BLAS call overhead)."""
+    n, k = A.shape
+    m = B.shape[1]
+    for i in range(n):
+        for j in range(m):
+            acc = 0.0
+            for q in range(k):
+                acc += A[i, q] * B[q, j]
+            out[i, j] = acc
+
+
+@njit(cache=True)
+def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
+    """One filter period of classical RK4 with ``nsub`` substeps, and its exact tangent-linear map.
+
+    ``xo`` (n,) receives the mean at the end of the period; ``Z`` (n, n + p + 1) receives
+    ``[Φ | G | Γ] = ∂xo/∂[x, θ, u0]``, the derivative of this discrete map itself (so the covariance
+    transition is consistent with the mean, estimation-and-semantics.md §A.7 rule 1). The input is
+    held at ``u0`` (zero-order hold) or, with ``linear_input``, interpolated from ``u0`` to ``u1``.
+    ``w`` is a :func:`rk4_work` tuple of scratch arrays.
+    """
+    xs, kacc, ksum, f, Fu, A, Fth, Zs, dK, dKsum = w
+    n = x.shape[0]
+    p = th.shape[0]
+    c = n + p + 1
+    h = T / nsub
+    for i in range(n):
+        xo[i] = x[i]
+        for j in range(c):
+            Z[i, j] = 1.0 if j == i else 0.0
+    for sub in range(nsub):
+        for i in range(n):
+            ksum[i] = 0.0
+            for j in range(c):
+                dKsum[i, j] = 0.0
+        for stage in range(4):
+            # classical RK4: nodes 0, h/2, h/2, h; weights 1, 2, 2, 1 (/6)
+            if stage == 0:
+                a = 0.0
+                wt = 1.0
+            elif stage == 3:
+                a = h
+                wt = 1.0
+            else:
+                a = 0.5 * h
+                wt = 2.0
+            tau = sub * h + a  # time of this stage inside the period
+            if linear_input:
+                lam = tau / T
+                u = u0 + lam * (u1 - u0)
+                du = 1.0 - lam
+            else:
+                u = u0
+                du = 1.0
+            # stage point: x + a·k_prev, Z + a·dK_prev
+            for i in range(n):
+                xs[i] = xo[i] + a * kacc[i]
+                for j in range(c):
+                    Zs[i, j] = Z[i, j] + a * dK[i, j]
+            model_fj(model, xs, u, th, prm, f, A, Fth, Fu)
+            # dK = A·Zs + [0 | ∂f/∂θ | ∂f/∂u·∂u/∂u0], skipping A's structural zeros
+            for i in range(n):
+                kacc[i] = f[i]
+                ksum[i] += wt * f[i]
+                for j in range(c):
+                    dK[i, j] = 0.0
+                for q in range(n):
+                    aiq = A[i, q]
+                    if aiq != 0.0:
+                        for j in range(c):
+                            dK[i, j] += aiq * Zs[q, j]
+                for j in range(p):
+                    dK[i, n + j] += Fth[i, j]
+                dK[i, n + p] += Fu[i] * du
+                for j in range(c):
+                    dKsum[i, j] += wt * dK[i, j]
+        for i in range(n):
+            xo[i] += h / 6.0 * ksum[i]
+            for j in range(c):
+                Z[i, j] += h / 6.0 * dKsum[i, j]
+
+
+@njit(cache=True)
+def rk4_work(n, p):
+    """Scratch arrays for :func:`rk4_tl`."""
+    c = n + p + 1
+    return (
+        np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((n, n)),
+        np.zeros((n, p)), np.zeros((n, c)), np.zeros((n, c)), np.zeros((n, c)),
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def vanloan(A, Qc, T, scale, Qd, w):
+    """Discrete process noise ``Qd = ∫₀ᵀ e^{As} Qc e^{Aᵀs} ds`` by van Loan's block exponential.
+
+    ``expm([[A, Qc], [0, −Aᵀ]]·T) = [[Φ, E₁₂], [0, ·]]`` and ``Qd = E₁₂ Φᵀ`` (van Loan 1978). The
+    exponential is evaluated on the diagonally scaled system ``S⁻¹AS`` (``scale`` = diag S, a
+    balancing of the model's Jacobian) by a degree-8 Taylor polynomial after scaling ``T`` by
+    ``2^-s`` until the block norm is ≤ 1/2 (truncation ≤ 0.5⁹/9! ≈ 5e-9 relative), then ``s`` squarings,
+    all in n×n blocks of the upper block-triangular matrix. ``w``: scratch (≥ 9n, n).
+    """
+    n = A.shape[0]
+    X = w[0:n]
+    Y = w[n : 2 * n]
+    Zb = w[2 * n : 3 * n]
+    e1 = w[3 * n : 4 * n]
+    e2 = w[4 * n : 5 * n]
+    e3 = w[5 * n : 6 * n]
+    t1 = w[6 * n : 7 * n]
+    t2 = w[7 * n : 8 * n]
+    t3 = w[8 * n : 9 * n]
+    # scaled blocks and the infinity norm of the block matrix
+    nrm = 0.0
+    for i in range(n):
+        r1 = 0.0
+        r2 = 0.0
+        for j in range(n):
+            X[i, j] = A[i, j] * scale[j] / scale[i] * T
+            Y[i, j] = Qc[i, j] / (scale[i] * scale[j]) * T
+            Zb[i, j] = -A[j, i] * scale[i] / scale[j] * T
+            r1 += abs(X[i, j]) + abs(Y[i, j])
+            r2 += abs(Zb[i, j])
+        nrm = max(nrm, r1, r2)
+    s = 0
+    if nrm > 0.5:
+        s = int(math.ceil(math.log2(nrm / 0.5)))  # noqa: RUF046 (numba typing)
+    f = 0.5**s
+    for i in range(n):
+        for j in range(n):
+            X[i, j] *= f
+            Y[i, j] *= f
+            Zb[i, j] *= f
+    # Horner: E ← I + M E / k, k = 8 … 1, with M E = [[X e1, X e2 + Y e3], [0, Zb e3]]
+    for i in range(n):
+        for j in range(n):
+            e1[i, j] = 1.0 if i == j else 0.0
+            e2[i, j] = 0.0
+            e3[i, j] = e1[i, j]
+    for k in range(8, 0, -1):
+        _matmul(X, e1, t1)
+        _matmul(X, e2, t2)
+        _matmul(Y, e3, t3)
+        for i in range(n):
+            for j in range(n):
+                t2[i, j] += t3[i, j]
+        _matmul(Zb, e3, t3)
+        inv = 1.0 / k
+        for i in range(n):
+            for j in range(n):
+                d = 1.0 if i == j else 0.0
+                e1[i, j] = d + t1[i, j] * inv
+                e2[i, j] = t2[i, j] * inv
+                e3[i, j] = d + t3[i, j] * inv
+    # squarings: [[e1, e2], [0, e3]]² = [[e1², e1 e2 + e2 e3], [0, e3²]]
+    for _ in range(s):
+        _matmul(e1, e2, t1)
+        _matmul(e2, e3, t2)
+        for i in range(n):
+            for j in range(n):
+                t1[i, j] += t2[i, j]
+        _matmul(e1, e1, t2)
+        _matmul(e3, e3, t3)
+        for i in range(n):
+            for j in range(n):
+                e2[i, j] = t1[i, j]
+                e1[i, j] = t2[i, j]
+                e3[i, j] = t3[i, j]
+    # Qd' = e2 e1ᵀ (scaled), then Qd = S Qd' S, symmetrised
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for q in range(n):
+                acc += e2[i, q] * e1[j, q]
+            t1[i, j] = acc
+    for i in range(n):
+        for j in range(n):
+            Qd[i, j] = 0.5 * (t1[i, j] + t1[j, i]) * scale[i] * scale[j]
+
+
+@njit(cache=True)
+def _chol(A, L):
+    """Cholesky factor L (lower) of the SPD matrix A; returns False if A is not positive definite."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(i + 1):
+            acc = A[i, j]
+            for q in range(j):
+                acc -= L[i, q] * L[j, q]
+            if i == j:
+                if not acc > 0.0:
+                    return False
+                L[i, i] = math.sqrt(acc)
+            else:
+                L[i, j] = acc / L[j, j]
+        for j in range(i + 1, n):
+            L[i, j] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _inv_spd(A, out, L):
+    """out = A⁻¹ for a small SPD matrix via Cholesky; NaN-filled if A is not positive definite."""
+    n = A.shape[0]
+    if not _chol(A, L):
+        out[:, :] = np.nan
+        return
+    for col in range(n):
+        # solve L y = e_col, then Lᵀ z = y
+        for i in range(n):
+            acc = 1.0 if i == col else 0.0
+            for q in range(i):
+                acc -= L[i, q] * out[q, col]
+            out[i, col] = acc / L[i, i]
+        for i in range(n - 1, -1, -1):
+            acc = out[i, col]
+            for q in range(i + 1, n):
+                acc -= L[q, i] * out[q, col]
+            out[i, col] = acc / L[i, i]
+
+
+@njit(cache=True)
+def _quad_inv(A, e, L, tmp):
+    """eᵀ A⁻¹ e for SPD A (Cholesky); NaN if A is not positive definite."""
+    n = A.shape[0]
+    if not _chol(A, L):
+        return np.nan
+    acc2 = 0.0
+    for i in range(n):
+        acc = e[i]
+        for q in range(i):
+            acc -= L[i, q] * tmp[q]
+        tmp[i] = acc / L[i, i]
+        acc2 += tmp[i] * tmp[i]
+    return acc2
+
+
+@njit(cache=True)
+def _joseph(P, K, H, R, tmpA, tmpB, IKH):
+    """P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ (Joseph form: stays symmetric positive definite)."""
+    n = P.shape[0]
+    m = H.shape[0]
+    for i in range(n):
+        for j in range(n):
+            acc = 1.0 if i == j else 0.0
+            for q in range(m):
+                acc -= K[i, q] * H[q, j]
+            IKH[i, j] = acc
+    _matmul(IKH, P, tmpA)
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for q in range(n):
+                acc += tmpA[i, q] * IKH[j, q]
+            tmpB[i, j] = acc
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for a in range(m):
+                for b in range(m):
+                    acc += K[i, a] * R[a, b] * K[j, b]
+            tmpB[i, j] += acc
+    for i in range(n):
+        for j in range(n):
+            P[i, j] = 0.5 * (tmpB[i, j] + tmpB[j, i])
+
+
+@njit(cache=True, parallel=True)
+def dekf_batch(
+    model,
+    prm,
+    H,
+    R,
+    Qc,
+    Ru,
+    x0,
+    P0,
+    th0,
+    Pw0,
+    Qw,
+    y,
+    u,
+    T,
+    nsub,
+    linear_input,
+    mode,
+    qd_every,
+    scale,
+    truth_x,
+    truth_th,
+    use_truth,
+    store_x,
+    innov,
+    nis,
+    theta,
+    sig_th,
+    xpost,
+    nees,
+    nees_par,
+):
+    """Run the dual (or joint) EKF over every run of a batch, in parallel over runs.
+
+    Shapes: ``y`` (runs, N, m) measurements, ``u`` (runs, N) input samples; ``H`` (m, n), ``R``
+    (m, m), ``Qc`` (n, n) continuous process noise density, ``Ru`` input-noise variance; ``x0``
+    (n,), ``P0`` (n, n), ``th0`` (p,), ``Pw0``/``Qw`` (p, p). Outputs (written): ``innov``
+    (runs, N, m) prior innovations, ``nis`` (runs, N), ``theta``/``sig_th`` (runs, N, p) posterior
+    parameters and their σ, ``xpost`` (runs, N or 1, n), ``nees``/``nees_par`` (runs, N) against
+    ``truth_x`` (runs, N, n) and ``truth_th`` (runs, N, p) when ``use_truth``.
+    """
+    n_runs, N, m = y.shape
+    n = x0.shape[0]
+    p = th0.shape[0]
+    nz = n + p
+    for r in prange(n_runs):
+        x = x0.copy()
+        xp = np.zeros(n)
+        th = th0.copy()
+        P = P0.copy()
+        Pw = Pw0.copy()
+        Psi = np.zeros((n, p))
+        Pz = np.zeros((nz, nz))
+        Pz[:n, :n] = P0
+        Pz[n:, n:] = Pw0
+        Z = np.zeros((n, n + p + 1))
+        wrk = rk4_work(n, p)
+        wvl = np.zeros((9 * n, n))
+        A = np.zeros((n, n))
+        Fth = np.zeros((n, p))
+        Fu = np.zeros(n)
+        Qd = np.zeros((n, n))
+        Qt = np.zeros((n, n))
+        Phi = np.zeros((n, n))
+        G = np.zeros((n, p))
+        Gs = np.zeros((n, p))
+        t_nn = np.zeros((n, n))
+        t_nn2 = np.zeros((n, n))
+        t_nn3 = np.zeros((n, n))
+        t_np = np.zeros((n, p))
+        Fz = np.zeros((nz, nz))
+        t_zz = np.zeros((nz, nz))
+        t_zz2 = np.zeros((nz, nz))
+        t_zz3 = np.zeros((nz, nz))
+        Hz = np.zeros((m, nz))
+        Hz[:, :n] = H
+        Kz = np.zeros((nz, m))
+        nu = np.zeros(m)
+        S = np.zeros((m, m))
+        Si = np.zeros((m, m))
+        Lm = np.zeros((m, m))
+        Kx = np.zeros((n, m))
+        C = np.zeros((m, p))
+        Sw = np.zeros((m, m))
+        Swi = np.zeros((m, m))
+        Kw = np.zeros((p, m))
+        t_pp = np.zeros((p, p))
+        t_pp2 = np.zeros((p, p))
+        t_pp3 = np.zeros((p, p))
+        Lp = np.zeros((p, p))
+        Ln = np.zeros((n, n))
+        tmpn = np.zeros(n)
+        tmpp = np.zeros(p)
+        e = np.zeros(n)
+        eth = np.zeros(p)
+        Ptot = np.zeros((n, n))
+        for k in range(N):
+            if k > 0:
+                # --- time update: mean by RK4 substeps, [Φ | G | Γ] by its tangent-linear map
+                rk4_tl(model, x, u[r, k - 1], u[r, k], linear_input, th, prm, T, nsub, xp, Z, wrk)
+                for i in range(n):
+                    for j in range(n):
+                        Phi[i, j] = Z[i, j]
+                    for j in range(p):
+                        G[i, j] = Z[i, n + j]
+                if (k - 1) % qd_every == 0:
+                    # Q_d by van Loan on the Jacobian at the step's start (the posterior)
+                    model_jac(model, x, u[r, k - 1], th, prm, A, Fth, Fu)
+                    vanloan(A, Qc, T, scale, Qd, wvl)
+                # measured-input noise through the ZOH input map Γ: Q += Γ σ_u² Γᵀ
+                for i in range(n):
+                    for j in range(n):
+                        Qt[i, j] = Qd[i, j] + Ru * Z[i, n + p] * Z[j, n + p]
+                for i in range(n):
+                    x[i] = xp[i]
+                if mode == MODE_JOINT:
+                    # F_z = [[Φ, G], [0, I]], Q_z = blkdiag(Q, Q_w)
+                    Fz[:, :] = 0.0
+                    for i in range(n):
+                        for j in range(n):
+                            Fz[i, j] = Phi[i, j]
+                        for j in range(p):
+                            Fz[i, n + j] = G[i, j]
+                    for j in range(p):
+                        Fz[n + j, n + j] = 1.0
+                    _matmul(Fz, Pz, t_zz)
+                    for i in range(nz):
+                        for j in range(nz):
+                            acc = 0.0
+                            for q in range(nz):
+                                acc += t_zz[i, q] * Fz[j, q]
+                            t_zz2[i, j] = acc
+                    for i in range(nz):
+                        for j in range(nz):
+                            if i < n and j < n:
+                                q_ij = Qt[i, j]
+                            elif i >= n and j >= n:
+                                q_ij = Qw[i - n, j - n]
+                            else:
+                                q_ij = 0.0
+                            Pz[i, j] = 0.5 * (t_zz2[i, j] + t_zz2[j, i]) + q_ij
+                else:
+                    # parameter time update (random walk), state covariance, sensitivity
+                    for i in range(p):
+                        for j in range(p):
+                            Pw[i, j] += Qw[i, j]
+                    _matmul(Phi, P, t_nn)
+                    for i in range(n):
+                        for j in range(n):
+                            acc = 0.0
+                            for q in range(n):
+                                acc += t_nn[i, q] * Phi[j, q]
+                            t_nn2[i, j] = acc
+                    for i in range(n):
+                        for j in range(n):
+                            P[i, j] = 0.5 * (t_nn2[i, j] + t_nn2[j, i]) + Qt[i, j]
+                    if mode == MODE_DUAL:
+                        # recurrent sensitivity Ψ⁻ = G + Φ Ψ (Wan & Nelson's dual EKF)
+                        _matmul(Phi, Psi, t_np)
+                        for i in range(n):
+                            for j in range(p):
+                                Psi[i, j] = G[i, j] + t_np[i, j]
+                    else:
+                        for i in range(n):
+                            for j in range(p):
+                                Gs[i, j] = G[i, j]
+            # --- innovation (shared by both filters)
+            for a in range(m):
+                acc = y[r, k, a]
+                for q in range(n):
+                    acc -= H[a, q] * x[q]
+                nu[a] = acc
+                innov[r, k, a] = acc
+            for a in range(m):
+                for b in range(m):
+                    acc = R[a, b]
+                    for i in range(n):
+                        for j in range(n):
+                            pij = Pz[i, j] if mode == MODE_JOINT else P[i, j]
+                            acc += H[a, i] * pij * H[b, j]
+                    S[a, b] = acc
+            _inv_spd(S, Si, Lm)
+            acc = 0.0
+            for a in range(m):
+                for b in range(m):
+                    acc += nu[a] * Si[a, b] * nu[b]
+            nis[r, k] = acc
+            if mode == MODE_JOINT:
+                for i in range(nz):
+                    for a in range(m):
+                        acc = 0.0
+                        for b in range(m):
+                            for q in range(n):
+                                acc += Pz[i, q] * H[b, q] * Si[b, a]
+                        Kz[i, a] = acc
+                for i in range(nz):
+                    acc = 0.0
+                    for a in range(m):
+                        acc += Kz[i, a] * nu[a]
+                    if i < n:
+                        x[i] += acc
+                    else:
+                        th[i - n] += acc
+                _joseph(Pz, Kz, Hz, R, t_zz, t_zz2, t_zz3)
+            else:
+                # parameter filter's linearisation C = H Ψ⁻ (recurrent) or H G (static)
+                for a in range(m):
+                    for j in range(p):
+                        acc = 0.0
+                        for q in range(n):
+                            acc += H[a, q] * (Psi[q, j] if mode == MODE_DUAL else Gs[q, j])
+                        C[a, j] = acc
+                # state update, Joseph form
+                for i in range(n):
+                    for a in range(m):
+                        acc = 0.0
+                        for b in range(m):
+                            for q in range(n):
+                                acc += P[i, q] * H[b, q] * Si[b, a]
+                        Kx[i, a] = acc
+                for i in range(n):
+                    acc = 0.0
+                    for a in range(m):
+                        acc += Kx[i, a] * nu[a]
+                    x[i] += acc
+                _joseph(P, Kx, H, R, t_nn, t_nn2, t_nn3)
+                if p > 0:
+                    # parameter update with R^e = S (prediction-error reading): S^w = C P^w Cᵀ + S
+                    for a in range(m):
+                        for b in range(m):
+                            acc = S[a, b]
+                            for i in range(p):
+                                for j in range(p):
+                                    acc += C[a, i] * Pw[i, j] * C[b, j]
+                            Sw[a, b] = acc
+                    _inv_spd(Sw, Swi, Lm)
+                    for i in range(p):
+                        for a in range(m):
+                            acc = 0.0
+                            for b in range(m):
+                                for j in range(p):
+                                    acc += Pw[i, j] * C[b, j] * Swi[b, a]
+                            Kw[i, a] = acc
+                    for i in range(p):
+                        acc = 0.0
+                        for a in range(m):
+                            acc += Kw[i, a] * nu[a]
+                        th[i] += acc
+                    _joseph(Pw, Kw, C, S, t_pp, t_pp2, t_pp3)
+                    if mode == MODE_DUAL:
+                        # Ψ ← (I − K H) Ψ⁻ (the ∂K/∂θ·ν term is dropped, §A.4)
+                        for i in range(n):
+                            for j in range(p):
+                                acc = Psi[i, j]
+                                for a in range(m):
+                                    for q in range(n):
+                                        acc -= Kx[i, a] * H[a, q] * Psi[q, j]
+                                t_np[i, j] = acc
+                        for i in range(n):
+                            for j in range(p):
+                                Psi[i, j] = t_np[i, j]
+            # --- outputs
+            for j in range(p):
+                theta[r, k, j] = th[j]
+                v = Pz[n + j, n + j] if mode == MODE_JOINT else Pw[j, j]
+                sig_th[r, k, j] = math.sqrt(max(v, 0.0))
+            if store_x:
+                for i in range(n):
+                    xpost[r, k, i] = x[i]
+            if use_truth:
+                for i in range(n):
+                    e[i] = x[i] - truth_x[r, k, i]
+                if mode == MODE_JOINT:
+                    for i in range(n):
+                        for j in range(n):
+                            Ptot[i, j] = Pz[i, j]
+                else:
+                    # state covariance with the parameter uncertainty carried in: P + Ψ P^w Ψᵀ
+                    for i in range(n):
+                        for j in range(n):
+                            acc = P[i, j]
+                            if mode == MODE_DUAL:
+                                for a in range(p):
+                                    for b in range(p):
+                                        acc += Psi[i, a] * Pw[a, b] * Psi[j, b]
+                            Ptot[i, j] = acc
+                nees[r, k] = _quad_inv(Ptot, e, Ln, tmpn)
+                if p > 0:
+                    for j in range(p):
+                        eth[j] = th[j] - truth_th[r, k, j]
+                    if mode == MODE_JOINT:
+                        for i in range(p):
+                            for j in range(p):
+                                t_pp[i, j] = Pz[n + i, n + j]
+                        nees_par[r, k] = _quad_inv(t_pp, eth, Lp, tmpp)
+                    else:
+                        nees_par[r, k] = _quad_inv(Pw, eth, Lp, tmpp)

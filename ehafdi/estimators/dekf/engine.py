@@ -1,0 +1,289 @@
+"""Validating wrappers around the dual EKF kernels.
+
+:func:`run_filter` checks shapes, dtypes and values, allocates the outputs and calls
+:func:`ehafdi.estimators.dekf._kernels.dekf_batch`. :func:`discrete_step` and :func:`van_loan`
+expose one discrete step of a model and its van Loan noise (used by the tests and the benchmark).
+numba is imported only when one of these runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ehafdi.errors import ConfigError
+
+__all__ = ["FilterResult", "balance_scale", "discrete_step", "run_filter", "van_loan"]
+
+MODES = {"dual": 0, "static": 1, "joint": 2}
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """What one batched filter run produced.
+
+    Attributes
+    ----------
+    innov
+        Prior innovations ``y_k − H x̂⁻_k``, shape ``(runs, N, m)``.
+    nis
+        Normalised innovation squared ``νᵀS⁻¹ν``, shape ``(runs, N)``.
+    theta, sigma_theta
+        Posterior normalised parameters and their standard deviations, shape ``(runs, N, p)``.
+    x
+        Posterior states, shape ``(runs, N, n)``, or ``None`` unless requested.
+    nees, nees_par
+        State NEES (dual: with ``Ψ P^w Ψᵀ`` added to ``P``) and parameter NEES against the truth,
+        shape ``(runs, N)``, or ``None`` without a truth.
+    """
+
+    innov: np.ndarray
+    nis: np.ndarray
+    theta: np.ndarray
+    sigma_theta: np.ndarray
+    x: np.ndarray | None
+    nees: np.ndarray | None
+    nees_par: np.ndarray | None
+
+
+def _f64(a, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    arr = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
+    if arr.ndim != len(shape) or any(
+        s is not None and s != d for s, d in zip(shape, arr.shape, strict=False)
+    ):
+        want = "(" + ", ".join("·" if s is None else str(s) for s in shape) + ")"
+        raise ConfigError(f"dual EKF: {name} must have shape {want}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"dual EKF: {name} contains NaN or infinite values")
+    return arr
+
+
+def balance_scale(A: np.ndarray) -> np.ndarray:
+    """Diagonal scaling ``s`` that balances ``A`` (``S⁻¹AS`` with rows and columns of similar norm).
+
+    Parameters
+    ----------
+    A
+        Square matrix, shape ``(n, n)``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Positive scale factors (powers of 2), shape ``(n,)``.
+    """
+    from scipy.linalg import matrix_balance
+
+    _, (scale, _) = matrix_balance(np.asarray(A, dtype=np.float64), permute=False, separate=True)
+    return np.asarray(scale, dtype=np.float64)
+
+
+def van_loan(
+    A: np.ndarray, Qc: np.ndarray, T: float, scale: np.ndarray | None = None
+) -> np.ndarray:
+    """``Q_d = ∫₀ᵀ e^{As} Q_c e^{Aᵀs} ds`` by the engine's van Loan kernel.
+
+    Parameters
+    ----------
+    A, Qc
+        Continuous dynamics and noise density, shape ``(n, n)``.
+    T
+        Period [s].
+    scale
+        Diagonal balancing (see :func:`balance_scale`); computed from ``A`` if ``None``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``Q_d``, shape ``(n, n)``.
+    """
+    from ehafdi.estimators.dekf import _kernels
+
+    A = _f64(A, "A", (None, None))
+    n = A.shape[0]
+    Qc = _f64(Qc, "Qc", (n, n))
+    scale = balance_scale(A) if scale is None else _f64(scale, "scale", (n,))
+    Qd = np.zeros((n, n))
+    _kernels.vanloan(A, Qc, float(T), scale, Qd, np.zeros((9 * n, n)))
+    return Qd
+
+
+def discrete_step(
+    model: int,
+    prm: np.ndarray,
+    x: np.ndarray,
+    u0: float,
+    u1: float,
+    theta: np.ndarray,
+    T: float,
+    substeps: int,
+    linear_input: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One filter period of the discrete map and its derivative.
+
+    Returns
+    -------
+    x_next : numpy.ndarray
+        Shape ``(n,)``.
+    Z : numpy.ndarray
+        ``[Φ | G | Γ] = ∂x_next/∂[x, θ, u0]``, shape ``(n, n + p + 1)``.
+    """
+    from ehafdi.estimators.dekf import _kernels
+
+    x = _f64(x, "x", (None,))
+    theta = _f64(theta, "theta", (None,))
+    n, p = x.shape[0], theta.shape[0]
+    xo = np.zeros(n)
+    Z = np.zeros((n, n + p + 1))
+    w = _kernels.rk4_work(n, p)
+    _kernels.rk4_tl(
+        int(model), x, float(u0), float(u1), bool(linear_input), theta,
+        _f64(prm, "prm", (None,)), float(T), int(substeps), xo, Z, w,
+    )  # fmt: skip
+    return xo, Z
+
+
+def run_filter(
+    *,
+    model: int,
+    prm: np.ndarray,
+    H: np.ndarray,
+    R: np.ndarray,
+    Qc: np.ndarray,
+    Ru: float,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    theta0: np.ndarray,
+    Pw0: np.ndarray,
+    Qw: np.ndarray,
+    y: np.ndarray,
+    u: np.ndarray,
+    T: float,
+    substeps: int,
+    linear_input: bool,
+    mode: str = "dual",
+    qd_every: int = 1,
+    scale: np.ndarray | None = None,
+    truth_x: np.ndarray | None = None,
+    truth_theta: np.ndarray | None = None,
+    store_x: bool = False,
+    threads: int | None = None,
+) -> FilterResult:
+    """Run the dual (or joint) EKF on a batch of runs.
+
+    Parameters
+    ----------
+    model
+        Model id (:mod:`ehafdi.estimators.dekf.models`).
+    prm
+        Packed model parameters, shape ``(n_prm,)``.
+    H, R
+        Measurement matrix ``(m, n)`` and noise covariance ``(m, m)``.
+    Qc
+        Continuous process-noise density of the states, ``(n, n)`` [units²/s].
+    Ru
+        Variance of the measured input's noise (0 for a noise-free input), carried into Q through
+        the discrete map's input derivative Γ.
+    x0, P0
+        Initial state ``(n,)`` and covariance ``(n, n)``.
+    theta0, Pw0, Qw
+        Initial normalised parameters ``(p,)``, their covariance and per-step random-walk
+        covariance ``(p, p)``.
+    y
+        Measurements, ``(runs, N, m)``; sample k is at ``k·T``.
+    u
+        Input samples, ``(runs, N)``.
+    T
+        Filter period [s]; ``substeps`` RK4 substeps per period.
+    linear_input
+        Interpolate the input linearly over a period (noise-free inputs); else zero-order hold.
+    mode
+        ``"dual"`` (recurrent sensitivity, default), ``"static"`` or ``"joint"`` (augmented EKF).
+    qd_every
+        Recompute van Loan's Q_d every this many steps (1: every step).
+    scale
+        Diagonal balancing for van Loan, ``(n,)``; from the Jacobian at ``x0`` if ``None``.
+    truth_x, truth_theta
+        True states ``(runs, N, n)`` and normalised parameters ``(runs, N, p)`` for NEES.
+    store_x
+        Keep the posterior states.
+    threads
+        numba threads for the run loop (default: numba's setting).
+
+    Returns
+    -------
+    FilterResult
+    """
+    from ehafdi.estimators.dekf import _kernels, models
+
+    if mode not in MODES:
+        raise ConfigError(f"dual EKF: mode must be one of {sorted(MODES)}, got {mode!r}")
+    prm = _f64(prm, "prm", (None,))
+    x0 = _f64(x0, "x0", (None,))
+    n = x0.shape[0]
+    theta0 = _f64(theta0, "theta0", (None,))
+    p = theta0.shape[0]
+    y = _f64(y, "y", (None, None, None))
+    n_runs, N, m = y.shape
+    H = _f64(H, "H", (m, n))
+    R = _f64(R, "R", (m, m))
+    Qc = _f64(Qc, "Qc", (n, n))
+    P0 = _f64(P0, "P0", (n, n))
+    Pw0 = _f64(Pw0, "Pw0", (p, p))
+    Qw = _f64(Qw, "Qw", (p, p))
+    u = _f64(u, "u", (n_runs, N))
+    if not (T > 0 and substeps >= 1 and qd_every >= 1):
+        raise ConfigError(
+            f"dual EKF: need T > 0, substeps ≥ 1, qd_every ≥ 1; got {T}, {substeps}, {qd_every}"
+        )
+    if Ru < 0:
+        raise ConfigError(f"dual EKF: input-noise variance must be ≥ 0, got {Ru}")
+    if scale is None:
+        A = np.zeros((n, n))
+        models.model_jac(model, x0, float(u[0, 0]) if N else 0.0, theta0, prm, A,
+                         np.zeros((n, p)), np.zeros(n))  # fmt: skip
+        scale = balance_scale(A) if np.any(A) else np.ones(n)
+    scale = _f64(scale, "scale", (n,))
+    use_truth = truth_x is not None
+    if use_truth:
+        truth_x = _f64(truth_x, "truth_x", (n_runs, N, n))
+        truth_theta = _f64(
+            np.zeros((n_runs, N, p)) if truth_theta is None else truth_theta,
+            "truth_theta",
+            (n_runs, N, p),
+        )
+    else:
+        truth_x = np.zeros((1, 1, n))
+        truth_theta = np.zeros((1, 1, p))
+    innov = np.zeros((n_runs, N, m))
+    nis = np.zeros((n_runs, N))
+    theta = np.zeros((n_runs, N, p))
+    sig = np.zeros((n_runs, N, p))
+    xpost = np.zeros((n_runs, N if store_x else 1, n))
+    nees = np.full((n_runs, N if use_truth else 1), np.nan)
+    nees_par = np.full((n_runs, N if use_truth else 1), np.nan)
+    args = (
+        int(model), prm, H, R, Qc, float(Ru), x0, P0, theta0, Pw0, Qw, y, u, float(T),
+        int(substeps), bool(linear_input), MODES[mode], int(qd_every), scale, truth_x,
+        truth_theta, use_truth, bool(store_x), innov, nis, theta, sig, xpost, nees, nees_par,
+    )  # fmt: skip
+    if threads is None:
+        _kernels.dekf_batch(*args)
+    else:
+        import numba
+
+        old = numba.get_num_threads()
+        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+        try:
+            _kernels.dekf_batch(*args)
+        finally:
+            numba.set_num_threads(old)
+    return FilterResult(
+        innov=innov,
+        nis=nis,
+        theta=theta,
+        sigma_theta=sig,
+        x=xpost if store_x else None,
+        nees=nees if use_truth else None,
+        nees_par=nees_par if use_truth else None,
+    )
