@@ -232,7 +232,7 @@ def simulate(
     runs: int | Sequence[int] | range = 1,
     *,
     threads: int | None = None,
-    block: int = 8,
+    block: int = 16,
 ) -> Simulation:
     """Simulate Monte Carlo runs of the EHA under one fault case.
 
@@ -265,8 +265,8 @@ def simulate(
         raise ConfigError(f"fault: expected a FaultCase, got {fault!r}")
     validate_fault(fault, scenario)
     idx = _run_indices(runs)
-    if isinstance(block, bool) or not isinstance(block, int) or not 1 <= block <= 64:
-        raise ConfigError(f"block = {block!r}: expected an integer in 1..64")
+    if isinstance(block, bool) or not isinstance(block, int) or not 1 <= block <= 256:
+        raise ConfigError(f"block = {block!r}: expected an integer in 1..256")
     n_out, decim, steps_per_hold = timing_grid(scenario)
     eq = equilibrium(scenario)
     y0 = np.append(eq.vector(), scenario.reference.x0)  # filter state starts at x0 too

@@ -35,13 +35,17 @@ def bits(a: np.ndarray) -> np.ndarray:
 def test_same_seed_same_bits_whatever_the_batch_split_or_threads():
     import numba
 
-    sc = short(1.0)
-    full = simulate(sc, runs=11)  # one block of 8 lanes + a remainder of 3
+    sc = short(0.5)
+    # 37 runs in blocks of 16: two blocks through the SIMD loop (LLVM vectorises the lane loop
+    # from 16 lanes on with AVX-512) and a block of 5 through its scalar remainder
+    full = simulate(sc, runs=37, block=16)
+    two = min(2, numba.config.NUMBA_NUM_THREADS)
     parts = [
         simulate(sc, runs=[5]),
-        simulate(sc, runs=[10, 3, 7], block=3),
-        simulate(sc, runs=range(11), block=5, threads=1),
-        simulate(sc, runs=range(11), block=1, threads=min(2, numba.config.NUMBA_NUM_THREADS)),
+        simulate(sc, runs=[36, 3, 20, 7], block=3),
+        simulate(sc, runs=range(37), block=32, threads=1),
+        simulate(sc, runs=range(37), block=1, threads=two),
+        simulate(sc, runs=range(10, 30), block=16, threads=two),
     ]
     for part in parts:
         for j, r in enumerate(part.runs):
