@@ -1,0 +1,138 @@
+"""numba kernels of the hypothesis evaluators: arrays and scalars only, no globals, ``cache=True``.
+
+No ``fastmath`` anywhere: every value here feeds a threshold decision, and the windowed sum must be
+added in the one documented order (oldest sample first) so the batch, streaming and sweep paths and
+the naive reference agree to the bit. Shapes are validated by the Python wrappers in
+:mod:`ehafdi.hypotheses.compile` and :mod:`ehafdi.hypotheses.sweep`; this module is imported lazily.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+_BLOCK = 512  # samples per block: the accumulators of one block stay in L1 while the window slides
+
+
+@nb.njit(cache=True)
+def window_mean(x, n, out):
+    """out[r, k] = (x[r, k-n+1] + ... + x[r, k]) / n for k >= n-1, summed oldest first; else 0.
+
+    The loops run window-offset outer, sample inner, so each sample keeps its own accumulator
+    (same additions in the same order as a scalar loop) while the inner loop vectorises.
+    """
+    rows, m = x.shape
+    acc = np.empty(_BLOCK)
+    for r in range(rows):
+        for k in range(min(n - 1, m)):
+            out[r, k] = 0.0
+        for b in range(n - 1, m, _BLOCK):
+            e = min(b + _BLOCK, m)
+            w = e - b
+            for j in range(w):
+                acc[j] = 0.0
+            for i in range(n):
+                off = b - n + 1 + i
+                for j in range(w):
+                    acc[j] += x[r, off + j]
+            for j in range(w):
+                out[r, b + j] = acc[j] / n
+
+
+@nb.njit(cache=True)
+def window_extreme(x, n, largest, out):
+    """Windowed min (``largest=False``) or max over x[r, k-n+1..k] for k >= n-1; else 0.
+
+    The accumulator starts at the oldest sample and a newer sample replaces it only when strictly
+    smaller (larger), the same rule as the streaming evaluator, so NaNs behave identically.
+    """
+    rows, m = x.shape
+    acc = np.empty(_BLOCK, dtype=x.dtype)
+    for r in range(rows):
+        for k in range(min(n - 1, m)):
+            out[r, k] = 0
+        for b in range(n - 1, m, _BLOCK):
+            e = min(b + _BLOCK, m)
+            w = e - b
+            for j in range(w):
+                acc[j] = x[r, b - n + 1 + j]
+            for i in range(1, n):
+                off = b - n + 1 + i
+                if largest:
+                    for j in range(w):
+                        v = x[r, off + j]
+                        if v > acc[j]:
+                            acc[j] = v
+                else:
+                    for j in range(w):
+                        v = x[r, off + j]
+                        if v < acc[j]:
+                            acc[j] = v
+            for j in range(w):
+                out[r, b + j] = acc[j]
+
+
+@nb.njit(cache=True)
+def window_count(b, n, out):
+    """out[r, k] = number of true b[r, k-n+1..k] for k >= n-1 (an exact integer count); else 0."""
+    rows, m = b.shape
+    for r in range(rows):
+        c = 0
+        for k in range(m):
+            if b[r, k]:
+                c += 1
+            if k >= n:
+                if b[r, k - n]:
+                    c -= 1
+            out[r, k] = c if k >= n - 1 else 0
+
+
+@nb.njit(cache=True)
+def window_all(b, n, out):
+    """out[r, k] = b held at every sample k-n+1..k (needs k >= n-1): a run-length count."""
+    rows, m = b.shape
+    for r in range(rows):
+        run = 0
+        for k in range(m):
+            run = run + 1 if b[r, k] else 0
+            out[r, k] = run >= n
+
+
+@nb.njit(cache=True)
+def window_kth_largest(c, n, kth, out):
+    """out[r, k] = the kth largest (1-based) of the integers c[r, k-n+1..k], for k >= n-1; else 0.
+
+    Used by sweeps for count(b, n) >= K over a threshold cut (a window of at most n values).
+    """
+    rows, m = c.shape
+    buf = np.empty(n, dtype=c.dtype)
+    for r in range(rows):
+        for k in range(m):
+            if k < n - 1:
+                out[r, k] = 0
+                continue
+            for i in range(n):
+                buf[i] = c[r, k - n + 1 + i]
+            buf.sort()
+            out[r, k] = buf[n - kth]
+
+
+@nb.njit(cache=True)
+def joint_histogram(cuts, dims, k0, k1, hist, first):
+    """Joint counting of one-pass thresholds over samples k0..k1-1 of every run.
+
+    cuts: int32 (d, rows, m), cut of threshold a at (r, k): the decision holds for canonical grid
+    index j_a < cuts[a, r, k]. dims: int64 (d,), grid sizes. hist: int64 (rows, prod(dims + 1))
+    incremented at the flat cut index; first: int64 (rows, prod(dims + 1)), the earliest sample
+    with that flat index (untouched entries must hold a value >= m).
+    """
+    d = cuts.shape[0]
+    rows = cuts.shape[1]
+    for r in range(rows):
+        for k in range(k0, k1):
+            flat = 0
+            for a in range(d):
+                flat = flat * (dims[a] + 1) + cuts[a, r, k]
+            hist[r, flat] += 1
+            if first[r, flat] > k:
+                first[r, flat] = k
