@@ -1,0 +1,349 @@
+"""``ehafdi roc`` and :mod:`ehafdi.study.roc`: end to end on a synthetic residual bank, errors, and
+(slow) the study-sized claims on the default scenario with the real bank.
+
+The synthetic bank (``FakeBank``) stands in for :class:`ehafdi.bank.ResidualBank` in the fast tests:
+white Gaussian residuals keyed by (seed, run) only — common random numbers as in the real bank —
+with F1/F2 shifts ramping from 6 s to 8 s, shaped like the feasibility study's measurements.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+
+from ehafdi.analysis.roc import Acceptance, monotonicity
+from ehafdi.hypotheses import compile_hypothesis, load_hyp
+from ehafdi.scenario import NF, FaultCase, Scenario
+from ehafdi.signals import SignalSet
+from ehafdi.study.roc import RocOptions, expand_fas, roc_study
+
+HYP = "hypotheses"
+RATE = 1000.0
+
+# per-sample σ and fault shifts of the synthetic residuals (notes/feasibility-roc.md §1, slow K)
+SIGMA = {"Rx1": 0.05, "Rp1": 2.0, "K1": 5.0, "B1": 89.0, "Rx3": 0.05, "K3": 5.0}
+SHIFT = {  # residual → fault → shift per unit magnitude at full size
+    "Rx3": {"F1": 0.42, "F2": -0.0133, "F4": -0.00105},
+    "Rp1": {"F2": 0.65, "F4": 0.052},
+}
+
+
+class FakeBank:
+    """``residuals_many`` on synthetic CRN residuals; records the requests it served."""
+
+    def __init__(self, t_end: float = 12.0):
+        self.requests = []
+        self.t_end = t_end
+
+    def residuals_many(self, requests, *, executor=None, progress=None):
+        out = []
+        for req in requests:
+            self.requests.append(req)
+            names = [r for est in req.estimators for r in est.residuals]
+            runs = range(req.runs) if isinstance(req.runs, int) else req.runs
+            n = round(req.scenario.timing.t_end * RATE)
+            t = np.arange(n) / RATE
+            on, full = req.scenario.faults.onset, req.scenario.faults.full
+            ramp = np.clip((t - on) / (full - on), 0.0, 1.0)
+            vals = np.empty((len(runs), len(names), n))
+            for i, r in enumerate(runs):
+                rng = np.random.default_rng([req.scenario.monte_carlo.seed, r])  # CRN
+                for j, name in enumerate(names):
+                    noise = rng.standard_normal(n) * SIGMA.get(name, 1.0)
+                    if name == "B1":  # a slow walk: one offset per run plus white noise
+                        noise = noise * 0.3 + rng.standard_normal() * SIGMA["B1"]
+                    s = SHIFT.get(name, {}).get(req.case.fault, 0.0) * req.case.magnitude
+                    vals[i, j] = noise + s * ramp
+            if progress:
+                progress(len(runs), len(runs))
+            out.append(SignalSet(tuple(names), vals, 1.0 / RATE, 0.0))
+        return out
+
+
+def _study(path, runs=24, **kw):
+    return roc_study(f"{HYP}/{path}", options=RocOptions(runs=runs, **kw), bank=FakeBank())
+
+
+@pytest.fixture(scope="module")
+def dh1():
+    return _study("dh1.hyp", sweeps={"Tx3": (0.0, 0.05, 0.1, 0.15, 0.2), "Tp1": (0.3, 1.2, 2.1)})
+
+
+def test_one_pass_grid_equals_direct_evaluation():
+    bank = FakeBank()
+    sc = Scenario()
+    from ehafdi.bank import Request
+    from ehafdi.estimators.registry import load_registry
+
+    reg = load_registry()
+    ests = [c(sc) for c in reg.for_residuals(["Rx3", "Rp1", "B1"])]
+    (sig,) = bank.residuals_many([Request(sc, FaultCase("F1", 0.09), 6, ests)])
+    data = sig.as_dict()
+    grid = {"Tx3": np.array([0.0, 0.03, 0.06, 0.12]), "Tp1": np.array([0.3, 0.9, 1.5])}
+    for path in ("dh1.hyp", "dh1_mean.hyp", "dh2.hyp", "dh2_abs.hyp"):
+        hyp = load_hyp(f"{HYP}/{path}").compile(reg.residual_names())
+        for win in (slice(8000, 12000), slice(6000, 12000)):
+            sw = hyp.sweep(data, grid, window=win, rate=RATE)
+            for i, j in itertools.product(range(4), range(3)):
+                th = {"Tx3": grid["Tx3"][i], "Tp1": grid["Tp1"][j]}
+                d = hyp.evaluate(data, th, rate=RATE)[:, win]
+                np.testing.assert_array_equal(sw.alarms[:, i, j], d.sum(axis=1))
+                firsts = np.array(
+                    [win.start + np.flatnonzero(row)[0] if row.any() else -1 for row in d]
+                )
+                np.testing.assert_array_equal(sw.first[:, i, j], firsts)
+
+
+def test_study_rates_equal_direct_evaluation(dh1):
+    """Per-sample and per-run P_D from the study = evaluating DH1 at each grid point."""
+    bank = FakeBank()
+    from ehafdi.bank import Request
+    from ehafdi.estimators.registry import load_registry
+
+    reg = load_registry()
+    sc = Scenario()
+    ests = [c(sc) for c in reg.for_residuals(["Rx3", "Rp1", "B1"])]
+    (sig,) = bank.residuals_many([Request(sc, FaultCase("F1", 0.09), 24, ests)])
+    hyp = compile_hypothesis(load_hyp(f"{HYP}/dh1.hyp").expression, residuals=reg.residual_names())
+    g = next(g for g in dh1.grids if g.target == "F1=+0.09")
+    for i, j in itertools.product(range(5), range(3)):
+        th = {"Tx3": g.values[0][i], "Tp1": g.values[1][j]}
+        d = hyp.evaluate(sig.as_dict(), th, rate=RATE)
+        assert g.pd("sample").estimate[i, j] == pytest.approx(d[:, 8000:12000].mean(), abs=1e-12)
+        assert g.pd("run").estimate[i, j] == d[:, 6000:12000].any(axis=1).mean()
+
+
+def test_defaults_come_from_the_hyp_file_then_the_paper(dh1):
+    assert [g.target for g in dh1.grids] == ["F1=+0.07", "F1=+0.09"]  # magnitudes line
+    assert [c.label for c in dh1.fas] == ["NF"]
+    assert dh1.windows == {"sample": (8.0, 12.0), "run": (6.0, 12.0)}
+    assert dh1.runs == 24
+    assert {e["estimator"] for e in dh1.estimators} == {"E1", "E3"}  # the fewest estimators
+
+
+def test_surfaces_are_monotone_in_each_threshold(dh1):
+    for g in dh1.grids:
+        for rate in ("sample", "run"):
+            # Tx3 enters as Rx3 > Tx3 (non-increasing), Tp1 as |mean(Rp1)| < Tp1 (non-decreasing)
+            for iv in (g.pd(rate), g.pfa(rate)):
+                m = monotonicity(iv.estimate)
+                assert m[0] in ("decreasing", "constant") and m[1] in ("increasing", "constant")
+
+
+def test_per_run_false_alarms_grow_with_the_deadline():
+    grid = {"Tx3": (0.1, 0.15, 0.2), "Tp1": (1.2, 2.1)}
+    rates = [
+        _study("dh1.hyp", sweeps=grid, deadline=d, faults=(FaultCase("F1", 0.09),))
+        .grids[0]
+        .pfa("run")
+        .estimate
+        for d in (0.05, 0.5, 2.0, 6.0)
+    ]
+    assert all((b >= a).all() for a, b in itertools.pairwise(rates))
+    assert (rates[-1] > rates[0]).any()
+
+
+def test_ceiling_drawn_and_never_exceeded(dh1):
+    from ehafdi.reports.roc import ceiling_excess
+
+    for g in dh1.grids:
+        c = dh1.ceilings[g.target]
+        assert (c.residual, c.threshold, c.n) == ("Rx3", "Tx3", 2)
+        mag = float(g.target.split("=")[1])
+        # the synthetic shift is 0.42 × magnitude; 24 runs × 4000 samples: se of a mean < 1e-3
+        assert c.shift == pytest.approx(0.42 * mag, abs=2e-3)
+        assert c.sigma == pytest.approx(0.05, rel=0.02)
+        assert (ceiling_excess(dh1, g) <= 0).all()
+    assert _study("dh1_mean.hyp", runs=4).ceilings == {}  # mean(Rx3, 30): no white ceiling
+
+
+def test_fas_cases_kept_and_maximised():
+    st = _study(
+        "dh1.hyp",
+        sweeps={"Tx3": (0.05, 0.1), "Tp1": (1.2, 3.0)},
+        faults=(FaultCase("F1", 0.09),),
+        fas=(NF, FaultCase("F2", 5.0)),
+    )
+    g = st.grids[0]
+    assert set(g.false_alarm) == {"NF", "F2=+5"}
+    np.testing.assert_array_equal(
+        g.pfa("sample").estimate,
+        np.maximum(g.false_alarm["NF"].sample.estimate, g.false_alarm["F2=+5"].sample.estimate),
+    )
+    all_fas = expand_fas(["all"], ("F1",))
+    assert [c.label for c in all_fas] == ["NF", "F2=+5", "F3=+1", "F4=+100", "F5=-2000"]
+
+
+def test_acceptance_on_bounds_is_stricter(dh1):
+    g = dh1.grids[1]
+    for rate in ("sample", "run"):
+        est = g.accepted(rate, Acceptance(0.3, 0.5))
+        bnd = g.accepted(rate, Acceptance(0.3, 0.5, "bounds"))
+        assert not (bnd & ~est).any()
+
+
+# --- the command line --------------------------------------------------------------------------
+
+
+def _run_cli(monkeypatch, capsys, *args):
+    import ehafdi.bank
+    from ehafdi.cli.app import main
+
+    monkeypatch.setattr(ehafdi.bank, "ResidualBank", lambda cache_dir=None: FakeBank())
+    monkeypatch.setattr("sys.argv", ["ehafdi", "roc", *args])
+    code = 0
+    try:
+        main()
+    except SystemExit as exc:
+        code = exc.code or 0
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+SMALL = ["--runs", "12", "--jobs", "1", "--sweep", "Tx3=0:0.2:0.05", "--sweep", "Tp1=1.2,2.1"]
+
+
+def test_cli_tables_json_csv_plot(monkeypatch, capsys, tmp_path):
+    csv_path, png = tmp_path / "roc.csv", tmp_path / "roc.png"
+    code, out, err = _run_cli(
+        monkeypatch,
+        capsys,
+        "--hyp",
+        f"{HYP}/dh1.hyp",
+        *SMALL,
+        "--csv",
+        str(csv_path),
+        "--plot",
+        str(png),
+        "--fas",
+        "NF",
+        "--fas",
+        "F2=5",
+    )
+    assert code == 0, err
+    assert "P_D, P_FA" in out and "per-sample" in out and "per-run" in out
+    assert "F1=+0.09, sample:" in out and "F1=+0.09, run:" in out and "Pareto front" in out
+    assert "vs FAS F2=+5" in out and "vs FAS NF" in out  # each FAS case side by side
+    assert "tunings (estimator defaults)" in out and "ceiling" in out
+    assert png.stat().st_size > 10_000
+    rows = csv_path.read_text().splitlines()
+    assert rows[0].startswith("hypothesis,target,rate,Tx3,Tp1,pd,")
+    assert len(rows) == 1 + 2 * 2 * 5 * 2  # targets × rates × grid
+    code, out, err = _run_cli(monkeypatch, capsys, "--hyp", f"{HYP}/dh1.hyp", *SMALL, "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["axes"] == ["Tx3", "Tp1"] and doc["runs"] == 12
+    t = doc["targets"][1]
+    assert set(t["rates"]) == {"sample", "run"}
+    assert np.asarray(t["rates"]["run"]["pd"]["estimate"]).shape == (5, 2)
+    assert "delay_median" in t["rates"]["run"] and "ceiling" in t
+
+
+def test_cli_single_residual_roc(monkeypatch, capsys, tmp_path):
+    png = tmp_path / "rx3.png"
+    code, out, err = _run_cli(
+        monkeypatch,
+        capsys,
+        "--residual",
+        "Rx3",
+        "--fault",
+        "F1=0.03,0.09",
+        "--runs",
+        "6",
+        "--jobs",
+        "1",
+        "--json",
+        "--plot",
+        str(png),
+    )
+    assert code == 0, err
+    doc = json.loads(out)
+    auc = doc["auc"]
+    # synthetic shift 0.42·m on σ 0.05: AUC = Φ(δ/(σ√2)); 6 runs × 4000 samples, grid 201 quantiles
+    from scipy.stats import norm
+
+    for lab, m in (("F1=+0.03", 0.03), ("F1=+0.09", 0.09)):
+        assert auc[lab] == pytest.approx(norm.cdf(0.42 * m / (0.05 * np.sqrt(2))), abs=0.02)
+    assert auc["F1=+0.09"] > auc["F1=+0.03"]
+    assert png.stat().st_size > 10_000
+
+
+BAD = [
+    (["--hyp", "BADHYP"], "no registered estimator produces it"),
+    (["--hyp", f"{HYP}/dh1.hyp", "--sweep", "Tx3="], "no values"),
+    (["--hyp", f"{HYP}/dh1.hyp", "--fault", "F3=0.4"], "does not target F3"),
+    (["--hyp", f"{HYP}/dh1.hyp", "--window", "8s:14s"], "outside the run"),
+    (["--hyp", f"{HYP}/dh1.hyp", "--deadline", "7s"], "end by the end of the run"),
+    (["--hyp", f"{HYP}/dh1.hyp", "--fas", "F1=0.05"], "is a target"),
+    (["--hyp", f"{HYP}/dh1.hyp", "--rate", "hourly"], "--rate"),
+    (["--hyp", "nope.hyp"], "no such file"),
+    (["--residual", "Rx9", "--fault", "F1=0.09"], "no registered estimator produces it"),
+    (["--hyp", f"{HYP}/dh1.hyp", "--residual", "Rx3"], "exactly one of"),
+]
+
+
+@pytest.mark.parametrize(("args", "needle"), BAD)
+def test_bad_input_is_one_line_exit_2(monkeypatch, capsys, tmp_path, args, needle):
+    if "BADHYP" in args:
+        bad = tmp_path / "bad.hyp"
+        bad.write_text("hypothesis BAD targets F1\n  consec(Rx9 > Tx9, 2)\nsweep Tx9 = 0.1, 0.2\n")
+        args = [str(bad) if a == "BADHYP" else a for a in args]
+    code, out, err = _run_cli(monkeypatch, capsys, *args, "--runs", "4", "--jobs", "1")
+    assert code == 2
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    first = lines[0]
+    assert first.startswith("error:") and needle in first, err
+    assert "Traceback" not in err
+    if "BADHYP" not in str(args) and "bad.hyp" not in str(args):
+        assert len(lines) == 1, err
+    else:  # a located hypothesis error: one message line, then the source line and carets
+        assert "Rx9" in first and "E3 produces Rx3, K3" in first and len(lines) <= 3
+
+
+# --- study-sized, on the default scenario with the real bank (slow) ---------------------------
+
+
+@pytest.fixture(scope="module")
+def real_bank(tmp_path_factory):
+    import os
+
+    from ehafdi.bank import ResidualBank, make_executor
+
+    cache = os.environ.get("EHAFDI_TEST_CACHE") or tmp_path_factory.mktemp("bank")
+    return ResidualBank(cache), make_executor(None)
+
+
+def _real(real_bank, path, runs=400, **kw):
+    bank, ex = real_bank
+    return roc_study(f"{HYP}/{path}", options=RocOptions(runs=runs, **kw), bank=bank, executor=ex)
+
+
+@pytest.mark.slow
+def test_study_dh1_as_printed(real_bank):
+    from ehafdi.reports.roc import ceiling_excess
+
+    st = _real(real_bank, "dh1.hyp")
+    g09 = next(g for g in st.grids if g.target == "F1=+0.09")
+    for g in st.grids:  # per sample: never above the white-Gaussian ceiling beyond the CIs
+        assert (ceiling_excess(st, g) <= 0).all()
+        assert g.recommend("sample", Acceptance()) is None  # the printed DH1 cannot make it
+    # per run, with Tx3 up to 0.2 V: P_D > 0.9 at P_FA < 0.1 at F1 = +0.09 (feasibility 0.96/0.04)
+    assert g09.recommend("run", Acceptance()) is not None
+
+
+@pytest.mark.slow
+def test_study_dh1_mean_variant_per_sample(real_bank):
+    st = _real(real_bank, "dh1_mean.hyp", faults=(FaultCase("F1", 0.09),))
+    assert st.grids[0].recommend("sample", Acceptance()) is not None  # feasibility 0.95/0.05
+
+
+@pytest.mark.slow
+def test_study_dh2_per_run_f4(real_bank):
+    for path in ("dh2.hyp", "dh2_abs.hyp"):
+        st = _real(real_bank, path, faults=(FaultCase("F4", 60.0), FaultCase("F2", 2.0)))
+        f4 = next(g for g in st.grids if g.target == "F4=+60")
+        if path == "dh2_abs.hyp":
+            assert f4.recommend("run", Acceptance()) is not None
