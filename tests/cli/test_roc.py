@@ -291,7 +291,7 @@ def test_bad_input_is_one_line_exit_2(monkeypatch, capsys, tmp_path, args, needl
         bad = tmp_path / "bad.hyp"
         bad.write_text("hypothesis BAD targets F1\n  consec(Rx9 > Tx9, 2)\nsweep Tx9 = 0.1, 0.2\n")
         args = [str(bad) if a == "BADHYP" else a for a in args]
-    code, out, err = _run_cli(monkeypatch, capsys, *args, "--runs", "4", "--jobs", "1")
+    code, _, err = _run_cli(monkeypatch, capsys, *args, "--runs", "4", "--jobs", "1")
     assert code == 2
     lines = [ln for ln in err.strip().splitlines() if ln.strip()]
     first = lines[0]
