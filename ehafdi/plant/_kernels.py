@@ -59,15 +59,16 @@ def valve_flow(da, P, Co, P_s, dz, Q_max):
 def rhs(
     x, v, P, da, db, xn, xc, k_seal, c_beta, p, w1, w2, w3, w4, w5, w6
 ):  # pragma: no cover - compiled
-    """Eq. 1 with K_SD in the seal term: derivatives of (x, v, P_m, d_a, d_b, x_n).
+    """Eq. 1 with K_SD in the seal term: derivatives of (x, v, P_m, d_a, d_b, x_n), then the
+    unsaturated i_c and Q_d (for the saturation counters).
 
     ``k_seal`` = 5730 K_SD / l_T² [kgf/cm] and ``c_beta`` = 4 β / V_o carry the F4/F5 faults;
     ``w1..w6`` are the process-noise inputs (held over the output period).
     """
     g_m = 981.0 / p[5]  # kgf on m kg -> cm/s² (the paper's 981)
     wv = p[10]
-    _ic_raw, ic = servo_current(xn, xc, p[12], p[13] * p[15], p[16])
-    _q_raw, q = valve_flow(da, P, p[9], p[2], p[18], p[17])
+    ic_raw, ic = servo_current(xn, xc, p[12], p[13] * p[15], p[16])
+    q_raw, q = valve_flow(da, P, p[9], p[2], p[18], p[17])
     dx = v + w1
     dv = g_m * (-k_seal * x - p[6] * v + p[4] * P) + w2
     dP = c_beta * (q - p[4] * v - p[8] * P) + w3
@@ -76,7 +77,7 @@ def rhs(
     ddb = -wv * wv * da - 1.4 * wv * db + p[11] * wv * wv * ic + w5
     # PI on the true position, written so x_c is never differentiated.
     dxn = p[14] * p[15] * (xc - x) - p[13] * p[15] * v + w6
-    return dx, dv, dP, dda, ddb, dxn
+    return dx, dv, dP, dda, ddb, dxn, ic_raw, q_raw
 
 
 @njit(cache=True, inline="always")
@@ -183,7 +184,7 @@ def simulate_batch(
             b3 = fault_mag * fr if fault_code == 3 else 0.0
             for j in range(nl):
                 r = r0 + j
-                ic_raw, ic = servo_current(xn[j], z[j], p[12], p[13] * p[15], p[16])
+                _ic_raw, ic = servo_current(xn[j], z[j], p[12], p[13] * p[15], p[16])
                 meas[r, 0, k] = z[j]
                 meas[r, 1, k] = p[15] * x[j] + sens_noise[r, 0, k] + b1
                 meas[r, 2, k] = P[j] + sens_noise[r, 1, k] + b2
@@ -228,15 +229,6 @@ def simulate_batch(
                     # exact solution of the 1st-order reference LPF over a held input
                     zm = uj + (zj - uj) * e_half
                     z1 = uj + (zj - uj) * e_full
-                    # saturation / dead-zone counters, sampled at the start of each plant step
-                    ic_raw, _ic = servo_current(xnj, zj, p[12], p[13] * p[15], p[16])
-                    q_raw, _q = valve_flow(daj, Pj, p[9], p[2], p[18], p[17])
-                    if ic_raw > p[16] or ic_raw < -p[16]:
-                        c_isat[j] += 1
-                    if q_raw > p[17] or q_raw < -p[17]:
-                        c_qsat[j] += 1
-                    if daj <= p[18] and daj >= -p[18]:
-                        c_dz[j] += 1
                     w1 = w[0, j]
                     w2 = w[1, j]
                     w3 = w[2, j]
@@ -244,6 +236,13 @@ def simulate_batch(
                     w5 = w[4, j]
                     w6 = w[5, j]
                     k1 = rhs(xj, vj, Pj, daj, dbj, xnj, zj, ks0, cb0, p, w1, w2, w3, w4, w5, w6)
+                    # saturation / dead-zone counters, sampled at the start of each plant step
+                    if k1[6] > p[16] or k1[6] < -p[16]:
+                        c_isat[j] += 1
+                    if k1[7] > p[17] or k1[7] < -p[17]:
+                        c_qsat[j] += 1
+                    if daj <= p[18] and daj >= -p[18]:
+                        c_dz[j] += 1
                     if use_euler:
                         x[j] = xj + h * k1[0]
                         v[j] = vj + h * k1[1]

@@ -1,0 +1,157 @@
+"""Benchmark: the same EHA simulation with scipy ``solve_ivp`` (LSODA, default tolerances) and with
+ehafdi's numba RK4 at 10 µs, side by side in one process; one run and a batch.
+
+Prints µs of wall time per simulated ms and the ratios, plus both sides' error against a tight
+reference (Radau, rtol = atol = 1e-10) on the same equations.
+
+    python bench/bench_plant.py                  # 12 s runs, batch of 64, reference over 12 s
+    python bench/bench_plant.py --ref-t-end 2    # cheaper reference (errors over the first 2 s)
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import time
+from dataclasses import replace
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from ehafdi.plant import equilibrium, reference_draws, simulate
+from ehafdi.scenario import Scenario
+from ehafdi.scenario.spec import SensorSpec, TimingSpec
+
+
+def make_rhs(sc: Scenario):
+    """Eq. 1 (K_SD in the seal term) on plain floats, the fastest a Python RHS gets."""
+    p = sc.plant
+    k_seal = 5730.0 * p.K_SD / p.l_T**2
+    g = 981.0 / p.m
+    c_beta = 4.0 * p.beta / p.V_o
+    w2 = p.omega_v**2
+    w14 = 1.4 * p.omega_v
+    kpp = p.K_p * p.K_pfb
+    kip = p.K_i * p.K_pfb
+    dz = p.dead_zone
+
+    def rhs(t, y, u, z0, t0, tau):
+        x, v, P, da, db, xn = y
+        xc = u + (z0 - u) * math.exp(-(t - t0) / tau)  # exact LPF of the held input
+        ic = min(max(p.K_v * (xn + kpp * xc), -p.i_max), p.i_max)
+        s = da - dz if da > dz else (da + dz if da < -dz else 0.0)
+        drop = p.P_s - P if s >= 0.0 else p.P_s + P
+        q = min(max(p.Co * s * math.sqrt(max(drop, 0.0)), -p.Q_max), p.Q_max)
+        return [
+            v,
+            g * (-k_seal * x - p.b_eq * v + p.a * P),
+            c_beta * (q - p.a * v - p.C_2g * P),
+            db,
+            -w2 * da - w14 * db + p.rks * w2 * ic,
+            kip * (xc - x) - kpp * v,
+        ]
+
+    return rhs
+
+
+def scipy_run(sc: Scenario, run: int, method: str, **tol) -> np.ndarray:
+    """One run with solve_ivp, restarted at every reference hold (the held input jumps there);
+    returns (n_out, 6) states at the output samples."""
+    ref = sc.reference
+    tau = 1.0 / (2.0 * math.pi * ref.cutoff_hz)
+    n_out = round(sc.timing.t_end * sc.timing.output_rate)
+    t_out = np.arange(n_out) / sc.timing.output_rate
+    n_hold = math.ceil(sc.timing.t_end / ref.hold - 1e-9)
+    draws = reference_draws(sc, run, n_hold + 1)
+    rhs = make_rhs(sc)
+    y = list(equilibrium(sc).vector())
+    z = ref.x0
+    out = np.empty((n_out, 6))
+    for k in range(n_hold):
+        t0, t1 = k * ref.hold, min((k + 1) * ref.hold, sc.timing.t_end)
+        sel = (t_out >= t0 - 1e-12) & (t_out < t1 - 1e-12)
+        te = np.append(np.clip(t_out[sel], t0, t1), t1)
+        u = draws[k]
+        sol = solve_ivp(rhs, (t0, t1), y, method=method, t_eval=te, args=(u, z, t0, tau), **tol)
+        out[sel] = sol.y[:, :-1].T
+        y = list(sol.y[:, -1])
+        z = u + (z - u) * math.exp(-(t1 - t0) / tau)
+    return out
+
+
+def best_of(repeat: int, fn) -> float:
+    best = math.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--t-end", type=float, default=12.0, help="simulated seconds per run")
+    ap.add_argument("--batch", type=int, default=64, help="runs in the batch")
+    ap.add_argument("--repeat", type=int, default=3, help="best of N for ehafdi timings")
+    ap.add_argument("--ref-t-end", type=float, default=12.0, help="seconds for the error check")
+    args = ap.parse_args()
+
+    import numba
+
+    sc = replace(
+        Scenario(),
+        sensors=SensorSpec(sigma_x_m=0.0, sigma_P_mm=0.0, sigma_i_cm=0.0),
+        timing=TimingSpec(t_end=args.t_end, steady_start=args.t_end / 2),
+    )
+    ms = args.t_end * 1e3
+    print(
+        f"machine: {cpu_name()}, {os.cpu_count()} cores, numba {numba.__version__} "
+        f"with {numba.get_num_threads()} threads, {platform.python_implementation()} "
+        f"{platform.python_version()}"
+    )
+    print(f"simulation: {args.t_end:g} s of the default scenario, ehafdi RK4 at 10 µs")
+
+    simulate(sc, runs=1)  # compile / load the cache outside the timings
+    t_one = best_of(args.repeat, lambda: simulate(sc, runs=[0]))
+    t_batch = best_of(args.repeat, lambda: simulate(sc, runs=args.batch))
+    t_lsoda = best_of(1, lambda: scipy_run(sc, 0, "LSODA"))
+
+    us = 1e6 / ms
+    print()
+    print(f"{'':28s}{'wall [s]':>10s}{'µs / sim ms':>14s}{'vs LSODA':>10s}")
+    print(f"{'scipy LSODA, 1 run':28s}{t_lsoda:10.3f}{t_lsoda * us:14.2f}{1.0:10.1f}")
+    print(f"{'ehafdi, 1 run':28s}{t_one:10.3f}{t_one * us:14.2f}{t_lsoda / t_one:10.1f}")
+    per = t_batch / args.batch
+    print(
+        f"{'ehafdi, batch ' + str(args.batch) + ' (per run)':28s}{per:10.4f}{per * us:14.3f}"
+        f"{t_lsoda / per:10.1f}"
+    )
+
+    ref_sc = replace(sc, timing=TimingSpec(t_end=args.ref_t_end, steady_start=args.ref_t_end / 2))
+    tight = scipy_run(ref_sc, 0, "Radau", rtol=1e-10, atol=1e-10)
+    n = tight.shape[0]
+    lsoda = scipy_run(ref_sc, 0, "LSODA")
+    ours = simulate(ref_sc, runs=[0]).states.values[0, :6, :].T
+    print()
+    print(f"max error against Radau rtol=atol=1e-10 over {args.ref_t_end:g} s ({n} samples):")
+    for name, arr in (("scipy LSODA (defaults)", lsoda), ("ehafdi RK4 10 µs", ours)):
+        dx = np.max(np.abs(arr[:, 0] - tight[:, 0]))
+        dp = np.max(np.abs(arr[:, 2] - tight[:, 2]))
+        print(f"  {name:24s} |Δx| = {dx:.2e} cm   |ΔP_m| = {dp:.2e} ksc")
+
+
+if __name__ == "__main__":
+    main()
