@@ -149,8 +149,6 @@ def register(app: typer.Typer) -> None:
         dl = parse_duration(deadline, "--deadline") if deadline is not None else None
         registry = load_registry([str(p) for p in plugins or ()])
         bank = ResidualBank(cache_dir)
-        from ehafdi.cli.residuals import _progress
-
         if hyp is not None:
             from ehafdi.study.roc import RocOptions, roc_study
 
@@ -221,6 +219,37 @@ def register(app: typer.Typer) -> None:
         _residual_outputs(roc, rate, as_json, csv_path, plot)
 
     del roc_cmd
+
+
+class _progress:
+    """A rich progress bar on stderr driven by ``progress(what, done, total)``."""
+
+    def __init__(self, disable: bool) -> None:
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self._bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total}"),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            transient=True,
+            disable=disable,
+        )
+        self._task = None
+
+    def __enter__(self):
+        self._bar.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._bar.__exit__(*exc)
+
+    def __call__(self, what: str, done: int, total: int) -> None:
+        if self._task is None:
+            self._task = self._bar.add_task(what, total=total)
+        self._bar.update(self._task, completed=done, total=total, description=what)
 
 
 def _console():

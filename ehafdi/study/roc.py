@@ -416,20 +416,28 @@ def roc_study(
 
     # --- sweeps (one pass per case and window) ---------------------------------------------
     t0 = time.perf_counter()
-    sig0 = sets[0]
-    sample_win, run_win, onset_idx = _window_slices(sig0, window, onset, deadline)
+    sample_win, run_win, onset_idx = _window_slices(sets[0], window, onset, deadline)
+    axes = tuple(grid)
+    # the ceiling's residual: the one compared with the first swept threshold (Tx3 → Rx3)
+    residual = "R" + axes[0][1:]
+    n_consec = None
+    if residual in compiled.residuals:
+        n_consec = _consec_n(hyp.expression, residual, axes[0])
     counts: dict[str, tuple[SweepCounts, SweepCounts]] = {}
-    window_values: dict[str, SignalSet] = {}
-    for i, (case, sig) in enumerate(zip(all_cases, sets, strict=True)):
+    ceiling_data: dict[str, np.ndarray] = {}
+    for i, case in enumerate(all_cases):
         if progress is not None:
             progress("sweep", i, len(all_cases))
+        sig = sets[i]
         data = {name: sig[name] for name in compiled.residuals}
         per = []
         for win in (sample_win, run_win):
             sw = compiled.sweep(data, grid, window=win, rate=sig.rate)
             per.append(SweepCounts.from_sweep(sw, win, sig.dt))
         counts[case.label] = (per[0], per[1])
-        window_values[case.label] = sig
+        if n_consec is not None:
+            ceiling_data[case.label] = np.array(sig[residual][:, sample_win])
+        sets[i] = None  # release this case's residuals before the next one
     t_sweep = time.perf_counter() - t0
 
     # --- rates -----------------------------------------------------------------------------
@@ -438,7 +446,6 @@ def roc_study(
     kw["run_method"] = options.run_method
     fa_rates = {c.label: case_rates(c.label, *counts[c.label], **kw) for c in fas}
     windows = {"sample": (float(window[0]), float(window[1])), "run": (onset, onset + deadline)}
-    axes = tuple(grid)
     values = tuple(grid[a] for a in axes)
     grids = []
     for c in cases:
@@ -446,17 +453,11 @@ def roc_study(
         grids.append(GridRoc(c.label, axes, values, det, fa_rates, windows))
 
     ceilings: dict[str, Ceiling] = {}
-    first_axis = axes[0]
-    residual = "R" + first_axis[1:]
-    n = _consec_n(hyp.expression, residual, first_axis) if residual in compiled.residuals else None
-    if n is not None and NF in fas:
-        nf_sig = window_values[NF.label]
+    if n_consec is not None and NF.label in ceiling_data:
         for c in cases:
-            shift, sigma = shift_and_sigma(
-                window_values[c.label][residual][:, sample_win], nf_sig[residual][:, sample_win]
-            )
+            shift, sigma = shift_and_sigma(ceiling_data[c.label], ceiling_data[NF.label])
             if sigma > 0:
-                ceilings[c.label] = Ceiling(residual, first_axis, n, shift, sigma)
+                ceilings[c.label] = Ceiling(residual, axes[0], n_consec, shift, sigma)
     t_rates = time.perf_counter() - t0
     if progress is not None:
         progress("done", 1, 1)
