@@ -66,3 +66,132 @@ def reference_loop(draws, t, hold, cutoff_hz, x0):
 # --- estimators (one EKF predict/update, van Loan by quadrature) --------------------------------
 
 # --- hypotheses (a loop interpreter of the expression semantics) --------------------------------
+
+
+def _hyp_div(a: float, b: float) -> float:
+    """IEEE float division (x/0 is ±inf, 0/0 is nan), written out case by case."""
+    import math
+
+    if b != 0.0:
+        return a / b
+    if a != a or a == 0.0:
+        return math.nan
+    positive = (a > 0) == (math.copysign(1.0, b) > 0)
+    return math.inf if positive else -math.inf
+
+
+def hyp_naive_values(tree, signals, thresholds, rate=None):
+    """Three-valued decision of a checked hypothesis tree at every sample, by plain recursion.
+
+    ``signals``: name → 1-D sequence (one run); returns a list of True / False / None (undefined).
+    Windows are trailing: sample k uses k-n+1..k; a window not yet full is undefined; Kleene logic.
+    """
+    from ehafdi.hypotheses import ast
+
+    names = [n.name for n in ast.walk(tree) if isinstance(n, ast.Residual)]
+    length = len(signals[names[0]])
+    memo = {}
+
+    def window(node):
+        w = node.args[1]
+        return w.samples if w.samples is not None else round(w.seconds * rate)
+
+    def value(node, k):
+        key = (id(node), k)
+        if key not in memo:
+            memo[key] = compute(node, k)
+        return memo[key]
+
+    def compute(node, k):
+        if isinstance(node, ast.Residual):
+            return float(signals[node.name][k])
+        if isinstance(node, ast.Number):
+            return node.value
+        if isinstance(node, ast.Threshold):
+            return float(thresholds[node.name])
+        if isinstance(node, ast.Neg):
+            v = value(node.operand, k)
+            return None if v is None else -v
+        if isinstance(node, (ast.Arith, ast.Compare)):
+            a, b = value(node.left, k), value(node.right, k)
+            if a is None or b is None:
+                return None
+            if node.op == "+":
+                return a + b
+            if node.op == "-":
+                return a - b
+            if node.op == "*":
+                return a * b
+            if node.op == "/":
+                return _hyp_div(a, b)
+            if node.op == ">":
+                return a > b
+            if node.op == ">=":
+                return a >= b
+            if node.op == "<":
+                return a < b
+            return a <= b
+        if isinstance(node, ast.Not):
+            v = value(node.operand, k)
+            return None if v is None else not v
+        if isinstance(node, ast.And):
+            a, b = value(node.left, k), value(node.right, k)
+            if a is False or b is False:
+                return False
+            if a is None or b is None:
+                return None
+            return True
+        if isinstance(node, ast.Or):
+            a, b = value(node.left, k), value(node.right, k)
+            if a is True or b is True:
+                return True
+            if a is None or b is None:
+                return None
+            return False
+        if node.func == "abs":
+            v = value(node.args[0], k)
+            return None if v is None else abs(v)
+        n = window(node)
+        if k < n - 1:
+            return None
+        vals = [value(node.args[0], j) for j in range(k - n + 1, k + 1)]
+        if node.func == "consec":
+            if any(v is False for v in vals):
+                return False
+            if any(v is None for v in vals):
+                return None
+            return True
+        if any(v is None for v in vals):
+            return None
+        if node.func == "count":
+            return float(len([v for v in vals if v is True]))
+        if node.func == "mean":
+            s = 0.0
+            for v in vals:
+                s = s + v
+            return s / n
+        acc = vals[0]
+        for v in vals[1:]:
+            if (node.func == "min" and v < acc) or (node.func == "max" and v > acc):
+                acc = v
+        return acc
+
+    return [value(tree, k) for k in range(length)]
+
+
+def hyp_naive_sweep(tree, signals, grid, fixed, start, stop, rate=None):
+    """Per grid point (itertools.product over ``grid`` in order): (alarms, defined, first) in
+    samples start..stop-1 of one run, by evaluating :func:`hyp_naive_values` once per point."""
+    import itertools
+
+    out = {}
+    names = list(grid)
+    for idx in itertools.product(*(range(len(grid[t])) for t in names)):
+        thresholds = dict(fixed)
+        thresholds.update({t: grid[t][i] for t, i in zip(names, idx, strict=True)})
+        vals = hyp_naive_values(tree, signals, thresholds, rate)[start:stop]
+        alarms = sum(1 for v in vals if v is True)
+        defined = sum(1 for v in vals if v is not None)
+        first = next((start + i for i, v in enumerate(vals) if v is True), -1)
+        out[idx] = (alarms, defined, first)
+    return out

@@ -1,0 +1,185 @@
+"""The compiled (batch) evaluator against the naive loop interpreter, and its semantics."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ for naive.py
+import hyp_strategies as hs
+import naive
+
+from ehafdi.errors import HypothesisError
+from ehafdi.hypotheses import compile_hypothesis
+from ehafdi.signals import SignalSet
+
+RES = ("Rx1", "Rp1", "K1", "B1", "Rx2", "Rp2", "K2", "B2", "Rx3", "K3")
+DH1 = "consec(Rx3 > Tx3, 2) & abs(mean(Rp1, 30)) < Tp1 & abs(B1) < 200"
+
+
+def _compile_or_skip(text: str):
+    try:
+        return compile_hypothesis(text, hs.RESIDUALS)
+    except HypothesisError as err:  # generated texts may lack a residual: not this test's subject
+        assume("involves no residual" not in err.message)
+        raise
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    text=hs.expressions(),
+    sig=hs.signals(),
+    ta=st.sampled_from(hs.TIE_VALUES),
+    tb=st.sampled_from(hs.TIE_VALUES),
+)
+def test_batch_equals_naive(text, sig, ta, tb):
+    h = _compile_or_skip(text)
+    thresholds = {t: {"Ta": ta, "Tb": tb}[t] for t in h.thresholds}
+    holds, defined = h.evaluate3(sig, thresholds)
+    assert np.array_equal(h.evaluate(sig, thresholds), holds)
+    for r in range(holds.shape[0]):
+        ref = naive.hyp_naive_values(h.tree, {k: v[r] for k, v in sig.items()}, thresholds)
+        assert holds[r].tolist() == [v is True for v in ref], (text, r)
+        assert defined[r].tolist() == [v is not None for v in ref], (text, r)
+
+
+def test_kleene_examples():
+    # mean(Rx1, 3) is undefined at samples 0 and 1
+    sig = {"Rx1": np.array([5.0, 5.0, 5.0, 5.0]), "Rx2": np.array([-1.0, 1.0, -1.0, 1.0])}
+    u = "mean(Rx1, 3) > 0"
+    cases = {
+        f"{u} & Rx2 > 0": [False, None, False, True],  # false & u is false
+        f"{u} | Rx2 > 0": [None, True, True, True],  # true | u is true
+        f"~({u})": [None, None, False, False],  # ~u is u
+        f"consec({u} | Rx2 > 0, 2)": [None, None, True, True],
+        f"consec(Rx2 > 0 & {u}, 2)": [None, False, False, False],
+    }
+    for text, want in cases.items():
+        h = compile_hypothesis(text, RES)
+        holds, defined = h.evaluate3(sig, {})
+        got = [bool(x) if d else None for x, d in zip(holds, defined, strict=True)]
+        assert got == want, text
+        assert h.evaluate(sig, {}).tolist() == [w is True for w in want]  # undefined → no alarm
+
+
+def test_dh1_by_hand():
+    n = 40
+    rx3 = np.zeros(n)
+    rx3[[31, 32, 35]] = 1.0  # a two-sample crossing at 31-32, a single one at 35
+    rp1 = np.zeros(n)
+    rp1[33] = 60.0  # mean over 30 samples is 2.0 at samples 33..62
+    b1 = np.zeros(n)
+    b1[32] = 500.0  # the B1 gate vetoes sample 32
+    h = compile_hypothesis(DH1, RES)
+    d = h.evaluate({"Rx3": rx3, "Rp1": rp1, "B1": b1}, {"Tx3": 0.5, "Tp1": 1.0})
+    assert np.flatnonzero(d).tolist() == []  # 32 vetoed by B1; 33 is not a pair
+    b1[32] = 0.0
+    d = h.evaluate({"Rx3": rx3, "Rp1": rp1, "B1": b1}, {"Tx3": 0.5, "Tp1": 1.0})
+    assert np.flatnonzero(d).tolist() == [32]  # trailing: the pair 31, 32 decides at 32
+    d = h.evaluate({"Rx3": rx3, "Rp1": rp1, "B1": b1}, {"Tx3": 0.5, "Tp1": 3.0})
+    assert np.flatnonzero(d).tolist() == [32]
+
+
+def test_mean_is_summed_oldest_first():
+    # 1e16 + 1 - 1e16 in order loses the 1; a cumulative-sum difference would differ here
+    x = np.array([1e16, 1.0, -1e16, 0.0])
+    h = compile_hypothesis("mean(Rx1, 3) > T", RES)
+    s = ((0.0 + 1e16) + 1.0) + -1e16
+    assert h.evaluate({"Rx1": x}, {"Tx1": s / 3 - 1e-300}).tolist() == [False, False, True, False]
+    assert h.evaluate({"Rx1": x}, {"Tx1": s / 3}).tolist() == [False, False, False, False]
+
+
+def test_durations_use_the_rate():
+    h = compile_hypothesis("consec(Rx3 > 0, 3ms)", RES)
+    x = np.ones(6)
+    assert h.evaluate({"Rx3": x}, {}, rate=1000.0).tolist() == [False] * 2 + [True] * 4
+    assert h.evaluate({"Rx3": x}, {}, rate=2000.0).tolist() == [False] * 5 + [True]
+    with pytest.raises(HypothesisError, match=r"window 3ms is 1.5 samples at 500 Hz") as info:
+        h.evaluate({"Rx3": x}, {}, rate=500.0)
+    assert info.value.render().splitlines()[2] == "    " + " " * 16 + "^^^"
+    with pytest.raises(HypothesisError, match="needs the residuals' sample rate"):
+        h.evaluate({"Rx3": x}, {})
+    assert h.warmup(1000.0) == 2
+
+
+def test_signalset_input_gives_its_rate():
+    values = np.zeros((2, 1, 50))
+    values[1, 0, 10:] = 1.0
+    s = SignalSet(("Rx3",), values, dt=1e-3)
+    h = compile_hypothesis("mean(Rx3, 10ms) > 0.5", RES)
+    d = h.evaluate(s, {})
+    assert d.shape == (2, 50) and not d[0].any()
+    assert np.flatnonzero(d[1])[0] == 15  # 6 of the last 10 samples are 1
+
+
+def test_leading_axes_broadcast():
+    rng = np.random.default_rng(7)
+    h = compile_hypothesis(DH1, RES)
+    sig = {k: rng.normal(size=(2, 3, 60)) for k in ("Rx3", "Rp1")}
+    sig["B1"] = rng.normal(size=(60,)) * 100  # shared by every run
+    d = h.evaluate(sig, {"Tx3": 0.1, "Tp1": 0.5})
+    assert d.shape == (2, 3, 60)
+    one = h.evaluate(
+        {"Rx3": sig["Rx3"][1, 2], "Rp1": sig["Rp1"][1, 2], "B1": sig["B1"]},
+        {"Tx3": 0.1, "Tp1": 0.5},
+    )
+    assert np.array_equal(d[1, 2], one)
+
+
+@pytest.mark.parametrize(
+    ("signals", "thresholds", "message"),
+    [
+        (
+            {"Rx3": np.zeros(5), "Rp1": np.zeros(5)},
+            {"Tx3": 0, "Tp1": 1},
+            "missing residual signal 'B1'",
+        ),
+        (
+            {"Rx3": np.zeros(5), "Rp1": np.zeros(5), "B1": np.zeros(4)},
+            {"Tx3": 0, "Tp1": 1},
+            "has 4 samples",
+        ),
+        (
+            {"Rx3": np.zeros(5), "Rp1": np.zeros(5), "B1": np.zeros(5)},
+            {"Tx3": 0},
+            "missing threshold value(s) Tp1",
+        ),
+        (
+            {"Rx3": np.zeros(5), "Rp1": np.zeros(5), "B1": np.zeros(5)},
+            {"Tx3": 0, "Tp1": 1, "Tq": 2},
+            "unknown threshold(s) Tq",
+        ),
+        (
+            {"Rx3": np.zeros(5), "Rp1": np.zeros(5), "B1": np.zeros(5)},
+            {"Tx3": "a", "Tp1": 1},
+            "must be a number",
+        ),
+        (
+            {"Rx3": np.array([0, np.nan, 0, 0, 0]), "Rp1": np.zeros(5), "B1": np.zeros(5)},
+            {"Tx3": 0, "Tp1": 1},
+            "non-finite value (nan) at index (1,)",
+        ),
+        (
+            {"Rx3": np.zeros((2, 5)), "Rp1": np.zeros((3, 5)), "B1": np.zeros(5)},
+            {"Tx3": 0, "Tp1": 1},
+            "does not broadcast",
+        ),
+    ],
+)
+def test_bad_inputs_are_hypothesis_errors(signals, thresholds, message):
+    h = compile_hypothesis(DH1, RES)
+    with pytest.raises(HypothesisError) as info:
+        h.evaluate(signals, thresholds)
+    assert message in str(info.value)
+
+
+def test_ieee_division_matches_naive():
+    h = compile_hypothesis("Rx1 / Rx2 > 1 | Rx1 / Rx2 < -1 | Rx1 / Rx2 >= 0", RES)
+    sig = {"Rx1": np.array([1.0, -1.0, 0.0, 2.0]), "Rx2": np.array([0.0, 0.0, 0.0, -0.0])}
+    ref = naive.hyp_naive_values(h.tree, sig, {})
+    assert h.evaluate(sig, {}).tolist() == [v is True for v in ref] == [True, True, False, True]
