@@ -3,6 +3,7 @@ Python RK4 loop (tests/naive.py), step halving, process noise."""
 
 from __future__ import annotations
 
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -77,16 +78,19 @@ def _radau_reference(sc: Scenario, draws: np.ndarray, t_out: np.ndarray) -> np.n
     y = list(equilibrium(sc).vector())
     out = np.empty((len(t_out), 6))
     n_hold = round(sc.timing.t_end / ref.hold)
+    tau = 1.0 / (2.0 * math.pi * ref.cutoff_hz)
     for k in range(n_hold):
         t0, t1 = k * ref.hold, (k + 1) * ref.hold
         sel = (t_out >= t0 - 1e-12) & (t_out < t1 - 1e-12)
+        z0 = naive.reference_loop(draws, t0, ref.hold, ref.cutoff_hz, ref.x0)
 
-        def f(t, yy):
-            xc = naive.reference_loop(draws, t, ref.hold, ref.cutoff_hz, ref.x0)
+        def f(t, yy, u=draws[k], z0=z0, t0=t0):
+            xc = u + (z0 - u) * math.exp(-(t - t0) / tau)  # the filter's closed form in a hold
             return naive.plant_rhs(list(yy), xc, pp)
 
         te = np.append(np.clip(t_out[sel], t0, t1), t1)  # also the end, to restart from
-        sol = solve_ivp(f, (t0, t1), y, method="Radau", rtol=1e-10, atol=1e-10, t_eval=te)
+        # the issue's reference: Radau, rtol 1e-10 (scipy's default atol 1e-6 on states of O(1..100))
+        sol = solve_ivp(f, (t0, t1), y, method="Radau", rtol=1e-10, t_eval=te)
         assert sol.success
         out[sel] = sol.y[:, :-1].T
         y = list(sol.y[:, -1])
