@@ -46,8 +46,9 @@ def register(app: typer.Typer) -> None:
         from ehafdi.cli.estimators import print_load_errors
         from ehafdi.errors import ConfigError
         from ehafdi.estimators.registry import load_registry
+        from ehafdi.reports.residuals import check_plot_path
         from ehafdi.scenario import load_scenario, parse_fault, validate_fault
-        from ehafdi.study.residuals import residual_study, save_study
+        from ehafdi.study.residuals import check_out_path, residual_study, save_study
 
         sc = load_scenario(scenario)
         if seed is not None and seed < 0:
@@ -60,9 +61,11 @@ def register(app: typer.Typer) -> None:
             names = [n.strip() for n in estimators.split(",") if n.strip()]
             if not names:
                 raise ConfigError(f"--estimators {estimators!r}: expected names such as E1,E3")
+        if out is not None:
+            check_out_path(out)
+        if plot is not None:
+            check_plot_path(plot)
         registry = load_registry([str(p) for p in plugins or ()])
-        if registry.errors:
-            print_load_errors(registry, warn=True)
         with _progress(disable=as_json) as progress:
             study = residual_study(
                 sc,
@@ -82,8 +85,11 @@ def register(app: typer.Typer) -> None:
             doc["plot"] = str(plot_residual_grid(study, plot))
         if as_json:
             typer.echo(json.dumps(doc, indent=2))
-            return
-        _print_stats(study, doc)
+        else:
+            _print_stats(study, doc)
+        # After the results: when the study fails instead, its one error line names these.
+        if registry.errors:
+            print_load_errors(registry, warn=True)
 
     del residuals_cmd
 

@@ -15,7 +15,7 @@ from ehafdi.errors import ConfigError
 from ehafdi.estimators.registry import Registry
 from ehafdi.study.residuals import ResidualStudy
 
-__all__ = ["estimator_rows", "plot_residual_grid", "stats_rows"]
+__all__ = ["check_plot_path", "estimator_rows", "plot_residual_grid", "stats_rows"]
 
 STATS_HEADERS = (
     "residual",
@@ -66,6 +66,14 @@ def estimator_rows(registry: Registry) -> tuple[tuple[str, ...], list[tuple[str,
     return ESTIMATOR_HEADERS, rows
 
 
+def check_plot_path(path: str | Path) -> Path:
+    """The plot file name as a Path; ConfigError unless it ends in .png, .svg or .pdf."""
+    p = Path(path)
+    if p.suffix.lower() not in (".png", ".svg", ".pdf"):
+        raise ConfigError(f"--plot {str(path)!r}: expected a .png, .svg or .pdf file name")
+    return p
+
+
 def plot_residual_grid(
     study: ResidualStudy,
     path: str | Path,
@@ -98,9 +106,7 @@ def plot_residual_grid(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    p = Path(path)
-    if p.suffix.lower() not in (".png", ".svg", ".pdf"):
-        raise ConfigError(f"--plot {str(path)!r}: expected a .png, .svg or .pdf file name")
+    p = check_plot_path(path)
     names = list(residuals) if residuals is not None else list(study.fault.names)
     for n in names:
         if n not in study.fault:

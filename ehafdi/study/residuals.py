@@ -27,6 +27,7 @@ __all__ = [
     "Progress",
     "ResidualStat",
     "ResidualStudy",
+    "check_out_path",
     "check_registered",
     "residual_stats",
     "residual_study",
@@ -347,6 +348,14 @@ def residual_study(
     )
 
 
+def check_out_path(path: str | Path) -> Path:
+    """The ``--out`` file name as a Path; ConfigError unless it ends in ``.npz``."""
+    p = Path(path)
+    if p.suffix != ".npz":
+        raise ConfigError(f"--out {str(path)!r}: expected a file name ending in .npz")
+    return p
+
+
 def save_study(study: ResidualStudy, path: str | Path) -> Path:
     """Write the residuals of both cases and their description to a ``.npz`` file.
 
@@ -359,9 +368,7 @@ def save_study(study: ResidualStudy, path: str | Path) -> Path:
     ConfigError
         The file cannot be written (names the path).
     """
-    p = Path(path)
-    if p.suffix != ".npz":
-        raise ConfigError(f"--out {str(path)!r}: expected a file name ending in .npz")
+    p = check_out_path(path)
     try:
         np.savez_compressed(
             p,
