@@ -4,3 +4,4 @@ docs_dir: docs
 strict: true
 nav:
   - Home: index.md
+  - Model: model.md

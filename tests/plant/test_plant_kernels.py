@@ -43,7 +43,7 @@ def test_equilibrium_is_a_fixed_point_of_the_equations():
     for di, s in zip(d, scale, strict=True):
         assert abs(di) <= 1e-9 * s
     # the note's derived values (eha-model.md §2): P_m0 = 63.67, d_a0 = 0.161, x_n0 = -4.784
-    assert eq.P_m == pytest.approx(63.66, abs=0.01)
+    assert eq.P_m == pytest.approx(63.67, abs=0.01)
     assert eq.d_a == pytest.approx(0.161, abs=0.001)
     assert eq.x_n == pytest.approx(-4.784, abs=0.001)
 
