@@ -19,6 +19,7 @@ COMMAND_MODULES = [
     "estimators",
     "residuals",
     "roc",
+    "hyp",
 ]
 
 app = typer.Typer(

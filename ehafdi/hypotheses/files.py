@@ -239,7 +239,15 @@ def parse_hyp(source: str, path: str | None = None) -> HypFile:
             expr_lines.append((line_offset + indent, line_offset + len(text)))
             continue
         in_expression = False
-        if re.match(r"note(\s|$)", text):  # free text: not tokenized
+        first = re.match(r"\S+", text)
+        word = first.group().split("=")[0] if first else ""
+        if word not in _KEYWORDS:  # checked before tokenizing, so the message names the word
+            raise lines.error(
+                f"unknown statement {word or text.split()[0]!r}; expected one of "
+                f"{', '.join(_KEYWORDS)}",
+                lines.span(line_offset, len(word) or 1, lineno, 1),
+            )
+        if word == "note":  # free text: not tokenized
             if name is None:
                 raise lines.error(
                     "the file must start with 'hypothesis NAME targets F...'",
