@@ -3,16 +3,12 @@ counters, argument errors."""
 
 from __future__ import annotations
 
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from ehafdi.errors import ConfigError
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ for naive.py
 from ehafdi.plant import simulate
 from ehafdi.scenario import FaultCase, Scenario
 from ehafdi.scenario.spec import ReferenceSpec, SensorSpec, TimingSpec

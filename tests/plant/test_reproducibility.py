@@ -11,13 +11,15 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import chi2
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ for naive.py
-from ehafdi.plant import reference_draws, simulate
-from ehafdi.scenario import Scenario
+from ehafdi.plant import reference_draws, reference_signal, simulate
+from ehafdi.scenario import FaultCase, Scenario
 from ehafdi.scenario.spec import ProcessNoise, SensorSpec, TimingSpec
 
 DEFAULT = Scenario()
 QUIET = SensorSpec(sigma_x_m=0.0, sigma_P_mm=0.0, sigma_i_cm=0.0)
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ for naive.py
+import naive  # noqa: E402
 
 
 def short(t_end: float, **timing) -> Scenario:
@@ -35,7 +37,8 @@ def bits(a: np.ndarray) -> np.ndarray:
 def test_same_seed_same_bits_whatever_the_batch_split_or_threads():
     import numba
 
-    sc = short(0.5)
+    # with process noise on, so all three random streams are checked
+    sc = replace(short(0.5), process_noise=ProcessNoise(q=(1e-6, 1e-3, 1.0, 1e-4, 1.0, 1e-6)))
     # 37 runs in blocks of 16: two blocks through the SIMD loop (LLVM vectorises the lane loop
     # from 16 lanes on with AVX-512) and a block of 5 through its scalar remainder
     full = simulate(sc, runs=37, block=16)
@@ -56,6 +59,31 @@ def test_same_seed_same_bits_whatever_the_batch_split_or_threads():
             assert np.array_equal(part.counts[j], full.counts[r])
     other = simulate(replace(sc, monte_carlo=replace(sc.monte_carlo, seed=7)), runs=[5])
     assert not np.array_equal(other.measurements["x_c"][0], full.measurements["x_c"][5])
+
+
+def test_streams_do_not_depend_on_the_fault_case():
+    sc = replace(short(7.0), process_noise=ProcessNoise(q=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0)))
+    nf = simulate(sc, runs=[4])
+    f5 = simulate(sc, FaultCase("F5", -1200.0), runs=[4])
+    assert np.array_equal(bits(nf.measurements["x_c"]), bits(f5.measurements["x_c"]))
+    before = nf.states.window(0.0, 6.0)  # the fault starts at 6 s: identical up to there
+    assert np.array_equal(bits(nf.states.values[..., before]), bits(f5.states.values[..., before]))
+    assert not np.array_equal(nf.states["P_m"][:, -1], f5.states["P_m"][:, -1])
+
+
+def test_reference_signal_matches_the_loop_and_the_kernel():
+    sc = short(1.0)
+    draws = reference_draws(sc, 2, 10)
+    t = np.linspace(0.0, 0.999, 37)
+    loop = [naive.reference_loop(draws, ti, 0.1, 0.5, 2.0) for ti in t]
+    # closed form vs hold-by-hold loop: rounding only
+    np.testing.assert_allclose(reference_signal(sc, draws, t), loop, rtol=0, atol=1e-13)
+    sim = simulate(sc, runs=[2])
+    tk = sim.measurements.time
+    # the kernel steps the exact solution 100000 times: rounding growth bound 1e-11 cm
+    np.testing.assert_allclose(
+        sim.measurements["x_c"][0], reference_signal(sc, draws, tk), atol=1e-11
+    )
 
 
 def test_reference_draws_have_the_stated_mean_and_variance():
