@@ -307,6 +307,10 @@ class ResidualBank:
             self._run(tasks, executor, progress)
         return [self._assemble(plan) for plan in plans]
 
+    def missing_runs(self, requests: Sequence[Request]) -> int:
+        """How many runs (counted per chunk task) the requests would compute; 0 when all cached."""
+        return sum(len(t.runs) for t in self._missing([self._plan(r) for r in requests]))
+
     def info(self) -> dict[str, Any]:
         """What the cache holds (see :meth:`ChunkStore.info`)."""
         return self.store.info()

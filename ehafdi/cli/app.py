@@ -20,6 +20,9 @@ COMMAND_MODULES = [
     "residuals",
     "roc",
     "hyp",
+    "bank",
+    "dmatrix",
+    "logic",
 ]
 
 app = typer.Typer(

@@ -1,0 +1,211 @@
+"""``ehafdi dmatrix``: the simulated D-matrix (Table 2), its effect sizes and non-isolable groups."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import typer
+
+__all__ = ["StudyOptions", "register", "run_study"]
+
+
+class StudyOptions:
+    """The options ``dmatrix`` and ``logic`` share, as typer parameters."""
+
+    scenario = typer.Option(None, "--scenario", help="Scenario TOML (default: the paper's).")
+    runs = typer.Option(None, "--runs", help="Monte Carlo runs per case (default 20).")
+    fault = typer.Option(
+        None,
+        "--fault",
+        metavar="F1=0.09",
+        help="Magnitude for a fault (repeatable; default: the largest of Table 1).",
+    )
+    residuals = typer.Option(
+        None, "--residuals", metavar="Rx1,Rp1,...", help="Residual columns (default: the paper's)."
+    )
+    jobs = typer.Option(None, "--jobs", help="Local worker processes (default: all cores).")
+    scheduler = typer.Option(
+        None, "--scheduler", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786."
+    )
+    cache_dir = typer.Option(
+        None, "--cache-dir", help="Residual cache (default: $EHAFDI_CACHE or the user cache)."
+    )
+    plugins = typer.Option(None, "--plugins", metavar="DIR", help="Also load plugins from DIR.")
+
+
+def _split(text: str | None) -> list[str] | None:
+    if text is None:
+        return None
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        from ehafdi.errors import ConfigError
+
+        raise ConfigError(f"--residuals {text!r}: expected names such as Rx1,Rp1")
+    return names
+
+
+class ProgressBar:
+    """A rich progress bar on stderr: runs done, runs/s, time left (``progress(done, total)``)."""
+
+    def __init__(self, disable: bool) -> None:
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TaskProgressColumn,
+            TextColumn,
+            TimeRemainingColumn,
+        )
+
+        class _Rate(TextColumn):
+            def render(self, task):  # runs per second so far
+                speed = task.finished_speed or task.speed
+                return f"{speed:.2f} runs/s" if speed else "– runs/s"
+
+        self.bar = Progress(
+            TextColumn("simulating"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TaskProgressColumn(),
+            _Rate(""),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            transient=True,
+            disable=disable,
+        )
+        self.task = None
+
+    def __enter__(self) -> ProgressBar:
+        self.bar.__enter__()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.bar.__exit__(*exc)
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.task is None:
+            self.task = self.bar.add_task("runs", total=total)
+        self.bar.update(self.task, completed=done, total=total)
+
+
+def run_study(
+    scenario: Path | None,
+    runs: int | None,
+    fault: list[str] | None,
+    residuals: str | None,
+    jobs: int | None,
+    scheduler: str | None,
+    cache_dir: Path | None,
+    plugins: list[Path] | None,
+    quiet: bool,
+):
+    """Validate the shared options, then run :func:`ehafdi.study.dmatrix.run_dmatrix`."""
+    from ehafdi.errors import ConfigError
+    from ehafdi.estimators.registry import load_registry
+    from ehafdi.scenario import load_scenario, parse_fault, validate_fault
+    from ehafdi.study.dmatrix import DMATRIX_RUNS, run_dmatrix
+
+    sc = load_scenario(scenario)
+    overrides: dict[str, float] = {}
+    for text in fault or ():
+        case = parse_fault(text)
+        if case.fault is None:
+            raise ConfigError("--fault NF: NF is always the reference row; name a fault F1..F5")
+        overrides[case.fault] = validate_fault(case, sc).magnitude
+    if jobs is not None and jobs < 1:
+        raise ConfigError(f"--jobs {jobs}: expected a positive number of worker processes")
+    if runs is not None and runs < 2:
+        raise ConfigError(f"--runs {runs}: expected at least 2 runs (a run-to-run spread)")
+    registry = load_registry([str(p) for p in plugins or ()])
+    with ProgressBar(disable=quiet) as bar:
+        return run_dmatrix(
+            sc,
+            runs=runs or DMATRIX_RUNS,
+            faults=overrides,
+            residuals=_split(residuals),
+            cache_dir=cache_dir,
+            jobs=jobs,
+            scheduler=scheduler,
+            registry=registry,
+            progress=bar,
+        )
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``dmatrix`` command to ``app``."""
+
+    @app.command("dmatrix")
+    def dmatrix_cmd(
+        scenario: Path | None = StudyOptions.scenario,
+        runs: int | None = StudyOptions.runs,
+        fault: list[str] | None = StudyOptions.fault,
+        residuals: str | None = StudyOptions.residuals,
+        effects: bool = typer.Option(False, "--effects", help="Also print the effect sizes."),
+        as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+        csv_file: Path | None = typer.Option(None, "--csv", help="Write every cell to FILE.csv."),
+        plot: Path | None = typer.Option(None, "--plot", help="Heatmap to FILE.png."),
+        jobs: int | None = StudyOptions.jobs,
+        scheduler: str | None = StudyOptions.scheduler,
+        cache_dir: Path | None = StudyOptions.cache_dir,
+        plugins: list[Path] | None = StudyOptions.plugins,
+    ) -> None:
+        """The D-matrix of the scenario (like the paper's Table 2) and the non-isolable groups."""
+        from ehafdi.reports.dmatrix import check_output_path, plot_heatmap, write_csv
+
+        if csv_file is not None:
+            check_output_path(csv_file, "--csv", (".csv",))
+        if plot is not None:
+            check_output_path(plot, "--plot", (".png", ".pdf", ".svg"))
+        study = run_study(
+            scenario, runs, fault, residuals, jobs, scheduler, cache_dir, plugins, as_json
+        )
+        doc = study.to_json()
+        if csv_file is not None:
+            doc["csv"] = str(write_csv(study.dmatrix, csv_file))
+        if plot is not None:
+            doc["plot"] = str(plot_heatmap(study.dmatrix, plot))
+        if as_json:
+            typer.echo(json.dumps(doc, indent=1))
+            return
+        print_dmatrix(study, effects=effects, doc=doc)
+
+    del dmatrix_cmd
+
+
+def print_dmatrix(study, *, effects: bool, doc: dict) -> None:
+    """The Table 2-like table, the rule, the non-isolable groups and the agreement with Table 2."""
+    from rich.console import Console
+
+    from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2, agreement
+    from ehafdi.reports.dmatrix import dmatrix_table, effects_table
+
+    dm = study.dmatrix
+    con = Console()
+    if not con.is_terminal:
+        con = Console(width=160)
+    con.print(dmatrix_table(dm))
+    con.print(f"rule: {dm.rule.describe()}")
+    groups = dm.non_isolable
+    con.print(
+        "non-isolable groups: "
+        + ("; ".join(" ≡ ".join(g) for g in groups) if groups else "none (every row differs)")
+    )
+    agree, total, diff = agreement(dm, PAPER_TABLE2, PAPER_RESIDUALS)
+    if total:
+        cells = ", ".join(f"{f}/{r} ({o} vs {p})" for f, r, o, p in diff) or "none"
+        con.print(
+            f"agreement with the paper's Table 2: {agree}/{total} cells; differing (*): {cells}"
+        )
+    if effects:
+        con.print(effects_table(dm))
+    t = study.timings
+    con.print(
+        f"[dim]{dm.n_runs} runs per case; estimators {', '.join(study.estimators)}; "
+        f"{int(t['chunks_computed'])} chunks computed; {t['total_s']:.1f} s[/dim]"
+    )
+    for key in ("csv", "plot"):
+        if key in doc:
+            con.print(f"wrote {doc[key]}")

@@ -1,0 +1,107 @@
+"""``ehafdi logic``: isolation logic from the D-matrix (like Table 3) and ``.hyp`` skeletons."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+from ehafdi.cli.dmatrix import StudyOptions, run_study
+
+__all__ = ["register"]
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``logic`` command to ``app``."""
+
+    @app.command("logic")
+    def logic_cmd(
+        as_json: bool = typer.Option(False, "--json", help="Print the logic as JSON."),
+        write_hyp: Path | None = typer.Option(
+            None, "--write-hyp", metavar="DIR", help="Write one .hyp skeleton per group to DIR."
+        ),
+        paper: bool = typer.Option(
+            False, "--paper", help="Derive the logic from the paper's Table 2 instead."
+        ),
+        scenario: Path | None = StudyOptions.scenario,
+        runs: int | None = StudyOptions.runs,
+        fault: list[str] | None = StudyOptions.fault,
+        residuals: str | None = StudyOptions.residuals,
+        jobs: int | None = StudyOptions.jobs,
+        scheduler: str | None = StudyOptions.scheduler,
+        cache_dir: Path | None = StudyOptions.cache_dir,
+        plugins: list[Path] | None = StudyOptions.plugins,
+    ) -> None:
+        """Shortest isolating conjunction per fault group, with exonerations (¬), like Table 3."""
+        from rich.console import Console
+
+        from ehafdi.errors import ConfigError
+        from ehafdi.reports.dmatrix import logic_table, write_hyp_skeletons
+
+        if write_hyp is not None and write_hyp.exists() and not write_hyp.is_dir():
+            raise ConfigError(f"--write-hyp {write_hyp}: exists and is not a folder")
+        if paper:
+            if write_hyp is not None:
+                raise ConfigError(
+                    "--write-hyp needs the simulated D-matrix (thresholds come from the NF "
+                    "spread); drop --paper"
+                )
+            logic, doc, header = _paper_logic(), {"source": "paper Table 2"}, None
+        else:
+            study = run_study(
+                scenario, runs, fault, residuals, jobs, scheduler, cache_dir, plugins, as_json
+            )
+            logic = study.logic
+            dm = study.dmatrix
+            doc = {
+                "source": "simulated D-matrix",
+                "runs": dm.n_runs,
+                "seed": study.scenario.monte_carlo.seed,
+            }
+            header = (
+                f"Skeleton written by `ehafdi logic --write-hyp` from the simulated D-matrix\n"
+                f"({dm.n_runs} runs per case, seed {study.scenario.monte_carlo.seed}, steady window "
+                f"{dm.window[0]:g}-{dm.window[1]:g} s). Edit the expression and sweeps freely."
+            )
+        doc.update(logic.to_json())
+        if write_hyp is not None:
+            from ehafdi.scenario import FAULTS
+
+            paths = write_hyp_skeletons(
+                logic,
+                study.nf_spread,
+                write_hyp,
+                fas=[(c.fault, c.magnitude) for c in study.cases],
+                magnitudes={f: FAULTS[f].magnitudes for f in FAULTS},
+                header=header or "",
+            )
+            doc["hyp_files"] = [str(p) for p in paths]
+        if as_json:
+            typer.echo(json.dumps(doc, indent=1))
+            return
+        con = Console()
+        if not con.is_terminal:
+            con = Console(width=160)
+        con.print(logic_table(logic))
+        groups = logic.non_isolable
+        if groups:
+            con.print(
+                "non-isolable (identical rows, one rule per group): "
+                + "; ".join(" ≡ ".join(g) for g in groups)
+            )
+        for p in doc.get("hyp_files", []):
+            con.print(f"wrote {p}")
+
+    del logic_cmd
+
+
+def _paper_logic():
+    import numpy as np
+
+    from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2
+    from ehafdi.analysis.isolation import derive_logic
+
+    faults = [f for f in PAPER_TABLE2 if f != "NF"]
+    m = np.array([PAPER_TABLE2[f] for f in faults])
+    return derive_logic(m, faults, PAPER_RESIDUALS, nf_row=PAPER_TABLE2["NF"])
