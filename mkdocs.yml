@@ -4,4 +4,5 @@ docs_dir: docs
 strict: true
 nav:
   - Home: index.md
+  - Writing a plugin: plugins.md
   - Model: model.md
