@@ -21,6 +21,7 @@ from ehafdi.analysis.roc import RATES, GridRoc, Recommendation, monotonicity
 from ehafdi.errors import ConfigError
 
 __all__ = [
+    "CEILING_MIN_PFA",
     "RATE_NAMES",
     "RocTable",
     "build_tables",
@@ -166,18 +167,27 @@ def rich_tables(tables: Sequence[RocTable]) -> list[Any]:
     return out
 
 
-def ceiling_excess(study: Any, grid: GridRoc) -> np.ndarray | None:
+CEILING_MIN_PFA = 1e-3
+"""Cells below this per-sample P_FA are not checked against the ceiling: over 400 runs × 4000
+samples that is under ~1600 alarm samples from a handful of runs, where a t-interval over runs
+is not reliable (and the Gaussian tail is not what the check is about)."""
+
+
+def ceiling_excess(
+    study: Any, grid: GridRoc, min_pfa: float = CEILING_MIN_PFA
+) -> np.ndarray | None:
     """``P_D lower bound − ceiling(P_FA upper bound)`` per cell (per sample, NF), or ``None``.
 
     Positive values are cells where the simulation beats the white-Gaussian ceiling beyond the
-    confidence intervals of both rates.
+    confidence intervals of both rates. Cells with NF P_FA below ``min_pfa`` are NaN (unchecked).
     """
     ceiling = study.ceilings.get(grid.target)
     if ceiling is None or "NF" not in grid.false_alarm:
         return None
     pd = grid.pd("sample")
     pfa = grid.false_alarm["NF"].rate("sample")
-    return pd.lo - ceiling.pd(pfa.hi)
+    excess = pd.lo - ceiling.pd(pfa.hi)
+    return np.where(pfa.estimate >= min_pfa, excess, np.nan)
 
 
 def _rec_text(rec: Recommendation | None, grid: GridRoc, rate: str) -> str:
@@ -236,7 +246,8 @@ def summary_lines(study: Any) -> list[str]:
                 f"NF σ {ceiling.sigma:.4g} ({ceiling.shift / ceiling.sigma:.2f} σ): P_D ≤ "
                 f"{float(ceiling.pd(study.acceptance.pfa_max)):.3f} at P_FA = "
                 f"{study.acceptance.pfa_max:g}; cells above it beyond their intervals: "
-                f"{int((ex > 0).sum())} of {ex.size}"
+                f"{int((ex > 0).sum())} of {int(np.isfinite(ex).sum())} checked "
+                f"(P_FA ≥ {CEILING_MIN_PFA:g})"
             )
     return lines
 
@@ -329,8 +340,9 @@ def study_json(study: Any) -> dict[str, Any]:
             entry["ceiling"] = {
                 **ceiling.as_dict(),
                 "pd_at_pfa_max": float(ceiling.pd(study.acceptance.pfa_max)),
+                "cells_checked": int(np.isfinite(ex).sum()),
                 "cells_above": int((ex > 0).sum()),
-                "max_excess": float(ex.max()),
+                "max_excess": float(np.nanmax(ex)) if np.isfinite(ex).any() else None,
             }
         out["targets"].append(entry)
     return _nan_to_none(out)
@@ -429,9 +441,8 @@ def plot_roc(study: Any, path: str | Path, rate: str = "sample") -> None:
                 (0, acc.pd_min),
                 acc.pfa_max,
                 1 - acc.pd_min,
-                fill=True,
-                alpha=0.12,
-                color="green",
+                facecolor=(0.0, 0.6, 0.0, 0.12),
+                edgecolor="green",
                 lw=1.5,
                 label=f"acceptable ({acc.describe()})",
             )

@@ -156,7 +156,8 @@ def test_ceiling_drawn_and_never_exceeded(dh1):
         # the synthetic shift is 0.42 × magnitude; 24 runs × 4000 samples: se of a mean < 1e-3
         assert c.shift == pytest.approx(0.42 * mag, abs=2e-3)
         assert c.sigma == pytest.approx(0.05, rel=0.02)
-        assert (ceiling_excess(dh1, g) <= 0).all()
+        ex = ceiling_excess(dh1, g)
+        assert np.isfinite(ex).sum() > 0 and not (ex > 0).any()
     assert _study("dh1_mean.hyp", runs=4).ceilings == {}  # mean(Rx3, 30): no white ceiling
 
 
@@ -328,7 +329,8 @@ def test_study_dh1_as_printed(real_bank):
     st = _real(real_bank, "dh1.hyp")
     g09 = next(g for g in st.grids if g.target == "F1=+0.09")
     for g in st.grids:  # per sample: never above the white-Gaussian ceiling beyond the CIs
-        assert (ceiling_excess(st, g) <= 0).all()
+        ex = ceiling_excess(st, g)
+        assert np.isfinite(ex).sum() > 0 and not (ex > 0).any()
         assert g.recommend("sample", Acceptance()) is None  # the printed DH1 cannot make it
     # per run, with Tx3 up to 0.2 V: P_D > 0.9 at P_FA < 0.1 at F1 = +0.09 (feasibility 0.96/0.04)
     assert g09.recommend("run", Acceptance()) is not None
