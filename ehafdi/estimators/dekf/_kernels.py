@@ -35,8 +35,8 @@ def _matmul(A, B, out):
 def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
     """One filter period of classical RK4 with ``nsub`` substeps, and its exact tangent-linear map.
 
-    ``xo`` (n,) receives the mean at the end of the period; ``Z`` (n, n + p + 1) receives
-    ``[Φ | G | Γ] = ∂xo/∂[x, θ, u0]``, the derivative of this discrete map itself (so the covariance
+    ``xo`` (n,) receives the mean at the end of the period; ``Z`` (n, n + p + 2) receives
+    ``[Φ | G | Γ₀ | Γ₁] = ∂xo/∂[x, θ, u0, u1]``, the derivative of this discrete map itself (so the covariance
     transition is consistent with the mean, estimation-and-semantics.md §A.7 rule 1). The input is
     held at ``u0`` (zero-order hold) or, with ``linear_input``, interpolated from ``u0`` to ``u1``.
     ``w`` is a :func:`rk4_work` tuple of scratch arrays.
@@ -44,7 +44,7 @@ def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
     xs, kacc, ksum, f, Fu, A, Fth, Zs, dK, dKsum = w
     n = x.shape[0]
     p = th.shape[0]
-    c = n + p + 1
+    c = n + p + 2
     h = T / nsub
     for i in range(n):
         xo[i] = x[i]
@@ -70,17 +70,19 @@ def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
             if linear_input:
                 lam = tau / T
                 u = u0 + lam * (u1 - u0)
-                du = 1.0 - lam
+                du0 = 1.0 - lam
+                du1 = lam
             else:
                 u = u0
-                du = 1.0
+                du0 = 1.0
+                du1 = 0.0
             # stage point: x + a·k_prev, Z + a·dK_prev
             for i in range(n):
                 xs[i] = xo[i] + a * kacc[i]
                 for j in range(c):
                     Zs[i, j] = Z[i, j] + a * dK[i, j]
             model_fj(model, xs, u, th, prm, f, A, Fth, Fu)
-            # dK = A·Zs + [0 | ∂f/∂θ | ∂f/∂u·∂u/∂u0], skipping A's structural zeros
+            # dK = A·Zs + [0 | ∂f/∂θ | ∂f/∂u·∂u/∂u0 | ∂f/∂u·∂u/∂u1], skipping A's structural zeros
             for i in range(n):
                 kacc[i] = f[i]
                 ksum[i] += wt * f[i]
@@ -93,7 +95,8 @@ def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
                             dK[i, j] += aiq * Zs[q, j]
                 for j in range(p):
                     dK[i, n + j] += Fth[i, j]
-                dK[i, n + p] += Fu[i] * du
+                dK[i, n + p] += Fu[i] * du0
+                dK[i, n + p + 1] += Fu[i] * du1
                 for j in range(c):
                     dKsum[i, j] += wt * dK[i, j]
         for i in range(n):
@@ -105,7 +108,7 @@ def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
 @njit(cache=True)
 def rk4_work(n, p):
     """Scratch arrays for :func:`rk4_tl`."""
-    c = n + p + 1
+    c = n + p + 2
     return (
         np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((n, n)),
         np.zeros((n, p)), np.zeros((n, c)), np.zeros((n, c)), np.zeros((n, c)),
@@ -317,6 +320,7 @@ def dekf_batch(
     theta,
     sig_th,
     xpost,
+    xsd,
     nees,
     nees_par,
 ):
@@ -326,7 +330,7 @@ def dekf_batch(
     (m, m), ``Qc`` (n, n) continuous process noise density, ``Ru`` input-noise variance; ``x0``
     (n,), ``P0`` (n, n), ``th0`` (p,), ``Pw0``/``Qw`` (p, p). Outputs (written): ``innov``
     (runs, N, m) prior innovations, ``nis`` (runs, N), ``theta``/``sig_th`` (runs, N, p) posterior
-    parameters and their σ, ``xpost`` (runs, N or 1, n), ``nees``/``nees_par`` (runs, N) against
+    parameters and their σ, ``xpost``/``xsd`` (runs, N or 1, n) posterior states and σ, ``nees``/``nees_par`` (runs, N) against
     ``truth_x`` (runs, N, n) and ``truth_th`` (runs, N, p) when ``use_truth``.
     """
     n_runs, N, m = y.shape
@@ -343,7 +347,7 @@ def dekf_batch(
         Pz = np.zeros((nz, nz))
         Pz[:n, :n] = P0
         Pz[n:, n:] = Pw0
-        Z = np.zeros((n, n + p + 1))
+        Z = np.zeros((n, n + p + 2))
         wrk = rk4_work(n, p)
         wvl = np.zeros((9 * n, n))
         A = np.zeros((n, n))
@@ -397,10 +401,13 @@ def dekf_batch(
                     # Q_d by van Loan on the Jacobian at the step's start (the posterior)
                     model_jac(model, x, u[r, k - 1], th, prm, A, Fth, Fu)
                     vanloan(A, Qc, T, scale, Qd, wvl)
-                # measured-input noise through the ZOH input map Γ: Q += Γ σ_u² Γᵀ
+                # measured-input noise through the discrete map's input derivatives:
+                # Q += σ_u² (Γ₀Γ₀ᵀ + Γ₁Γ₁ᵀ) (Γ₁ = 0 for a zero-order hold)
                 for i in range(n):
                     for j in range(n):
-                        Qt[i, j] = Qd[i, j] + Ru * Z[i, n + p] * Z[j, n + p]
+                        Qt[i, j] = Qd[i, j] + Ru * (
+                            Z[i, n + p] * Z[j, n + p] + Z[i, n + p + 1] * Z[j, n + p + 1]
+                        )
                 for i in range(n):
                     x[i] = xp[i]
                 if mode == MODE_JOINT:
@@ -554,12 +561,7 @@ def dekf_batch(
                 theta[r, k, j] = th[j]
                 v = Pz[n + j, n + j] if mode == MODE_JOINT else Pw[j, j]
                 sig_th[r, k, j] = math.sqrt(max(v, 0.0))
-            if store_x:
-                for i in range(n):
-                    xpost[r, k, i] = x[i]
-            if use_truth:
-                for i in range(n):
-                    e[i] = x[i] - truth_x[r, k, i]
+            if store_x or use_truth:
                 if mode == MODE_JOINT:
                     for i in range(n):
                         for j in range(n):
@@ -574,6 +576,13 @@ def dekf_batch(
                                     for b in range(p):
                                         acc += Psi[i, a] * Pw[a, b] * Psi[j, b]
                             Ptot[i, j] = acc
+            if store_x:
+                for i in range(n):
+                    xpost[r, k, i] = x[i]
+                    xsd[r, k, i] = math.sqrt(max(Ptot[i, i], 0.0))
+            if use_truth:
+                for i in range(n):
+                    e[i] = x[i] - truth_x[r, k, i]
                 nees[r, k] = _quad_inv(Ptot, e, Ln, tmpn)
                 if p > 0:
                     for j in range(p):

@@ -31,8 +31,9 @@ class FilterResult:
         Normalised innovation squared ``νᵀS⁻¹ν``, shape ``(runs, N)``.
     theta, sigma_theta
         Posterior normalised parameters and their standard deviations, shape ``(runs, N, p)``.
-    x
-        Posterior states, shape ``(runs, N, n)``, or ``None`` unless requested.
+    x, x_sigma
+        Posterior states and their σ (dual: from ``P + Ψ P^w Ψᵀ``), shape ``(runs, N, n)``, or
+        ``None`` unless requested.
     nees, nees_par
         State NEES (dual: with ``Ψ P^w Ψᵀ`` added to ``P``) and parameter NEES against the truth,
         shape ``(runs, N)``, or ``None`` without a truth.
@@ -43,6 +44,7 @@ class FilterResult:
     theta: np.ndarray
     sigma_theta: np.ndarray
     x: np.ndarray | None
+    x_sigma: np.ndarray | None
     nees: np.ndarray | None
     nees_par: np.ndarray | None
 
@@ -126,7 +128,7 @@ def discrete_step(
     x_next : numpy.ndarray
         Shape ``(n,)``.
     Z : numpy.ndarray
-        ``[Φ | G | Γ] = ∂x_next/∂[x, θ, u0]``, shape ``(n, n + p + 1)``.
+        ``[Φ | G | Γ₀ | Γ₁] = ∂x_next/∂[x, θ, u0, u1]``, shape ``(n, n + p + 2)``.
     """
     from ehafdi.estimators.dekf import _kernels
 
@@ -134,7 +136,7 @@ def discrete_step(
     theta = _f64(theta, "theta", (None,))
     n, p = x.shape[0], theta.shape[0]
     xo = np.zeros(n)
-    Z = np.zeros((n, n + p + 1))
+    Z = np.zeros((n, n + p + 2))
     w = _kernels.rk4_work(n, p)
     _kernels.rk4_tl(
         int(model), x, float(u0), float(u1), bool(linear_input), theta,
@@ -260,12 +262,13 @@ def run_filter(
     theta = np.zeros((n_runs, N, p))
     sig = np.zeros((n_runs, N, p))
     xpost = np.zeros((n_runs, N if store_x else 1, n))
+    xsd = np.zeros((n_runs, N if store_x else 1, n))
     nees = np.full((n_runs, N if use_truth else 1), np.nan)
     nees_par = np.full((n_runs, N if use_truth else 1), np.nan)
     args = (
         int(model), prm, H, R, Qc, float(Ru), x0, P0, theta0, Pw0, Qw, y, u, float(T),
         int(substeps), bool(linear_input), MODES[mode], int(qd_every), scale, truth_x,
-        truth_theta, use_truth, bool(store_x), innov, nis, theta, sig, xpost, nees, nees_par,
+        truth_theta, use_truth, bool(store_x), innov, nis, theta, sig, xpost, xsd, nees, nees_par,
     )  # fmt: skip
     if threads is None:
         _kernels.dekf_batch(*args)
@@ -284,6 +287,7 @@ def run_filter(
         theta=theta,
         sigma_theta=sig,
         x=xpost if store_x else None,
+        x_sigma=xsd if store_x else None,
         nees=nees if use_truth else None,
         nees_par=nees_par if use_truth else None,
     )

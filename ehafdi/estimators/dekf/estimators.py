@@ -68,21 +68,26 @@ class DekfConfig(EstimatorConfig):
     eps_dz, eps_sgn, floor
         Model smoothing: softplus dead-zone width [mA], ``tanh(s/eps_sgn)`` for sgn [mA], floor under
         the orifice root [ksc] (E1, E2).
+    input_noise_gain
+        Multiplies the measured input's noise variance (E2, E3). With a first-order hold each input
+        sample's noise enters two consecutive steps; the filter treats the steps' noises as
+        independent, and this gain (tuned on NEES) covers the neglected positive correlation.
     """
 
     rate: float | None = None
     mode: str = "dual"
     substeps: int = 2
-    qd_every: int = 1
+    qd_every: int = 10  # van Loan every 10 ms: NEES/NIS equal to 3 decimals vs every step (docs)
     q_c: tuple[float, ...] = ()
     p0: tuple[float, ...] = ()
-    tau_K: float = 316.2
+    tau_K: float = 200.0
     tau_beta: float = 3.162
     sigma0_K: float = 0.01
     sigma0_beta: float = 0.01
-    eps_dz: float = 0.02
+    eps_dz: float = 0.005
     eps_sgn: float = 0.01
     floor: float = 1.0
+    input_noise_gain: float = 1.0
 
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
         "default": {},
@@ -116,7 +121,7 @@ class DekfConfig(EstimatorConfig):
         for name in ("tau_K", "tau_beta"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0 seconds, got {getattr(self, name)!r}")
-        for name in ("sigma0_K", "sigma0_beta", "eps_dz", "eps_sgn", "floor"):
+        for name in ("sigma0_K", "sigma0_beta", "eps_dz", "eps_sgn", "floor", "input_noise_gain"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if any(not q >= 0 for q in self.q_c) or any(not v > 0 for v in self.p0):
@@ -171,7 +176,7 @@ class DualEKFEstimator(Estimator):
         R = np.diag([self._sigma(sig[s]) ** 2 for s in self.meas_signals])
         # Table 1 noise is per sample: R directly (estimation-and-semantics.md §A.7 rule 4)
         in_sig = {"x_c": 0.0, "i_cm": sc.sensors.sigma_i_cm, "P_mm": sc.sensors.sigma_P_mm}
-        Ru = self._sigma(in_sig[self.input_signal]) ** 2
+        Ru = c.input_noise_gain * self._sigma(in_sig[self.input_signal]) ** 2
         taus = (c.tau_K, c.tau_beta)[:p]
         sig0 = (c.sigma0_K, c.sigma0_beta)[:p]
         x0 = models.equilibrium(self.model_id, sc.plant, sc.reference.x0, prm)
@@ -269,9 +274,12 @@ class DualEKFEstimator(Estimator):
 class E1Config(DekfConfig):
     """Tunables of E1 (states x v P_m d_a d_b x_n); see :class:`DekfConfig`."""
 
-    q_c: tuple[float, ...] = (1e-8, 1e-4, 0.1, 1e-6, 1e-2, 1e-8)
+    # 1/50 of feasibility-dmatrix.md's joint-EKF q_c: with the sharper dead zone the model error is
+    # smaller, and this brings the ensemble NEES to n (docs/estimators.md)
+    q_c: tuple[float, ...] = (2e-10, 2e-6, 2e-3, 2e-8, 2e-4, 2e-10)
     p0: tuple[float, ...] = (1e-4, 1e-2, 1.0, 1e-4, 1.0, 1e-4)
     substeps: int = 2  # 2 × 0.5 ms RK4: margin around the smoothed dead zone (eha-model.md §7)
+    eps_dz: float = 0.002  # sharp smoothed dead zone: NEES bursts at flow reversals shrink
 
 
 @dataclass(frozen=True)
@@ -281,6 +289,7 @@ class E2Config(DekfConfig):
     q_c: tuple[float, ...] = (1e-7, 1e-3, 1.0, 1e-5, 0.1)
     p0: tuple[float, ...] = (1e-4, 1e-2, 1.0, 1e-4, 1.0)
     substeps: int = 2
+    input_noise_gain: float = 1.5  # first-order hold of i_cm: NEES-tuned (docs/estimators.md)
 
 
 @dataclass(frozen=True)
@@ -311,7 +320,7 @@ class E2(DualEKFEstimator):
     residuals = ("Rx2", "Rp2", "K2", "B2")
     Config = E2Config
     model_id, n_states, n_params = 2, 5, 2
-    input_signal, meas_signals, linear_input = "i_cm", ("x_m", "P_mm"), False
+    input_signal, meas_signals, linear_input = "i_cm", ("x_m", "P_mm"), True
 
 
 class E3(DualEKFEstimator):
