@@ -65,6 +65,69 @@ def reference_loop(draws, t, hold, cutoff_hz, x0):
 
 # --- estimators (one EKF predict/update, van Loan by quadrature) --------------------------------
 
+
+def rk4_linear_map(A, b, h: float, nsub: int):
+    """Classical RK4 with ``nsub`` steps of ``h`` on ``dx/dt = A x + b u`` (u held): ``(Φ, Γ)``.
+
+    For a linear ODE one RK4 step is the degree-4 Taylor polynomial of ``e^{hA}``; written out
+    term by term here, independent of the engine's tangent-linear recursion.
+    """
+    import numpy as np
+
+    n = A.shape[0]
+    hA = h * A
+    eye = np.eye(n)
+    phi = eye + hA + hA @ hA / 2 + hA @ hA @ hA / 6 + hA @ hA @ hA @ hA / 24
+    gam = h * (eye + hA / 2 + hA @ hA / 6 + hA @ hA @ hA / 24) @ b
+    Phi, Gam = eye, np.zeros(n)
+    for _ in range(nsub):
+        Phi, Gam = phi @ Phi, phi @ Gam + gam
+    return Phi, Gam
+
+
+def van_loan_quadrature(A, Qc, T: float):
+    """``∫₀ᵀ e^{As} Qc e^{Aᵀs} ds`` by adaptive quadrature of the matrix integrand (scipy)."""
+    from scipy.integrate import quad_vec
+    from scipy.linalg import expm
+
+    def integrand(s):
+        E = expm(A * s)
+        return E @ Qc @ E.T
+
+    val, _ = quad_vec(integrand, 0.0, T, epsabs=0.0, epsrel=1e-12)
+    return val
+
+
+def kalman_filter(Phi, Gam, H, R, Qd, Ru: float, x0, P0, y, u):
+    """The exact Kalman filter of ``x_{k+1} = Φ x_k + Γ (u_k + n_u)``, ``y_k = H x_k + n_y``.
+
+    Plain loops over one run; ``y`` (N, m), ``u`` (N,). Prior at k = 0 is ``(x0, P0)``; the
+    covariance update is in Joseph form. Returns the innovations (N, m), the NIS (N,), the
+    posterior states (N, n) and covariances (N, n, n).
+    """
+    import numpy as np
+
+    N, m = y.shape
+    n = x0.shape[0]
+    x, P = x0.astype(float).copy(), P0.astype(float).copy()
+    Q = Qd + Ru * np.outer(Gam, Gam)
+    innov, nis = np.zeros((N, m)), np.zeros(N)
+    xs, Ps = np.zeros((N, n)), np.zeros((N, n, n))
+    for k in range(N):
+        if k > 0:
+            x = Phi @ x + Gam * u[k - 1]
+            P = Phi @ P @ Phi.T + Q
+        nu = y[k] - H @ x
+        S = H @ P @ H.T + R
+        K = P @ H.T @ np.linalg.inv(S)
+        x = x + K @ nu
+        IKH = np.eye(n) - K @ H
+        P = IKH @ P @ IKH.T + K @ R @ K.T
+        innov[k], nis[k] = nu, nu @ np.linalg.solve(S, nu)
+        xs[k], Ps[k] = x, P
+    return innov, nis, xs, Ps
+
+
 # --- hypotheses (a loop interpreter of the expression semantics) --------------------------------
 
 
