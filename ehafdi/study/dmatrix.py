@@ -227,9 +227,9 @@ def run_dmatrix(
         window_s=(t_steady, t_end),
         rule=rule,
     )
-    logic = derive_logic(
-        dm.fault_rows, dm.faults[:-1], cols, nf_row=dm.nf_row, sensitivity=dm.sensitivity()
-    )
+    # rules must be false on NF's ideal signature (no residual fires); a 1 in the measured NF row
+    # is a false positive of the D-matrix test, shown in the table, not a signature to exclude
+    logic = derive_logic(dm.fault_rows, dm.faults[:-1], cols, sensitivity=dm.sensitivity())
     spread = _nf_spread(nf[:, :, window], cols)
     t_done = time.perf_counter()
     return DMatrixStudy(

@@ -1,0 +1,232 @@
+"""``ehafdi dmatrix``, ``ehafdi logic``, ``ehafdi bank``: output, cache reuse, .hyp skeletons, bad input.
+
+The fast tests use a 1.2 s scenario (fault ramp 0.4-0.6 s, steady window 0.8-1.2 s) with the real
+plant and the real E1-E3; the default-scenario D-matrix (the paper's Table 2) is the slow test.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ehafdi.cli.app import main
+from ehafdi.scenario import FaultTiming, MonteCarloSpec, Scenario, TimingSpec, scenario_to_toml
+
+E1, E2, E3 = ("Rx1", "Rp1", "K1", "B1"), ("Rx2", "Rp2", "K2", "B2"), ("Rx3", "K3")
+
+
+def run_cli(args, capsys, monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["ehafdi", *args])
+    code = 0
+    try:
+        main()
+    except SystemExit as exc:
+        code = exc.code or 0
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture(scope="module")
+def short_toml(tmp_path_factory):
+    sc = Scenario(
+        timing=TimingSpec(dt=1e-4, t_end=1.2, steady_start=0.8),
+        faults=FaultTiming(onset=0.4, full=0.6),
+        monte_carlo=MonteCarloSpec(seed=11),
+    )
+    p = tmp_path_factory.mktemp("sc") / "short.toml"
+    p.write_text(scenario_to_toml(sc))
+    return p
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("cache")
+
+
+def base(short_toml, cache, runs=3):
+    return ["--scenario", str(short_toml), "--runs", str(runs), "--cache-dir", str(cache)]
+
+
+def test_dmatrix_json_structure_and_exact_zeros(short_toml, cache, capsys, monkeypatch):
+    code, out, err = run_cli(
+        ["dmatrix", *base(short_toml, cache), "--jobs", "1", "--json"], capsys, monkeypatch
+    )
+    assert code == 0, err
+    doc = json.loads(out)
+    assert {"faults", "residuals", "matrix", "effect", "non_isolable"} <= set(doc)
+    assert doc["faults"] == ["F1", "F2", "F3", "F4", "F5", "NF"]
+    assert doc["residuals"] == [*E1, *E2, *E3]
+    m = np.array(doc["matrix"])
+    assert m.shape == (6, 10) and set(np.unique(m)) <= {0, 1}
+    # F3 (current-sensor bias) never reaches E1 and E3: their inputs are bit-identical to NF
+    f3 = doc["faults"].index("F3")
+    for r in (*E1, *E3):
+        j = doc["residuals"].index(r)
+        assert doc["effect"]["delta"][f3][j] == 0.0 and m[f3, j] == 0
+    assert doc["magnitudes"] == {"F1": 0.11, "F2": 5.0, "F3": 1.0, "F4": 100.0, "F5": -2000.0}
+    assert doc["logic"]["groups"] and doc["runs"] == 3
+
+
+def test_warm_cache_recomputes_nothing_and_gives_the_same_numbers(
+    short_toml, cache, capsys, monkeypatch
+):
+    args = ["dmatrix", *base(short_toml, cache), "--json"]
+    code1, out1, _ = run_cli(args, capsys, monkeypatch)
+    code2, out2, _ = run_cli(args, capsys, monkeypatch)
+    assert code1 == code2 == 0
+    assert json.loads(out1) == json.loads(out2)
+    from ehafdi.study.dmatrix import run_dmatrix
+
+    st = run_dmatrix(
+        __import__("ehafdi.scenario", fromlist=["load_scenario"]).load_scenario(short_toml),
+        runs=3,
+        cache_dir=cache,
+    )
+    assert st.timings["chunks_computed"] == 0
+
+
+def test_table_effects_csv_and_plot(short_toml, cache, tmp_path, capsys, monkeypatch):
+    csv_file, png = tmp_path / "dm.csv", tmp_path / "dm.png"
+    code, out, err = run_cli(
+        ["dmatrix", *base(short_toml, cache), "--effects", "--csv", str(csv_file), "--plot",
+         str(png)],
+        capsys,
+        monkeypatch,
+    )  # fmt: skip
+    assert code == 0, err
+    assert "D-matrix" in out and "non-isolable groups" in out and "Effects" in out
+    assert "agreement with the paper's Table 2" in out
+    rows = csv_file.read_text().splitlines()
+    assert rows[0].startswith("fault,case,residual,entry") and len(rows) == 1 + 6 * 10
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_residual_selection(short_toml, cache, capsys, monkeypatch):
+    code, out, err = run_cli(
+        ["dmatrix", *base(short_toml, cache), "--residuals", "Rx3,K3", "--json"],
+        capsys,
+        monkeypatch,
+    )
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["residuals"] == ["Rx3", "K3"] and doc["estimators"] == ["E3"]
+
+
+def test_logic_json_and_hyp_skeletons_that_hyp_check_accepts(
+    short_toml, cache, tmp_path, capsys, monkeypatch
+):
+    d = tmp_path / "hyp"
+    code, out, err = run_cli(
+        ["logic", *base(short_toml, cache), "--json", "--write-hyp", str(d)], capsys, monkeypatch
+    )
+    assert code == 0, err
+    doc = json.loads(out)
+    files = [Path(p) for p in doc["hyp_files"]]
+    assert files and all(p.exists() for p in files)
+    from ehafdi.hypotheses.files import load_hyp
+
+    for p, g in zip(files, [g for g in doc["groups"] if g["rule"]], strict=True):
+        hf = load_hyp(p)
+        assert list(hf.targets) == g["faults"]
+        hf.compile(doc["residuals"])  # names and sweeps check
+        assert len(hf.sweeps) == len(g["literals"])
+    code, out, err = run_cli(["hyp", "check", *map(str, files)], capsys, monkeypatch)
+    assert code == 0, err + out
+
+
+def test_logic_on_the_papers_table2_is_no_longer_than_table3(capsys, monkeypatch):
+    code, out, err = run_cli(["logic", "--paper", "--json"], capsys, monkeypatch)
+    assert code == 0, err
+    doc = json.loads(out)
+    table3 = {"F1": 3, "F2 F4": 2, "F3": 3, "F5": 1}
+    got = {" ".join(g["faults"]): len(g["literals"]) for g in doc["groups"]}
+    assert set(got) == set(table3)
+    assert all(got[k] <= table3[k] for k in table3), got
+    assert doc["non_isolable"] == [["F2", "F4"]]
+    code, out, _ = run_cli(["logic", "--paper"], capsys, monkeypatch)
+    assert "Rx3·¬Rp1·¬B1" in out and "Table 3" in out  # side by side
+
+
+def test_bank_info_and_clear(tmp_path, short_toml, capsys, monkeypatch):
+    c = tmp_path / "c"
+    run_cli(["dmatrix", *base(short_toml, c, runs=2), "--residuals", "Rx3", "--jobs", "1"], capsys,
+            monkeypatch)  # fmt: skip
+    code, out, _ = run_cli(["bank", "info", "--cache-dir", str(c), "--json"], capsys, monkeypatch)
+    info = json.loads(out)
+    assert code == 0 and info["entries"] and all(e["estimator"] == "E3" for e in info["entries"])
+    code, out, _ = run_cli(["bank", "info", "--cache-dir", str(c)], capsys, monkeypatch)
+    assert code == 0 and "E3" in out
+    code, out, _ = run_cli(["bank", "clear", "--cache-dir", str(c)], capsys, monkeypatch)
+    assert code == 0 and "freed" in out
+    code, out, _ = run_cli(["bank", "info", "--cache-dir", str(c), "--json"], capsys, monkeypatch)
+    assert json.loads(out)["entries"] == []
+
+
+def _closed_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--fault", "F9=1"], "unknown fault code"),
+        (["--fault", "F1=abc"], "not a number"),
+        (["--fault", "F4=-900"], "K_SD would be"),
+        (["--fault", "F5=-7000"], "β would be"),
+        (["--fault", "F1=6"], "sensor span"),
+        (["--residuals", "Rx9"], "unknown residual 'Rx9'"),
+        (["--jobs", "0"], "--jobs"),
+        (["--runs", "1"], "--runs"),
+        (["--csv", "/nonexistent-dir/x.csv"], "does not exist"),
+        (["--plot", "x.txt"], "expected a file ending"),
+        (["--scheduler", "SCHED"], "cannot reach Dask scheduler"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2(extra, needle, short_toml, tmp_path, capsys, monkeypatch):
+    extra = [f"tcp://127.0.0.1:{_closed_port()}" if a == "SCHED" else a for a in extra]
+    c = tmp_path / "cache"
+    code, out, err = run_cli(["dmatrix", *base(short_toml, c), *extra], capsys, monkeypatch)
+    assert code == 2, (out, err)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in err, err
+    assert not list(c.rglob("*.chunk")) and not list(c.rglob(".tmp-*"))  # nothing half-written
+
+
+def test_not_writable_cache_dir(short_toml, tmp_path, capsys, monkeypatch):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code, _out, err = run_cli(
+        ["dmatrix", *base(short_toml, blocker / "cache"), "--jobs", "1"], capsys, monkeypatch
+    )
+    assert code == 2 and "not writable" in err and len(err.strip().splitlines()) == 1
+    assert blocker.read_text() == "x"
+
+
+def test_env_cache_dir(short_toml, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("EHAFDI_CACHE", str(tmp_path / "env"))
+    code, _out, err = run_cli(
+        [
+            "dmatrix",
+            "--scenario",
+            str(short_toml),
+            "--runs",
+            "2",
+            "--residuals",
+            "K3",
+            "--jobs",
+            "1",
+        ],
+        capsys,
+        monkeypatch,
+    )
+    assert code == 0, err
+    assert list((tmp_path / "env").rglob("*.chunk"))
