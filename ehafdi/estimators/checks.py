@@ -113,8 +113,9 @@ def check_estimator(
     ``fingerprint()`` is JSON-serialisable and the same for two instances; the output of
     ``run`` (names, shape, time base, float dtype: :func:`validate_output`); no NaN or inf on
     nominal data; the input is not mutated; the result is deterministic (a fresh instance and a
-    second call on the same instance give the same bits); and batching does not change numbers
-    (each run alone gives the same bits as in the batch).
+    second call on the same instance give the same bits); the residuals do not depend on signals
+    outside ``consumes``; and batching does not change numbers (each run alone gives the same bits
+    as in the batch).
 
     Parameters
     ----------
@@ -186,6 +187,20 @@ def check_estimator(
             diff = np.nanmax(np.abs(out.values - other.values))
             raise PluginError(
                 f"{who}: not deterministic: {label} on the same data differs by up to {diff:g}"
+            )
+    others = [i for i, n in enumerate(measurements.names) if n not in cls.consumes]
+    if others:
+        # The bank reuses no-fault residuals for sensor faults on signals an estimator does not
+        # consume, so reading an undeclared signal would silently corrupt results.
+        shifted = np.array(measurements.values, dtype=np.float64, copy=True)
+        shifted[..., others, :] += 1.0
+        moved = SignalSet(measurements.names, shifted, measurements.dt, measurements.t0)
+        out2 = validate_output(est, moved, _run(est, moved, who), origin=origin)
+        if not np.array_equal(out.values, out2.values):
+            names = [measurements.names[i] for i in others]
+            raise PluginError(
+                f"{who}: residuals change when signals it does not declare in consumes "
+                f"({', '.join(names)}) change; declare every signal run() reads"
             )
     if measurements.batched and measurements.n_runs > 1:
         for r in (0, measurements.n_runs - 1):

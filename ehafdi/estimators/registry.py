@@ -201,7 +201,7 @@ class Registry:
         self._plugin, self._origin = plugin, origin
         try:
             register(self)
-        except Exception as exc:  # a plugin's bug must not stop the others
+        except (Exception, SystemExit) as exc:  # a plugin's bug must not stop the others
             self._entries, self._owners = entries, owners
             self.errors.append(LoadError(plugin, origin, _describe(exc)))
             return False
@@ -356,7 +356,7 @@ def _load_dir(registry: Registry, directory: str | os.PathLike[str], source: str
         try:
             module = _import_file(stem, file)
             register = _register_of(module)
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:
             registry.errors.append(LoadError(stem, origin, _describe(exc)))
             continue
         registry.load_plugin(stem, origin, register)
@@ -395,7 +395,7 @@ def _load_entry_points(registry: Registry) -> None:
         try:
             obj = ep.load()
             register = obj if callable(obj) else _register_of(obj)
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:
             registry.errors.append(LoadError(ep.name, origin, _describe(exc)))
             continue
         registry.load_plugin(ep.name, origin, register)

@@ -162,6 +162,11 @@ def _batch_dependent(self, m):
     return SignalSet(out.names, out.values - out.values.mean(axis=0), out.dt)
 
 
+def _reads_undeclared(self, m):
+    out = Lag.run(self, m)
+    return SignalSet(out.names, out.values + 1e-3 * m["i_cm"][:, None, :], out.dt)
+
+
 def _raises(self, m):
     raise ZeroDivisionError("oops")
 
@@ -187,6 +192,7 @@ def _int_dtype(self, m):
         (_mutates, "modified its input"),
         (_nondeterministic, "not deterministic"),
         (_batch_dependent, "alone differs from run 0 in a batch"),
+        (_reads_undeclared, r"does not declare in consumes \(x_c, i_cm\)"),
         (_raises, "run\\(\\) raised ZeroDivisionError: oops"),
         (_returns_array, "must return a SignalSet, got ndarray"),
         (_int_dtype, "floating point"),

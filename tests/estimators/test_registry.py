@@ -155,6 +155,7 @@ def plugin_dir(tmp_path):
     write(d, "broken.py", "import no_such_module_ehafdi_test\n")
     write(d, "raises.py", "def register(registry):\n    raise RuntimeError('boom in register')\n")
     write(d, "noreg.py", "X = 1\n")
+    write(d, "exits.py", "import sys\nsys.exit('bye')\n")  # must not end the process
     # registers one estimator, then fails: the first must be rolled back
     write(
         d,
@@ -175,7 +176,8 @@ def test_directory_plugins_load_and_failures_are_recorded_by_name(plugin_dir):
     assert reg.info("G1").origin == str((plugin_dir / "good.py").resolve())
     assert reg.info("G2").origin == str((plugin_dir / "pkg" / "__init__.py").resolve())
     errors = {e.plugin: e for e in reg.errors}
-    assert set(errors) == {"broken", "raises", "noreg", "half"}
+    assert set(errors) == {"broken", "raises", "noreg", "half", "exits"}
+    assert "SystemExit: bye" in errors["exits"].message
     assert "ModuleNotFoundError" in errors["broken"].message
     assert "RuntimeError: boom in register" in errors["raises"].message
     assert "raises.py:2" in errors["raises"].message  # where, in the plugin
