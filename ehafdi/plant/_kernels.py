@@ -55,28 +55,49 @@ def valve_flow(da, P, Co, P_s, dz, Q_max):
     return q_raw, min(max(q_raw, -Q_max), Q_max)
 
 
+@njit(cache=True)
+def constants(p):
+    """Loop-invariant coefficients of :func:`rhs` as a tuple (SSA values the compiler keeps in
+    registers; loads from ``p`` could not be hoisted past the lanes' stores)."""
+    wv = p[10]
+    return (
+        981.0 / p[5],  # 0: kgf on m kg -> cm/s² (the paper's 981)
+        p[6],  # 1: b_eq
+        p[4],  # 2: a
+        p[8],  # 3: C_2g
+        p[9],  # 4: Co
+        p[2],  # 5: P_s
+        p[17],  # 6: Q_max
+        p[18],  # 7: dead zone
+        wv * wv,  # 8: omega_v²
+        1.4 * wv,  # 9: 2 zeta_v omega_v with zeta_v = 0.7 (the paper's 1.4 omega_v)
+        p[11] * wv * wv,  # 10: r k_s omega_v²
+        p[12],  # 11: K_v
+        p[13] * p[15],  # 12: K_p K_pfb
+        p[14] * p[15],  # 13: K_i K_pfb
+        p[16],  # 14: i_max
+    )
+
+
 @njit(cache=True, inline="always")
-def rhs(
-    x, v, P, da, db, xn, xc, k_seal, c_beta, p, w1, w2, w3, w4, w5, w6
-):  # pragma: no cover - compiled
+def rhs(x, v, P, da, db, xn, xc, k_seal, c_beta, c, w1, w2, w3, w4, w5, w6):  # pragma: no cover
     """Eq. 1 with K_SD in the seal term: derivatives of (x, v, P_m, d_a, d_b, x_n), then the
     unsaturated i_c and Q_d (for the saturation counters).
 
     ``k_seal`` = 5730 K_SD / l_T² [kgf/cm] and ``c_beta`` = 4 β / V_o carry the F4/F5 faults;
-    ``w1..w6`` are the process-noise inputs (held over the output period).
+    ``c`` is :func:`constants`; ``w1..w6`` are the process-noise inputs (held over the output
+    period).
     """
-    g_m = 981.0 / p[5]  # kgf on m kg -> cm/s² (the paper's 981)
-    wv = p[10]
-    ic_raw, ic = servo_current(xn, xc, p[12], p[13] * p[15], p[16])
-    q_raw, q = valve_flow(da, P, p[9], p[2], p[18], p[17])
+    ic_raw, ic = servo_current(xn, xc, c[11], c[12], c[14])
+    q_raw, q = valve_flow(da, P, c[4], c[5], c[7], c[6])
     dx = v + w1
-    dv = g_m * (-k_seal * x - p[6] * v + p[4] * P) + w2
-    dP = c_beta * (q - p[4] * v - p[8] * P) + w3
+    dv = c[0] * (-k_seal * x - c[1] * v + c[2] * P) + w2
+    dP = c_beta * (q - c[2] * v - c[3] * P) + w3
     dda = db + w4
-    # 2nd-order servo valve, zeta_v = 0.7 (the paper's 1.4 omega_v), gain r k_s.
-    ddb = -wv * wv * da - 1.4 * wv * db + p[11] * wv * wv * ic + w5
-    # PI on the true position, written so x_c is never differentiated.
-    dxn = p[14] * p[15] * (xc - x) - p[13] * p[15] * v + w6
+    # 2nd-order servo valve with gain r k_s
+    ddb = -c[8] * da - c[9] * db + c[10] * ic + w5
+    # PI on the true position, written so x_c is never differentiated
+    dxn = c[13] * (xc - x) - c[12] * v + w6
     return dx, dv, dP, dda, ddb, dxn, ic_raw, q_raw
 
 
@@ -147,6 +168,13 @@ def simulate_batch(
     e_half = p[20]
     e_full = p[21]
     l_T = p[3]
+    c = constants(p)
+    hh = 0.5 * h
+    h6 = h / 6.0
+    i_max = p[16]
+    Q_max = p[17]
+    dz = p[18]
+    K_pfb = p[15]
     k_seal0 = 5730.0 * p[0] / (l_T * l_T)  # seal spring [kgf/cm], eha-model.md §1
     dk_seal = 5730.0 * fault_mag / (l_T * l_T) if fault_code == 4 else 0.0
     c_beta0 = 4.0 * p[1] / p[7]
@@ -184,9 +212,9 @@ def simulate_batch(
             b3 = fault_mag * fr if fault_code == 3 else 0.0
             for j in range(nl):
                 r = r0 + j
-                _ic_raw, ic = servo_current(xn[j], z[j], p[12], p[13] * p[15], p[16])
+                _ic_raw, ic = servo_current(xn[j], z[j], c[11], c[12], i_max)
                 meas[r, 0, k] = z[j]
-                meas[r, 1, k] = p[15] * x[j] + sens_noise[r, 0, k] + b1
+                meas[r, 1, k] = K_pfb * x[j] + sens_noise[r, 0, k] + b1
                 meas[r, 2, k] = P[j] + sens_noise[r, 1, k] + b2
                 meas[r, 3, k] = ic + sens_noise[r, 2, k] + b3
                 states[r, 0, k] = x[j]
@@ -235,13 +263,13 @@ def simulate_batch(
                     w4 = w[3, j]
                     w5 = w[4, j]
                     w6 = w[5, j]
-                    k1 = rhs(xj, vj, Pj, daj, dbj, xnj, zj, ks0, cb0, p, w1, w2, w3, w4, w5, w6)
+                    k1 = rhs(xj, vj, Pj, daj, dbj, xnj, zj, ks0, cb0, c, w1, w2, w3, w4, w5, w6)
                     # saturation / dead-zone counters, sampled at the start of each plant step
-                    if k1[6] > p[16] or k1[6] < -p[16]:
+                    if k1[6] > i_max or k1[6] < -i_max:
                         c_isat[j] += 1
-                    if k1[7] > p[17] or k1[7] < -p[17]:
+                    if k1[7] > Q_max or k1[7] < -Q_max:
                         c_qsat[j] += 1
-                    if daj <= p[18] and daj >= -p[18]:
+                    if daj <= dz and daj >= -dz:
                         c_dz[j] += 1
                     if use_euler:
                         x[j] = xj + h * k1[0]
@@ -251,7 +279,6 @@ def simulate_batch(
                         db[j] = dbj + h * k1[4]
                         xn[j] = xnj + h * k1[5]
                     else:
-                        hh = 0.5 * h
                         k2 = rhs(
                             xj + hh * k1[0],
                             vj + hh * k1[1],
@@ -262,7 +289,7 @@ def simulate_batch(
                             zm,
                             ksm,
                             cbm,
-                            p,
+                            c,
                             w1,
                             w2,
                             w3,
@@ -280,7 +307,7 @@ def simulate_batch(
                             zm,
                             ksm,
                             cbm,
-                            p,
+                            c,
                             w1,
                             w2,
                             w3,
@@ -298,7 +325,7 @@ def simulate_batch(
                             z1,
                             ks1,
                             cb1,
-                            p,
+                            c,
                             w1,
                             w2,
                             w3,
@@ -306,7 +333,6 @@ def simulate_batch(
                             w5,
                             w6,
                         )
-                        h6 = h / 6.0
                         x[j] = xj + h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
                         v[j] = vj + h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
                         P[j] = Pj + h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])

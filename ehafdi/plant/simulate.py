@@ -162,7 +162,6 @@ def noise_streams(
     process : (6, n_out) standard normals, one per output period, or ``None`` when it is off
     """
     seed = scenario.monte_carlo.seed
-    t = scenario.timing
     _, decim, steps_per_hold = timing_grid(scenario)
     n_hold = -(-(n_out * decim) // steps_per_hold)
     ref_u = reference_draws(scenario, run, n_hold)
@@ -181,7 +180,6 @@ def noise_streams(
             np.random.PCG64(np.random.SeedSequence([seed, run, STREAM_PROCESS]))
         )
         process = rng.standard_normal((n_out, 6)).T
-    del t
     return ref_u, sensor, process
 
 
@@ -268,10 +266,35 @@ def simulate(
     if isinstance(block, bool) or not isinstance(block, int) or not 1 <= block <= 256:
         raise ConfigError(f"block = {block!r}: expected an integer in 1..256")
     n_out, decim, steps_per_hold = timing_grid(scenario)
+    R = len(idx)
+    need = (
+        R
+        * n_out
+        * 8
+        * (len(MEASUREMENTS) + len(STATES) + 3 + (6 if any(scenario.process_noise.q) else 0))
+    )
+    try:
+        return _simulate(scenario, fault, idx, threads, block, n_out, decim, steps_per_hold)
+    except MemoryError:
+        raise ConfigError(
+            f"runs = {R}: {R} runs of {n_out} samples need about {need / 2**30:.1f} GiB; "
+            "expected fewer runs per call (simulate them in chunks)"
+        ) from None
+
+
+def _simulate(
+    scenario: Scenario,
+    fault: FaultCase,
+    idx: tuple[int, ...],
+    threads: int | None,
+    block: int,
+    n_out: int,
+    decim: int,
+    steps_per_hold: int,
+) -> Simulation:
+    R = len(idx)
     eq = equilibrium(scenario)
     y0 = np.append(eq.vector(), scenario.reference.x0)  # filter state starts at x0 too
-
-    R = len(idx)
     draws = [noise_streams(scenario, r, n_out) for r in idx]
     ref_u = np.ascontiguousarray(np.stack([d[0] for d in draws]))
     sens = np.ascontiguousarray(np.stack([d[1] for d in draws]))
