@@ -19,24 +19,27 @@ def window_mean(x, n, out):
     """out[r, k] = (x[r, k-n+1] + ... + x[r, k]) / n for k >= n-1, summed oldest first; else 0.
 
     The loops run window-offset outer, sample inner, so each sample keeps its own accumulator
-    (same additions in the same order as a scalar loop) while the inner loop vectorises.
+    (the same additions in the same order as a scalar loop) while the inner loop vectorises; the
+    accumulators of one block are the output row itself, so they stay in L1.
     """
     rows, m = x.shape
-    acc = np.empty(_BLOCK)
     for r in range(rows):
+        xr = x[r]
+        orow = out[r]
         for k in range(min(n - 1, m)):
-            out[r, k] = 0.0
+            orow[k] = 0.0
         for b in range(n - 1, m, _BLOCK):
             e = min(b + _BLOCK, m)
             w = e - b
+            acc = orow[b:e]
             for j in range(w):
                 acc[j] = 0.0
             for i in range(n):
-                off = b - n + 1 + i
+                src = xr[b - n + 1 + i : b - n + 1 + i + w]
                 for j in range(w):
-                    acc[j] += x[r, off + j]
+                    acc[j] += src[j]
             for j in range(w):
-                out[r, b + j] = acc[j] / n
+                acc[j] = acc[j] / n
 
 
 @nb.njit(cache=True)
@@ -47,29 +50,28 @@ def window_extreme(x, n, largest, out):
     smaller (larger), the same rule as the streaming evaluator, so NaNs behave identically.
     """
     rows, m = x.shape
-    acc = np.empty(_BLOCK, dtype=x.dtype)
     for r in range(rows):
+        xr = x[r]
+        orow = out[r]
         for k in range(min(n - 1, m)):
-            out[r, k] = 0
+            orow[k] = 0
         for b in range(n - 1, m, _BLOCK):
             e = min(b + _BLOCK, m)
             w = e - b
+            acc = orow[b:e]
+            first = xr[b - n + 1 : b - n + 1 + w]
             for j in range(w):
-                acc[j] = x[r, b - n + 1 + j]
+                acc[j] = first[j]
             for i in range(1, n):
-                off = b - n + 1 + i
+                src = xr[b - n + 1 + i : b - n + 1 + i + w]
                 if largest:
                     for j in range(w):
-                        v = x[r, off + j]
-                        if v > acc[j]:
-                            acc[j] = v
+                        if src[j] > acc[j]:
+                            acc[j] = src[j]
                 else:
                     for j in range(w):
-                        v = x[r, off + j]
-                        if v < acc[j]:
-                            acc[j] = v
-            for j in range(w):
-                out[r, b + j] = acc[j]
+                        if src[j] < acc[j]:
+                            acc[j] = src[j]
 
 
 @nb.njit(cache=True)

@@ -25,6 +25,7 @@ from ehafdi.hypotheses.parser import parse
 
 __all__ = ["Hypothesis", "compile_hypothesis", "prepare_signals"]
 
+_EVAL_CHUNK = 1 << 17  # samples per evaluation chunk (runs × samples): ~1 MB float arrays
 _CMP = {">": np.greater, ">=": np.greater_equal, "<": np.less, "<=": np.less_equal}
 _ARITH = {"+": np.add, "-": np.subtract, "*": np.multiply, "/": np.divide}
 
@@ -88,13 +89,6 @@ def prepare_signals(
                 f"signal {name!r} has shape {arr.shape}, which does not broadcast with the "
                 f"other signals' leading shape {lead}"
             ) from None
-        # one fast pass: a sum of finite values is finite unless it overflows, checked exactly then
-        if not np.isfinite(arr.sum()) and not np.isfinite(arr).all():
-            bad = np.unravel_index(int(np.argmax(~np.isfinite(arr))), arr.shape)
-            raise HypothesisError(
-                f"signal {name!r} has a non-finite value ({arr[bad]}) at index {tuple(map(int, bad))}; "
-                "residual signals must be finite"
-            )
         arrays[name] = arr
     if n_samples is None or n_samples < 1:
         raise HypothesisError("signals must have at least one sample")
@@ -392,13 +386,8 @@ class Hypothesis:
         numpy.ndarray of bool, shape (..., n_samples)
             True where the hypothesis holds; undefined (warm-up) samples are False.
         """
-        values = self.check_thresholds(thresholds)
-        arrays, n, lead, rate = prepare_signals(signals, self.residuals, rate)
-        batch = Batch(arrays, values, self.resolve_windows(rate), n)
-        data, _ = batch.value(self.tree)
-        if isinstance(data, np.ndarray) and data.shape == (*lead, n) and data.flags.writeable:
-            return data  # a fresh array computed here, never a view of the caller's signals
-        return np.array(np.broadcast_to(data, (*lead, n)))
+        holds, _ = self._run(signals, thresholds, rate, defined=False)
+        return holds
 
     def evaluate3(
         self, signals: Any, thresholds: Mapping[str, float], rate: float | None = None
@@ -409,15 +398,27 @@ class Hypothesis:
         -------
         holds, defined : numpy.ndarray of bool, shape (..., n_samples)
         """
+        holds, defined = self._run(signals, thresholds, rate, defined=True)
+        return holds, defined
+
+    def _run(self, signals, thresholds, rate, defined: bool):
         values = self.check_thresholds(thresholds)
         arrays, n, lead, rate = prepare_signals(signals, self.residuals, rate)
-        batch = Batch(arrays, values, self.resolve_windows(rate), n)
-        data, und = batch.value(self.tree)
-        holds = np.array(np.broadcast_to(data, (*lead, n)))
-        defined = np.ones((*lead, n), dtype=bool)
-        if und is not None:
-            defined[..., : und.shape[-1]] = ~und
-        return holds, defined
+        windows = self.resolve_windows(rate)
+        rows = math.prod(lead)
+        flat = {k: np.broadcast_to(v, (*lead, n)).reshape(rows, n) for k, v in arrays.items()}
+        holds = np.empty((rows, n), dtype=bool)
+        dfn = np.ones((rows, n), dtype=bool) if defined else None
+        # a few runs at a time: every intermediate array of one chunk stays in cache
+        step = max(1, _EVAL_CHUNK // n)
+        for r0 in range(0, rows, step):
+            r1 = min(rows, r0 + step)
+            batch = Batch({k: v[r0:r1] for k, v in flat.items()}, values, windows, n)
+            data, und = batch.value(self.tree)
+            holds[r0:r1] = data
+            if dfn is not None and und is not None:
+                dfn[r0:r1, : und.shape[-1]] = ~und
+        return holds.reshape((*lead, n)), None if dfn is None else dfn.reshape((*lead, n))
 
     def stream(self, thresholds: Mapping[str, float], rate: float | None = None):
         """A sample-by-sample evaluator giving the same decisions as :meth:`evaluate`.

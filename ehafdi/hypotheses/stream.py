@@ -68,13 +68,7 @@ class Stream:
         for name in self._hyp.residuals:
             if name not in sample:
                 raise HypothesisError(f"missing residual {name!r} in the pushed sample")
-            v = float(sample[name])
-            if not math.isfinite(v):
-                raise HypothesisError(
-                    f"signal {name!r} has a non-finite value ({v}) at sample {self.k}; "
-                    "residual signals must be finite"
-                )
-            values[name] = v
+            values[name] = float(sample[name])
         result = self._eval(self._hyp.tree, values)
         self.k += 1
         return result is True

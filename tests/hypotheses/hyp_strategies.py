@@ -9,6 +9,7 @@ RESIDUALS = ("Ra", "Rb", "Rc")
 THRESHOLDS = ("Ta", "Tb")
 # few distinct values, so ties between signals, thresholds and window statistics are common
 TIE_VALUES = (-1.0, -0.5, 0.0, 0.25, 0.5, 1.0, 2.0)
+NON_FINITE = (float("nan"), float("inf"), float("-inf"))
 
 _window = st.integers(1, 4).map(str)
 _leaf_num = st.one_of(
@@ -70,12 +71,13 @@ def expressions_anywhere():
 
 
 @st.composite
-def signals(draw, runs: int = 2, max_samples: int = 18):
-    """name → (runs, n) float arrays of tie-prone values (sometimes arbitrary floats)."""
+def signals(draw, runs: int = 2, max_samples: int = 18, non_finite: bool = True):
+    """name → (runs, n) float arrays of tie-prone values (sometimes arbitrary floats, nan, ±inf)."""
     n = draw(st.integers(1, max_samples))
     values = st.one_of(
         st.sampled_from(TIE_VALUES),
         st.floats(-3, 3, allow_nan=False, allow_infinity=False, width=64),
+        st.sampled_from(NON_FINITE) if non_finite else st.nothing(),
     )
     out = {}
     for name in RESIDUALS:

@@ -160,11 +160,6 @@ def test_leading_axes_broadcast():
             "must be a number",
         ),
         (
-            {"Rx3": np.array([0, np.nan, 0, 0, 0]), "Rp1": np.zeros(5), "B1": np.zeros(5)},
-            {"Tx3": 0, "Tp1": 1},
-            "non-finite value (nan) at index (1,)",
-        ),
-        (
             {"Rx3": np.zeros((2, 5)), "Rp1": np.zeros((3, 5)), "B1": np.zeros(5)},
             {"Tx3": 0, "Tp1": 1},
             "does not broadcast",
@@ -176,6 +171,20 @@ def test_bad_inputs_are_hypothesis_errors(signals, thresholds, message):
     with pytest.raises(HypothesisError) as info:
         h.evaluate(signals, thresholds)
     assert message in str(info.value)
+
+
+def test_non_finite_values_follow_ieee():
+    # nan compares false, so ~(x > 0) holds at a nan; inf is an ordinary (huge) value
+    h = compile_hypothesis("~(Rx1 > 0) & mean(Rx2, 2) > -1", RES)
+    sig = {
+        "Rx1": np.array([np.nan, 1.0, np.nan, -1.0]),
+        "Rx2": np.array([0.0, np.inf, -np.inf, 0.0]),
+    }
+    ref = naive.hyp_naive_values(h.tree, sig, {})
+    assert ref == [None, False, False, False]  # inf + -inf is nan: not > -1, but defined
+    assert h.evaluate(sig, {}).tolist() == [v is True for v in ref]
+    s = h.stream({})
+    assert [s.value({k: v[i] for k, v in sig.items()}) for i in range(4)] == ref
 
 
 def test_ieee_division_matches_naive():

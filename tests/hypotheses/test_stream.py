@@ -73,7 +73,7 @@ def test_stream_errors():
     s = h.stream({"Tx3": 0.0})
     with pytest.raises(HypothesisError, match="missing residual 'Rx3'"):
         s.push({"Rp1": 1.0})
-    with pytest.raises(HypothesisError, match="non-finite value"):
-        s.push({"Rx3": float("inf")})
+    assert s.push({"Rx3": float("inf")}) is True  # inf is a value; nan compares false
+    assert s.push({"Rx3": float("nan")}) is False
     with pytest.raises(HypothesisError, match="missing threshold"):
         h.stream({})

@@ -1,0 +1,106 @@
+"""Benchmark of the hypothesis evaluators (issue 4), in one process, as ratios.
+
+1. DH1 (``hypotheses/dh1.hyp``) evaluated on R runs × N samples, against the floor of reading its
+   three inputs once (``numpy.sum`` over each input array). Target: ≤ 5× the floor.
+2. A DH1 sweep over a 50 × 20 (Tx3, Tp1) grid with ``Hypothesis.sweep`` (alarm counts, defined
+   counts, first alarms in the window), against a loop calling ``Hypothesis.evaluate`` once per
+   grid point and reducing the same three statistics. The loop is timed on ``--loop-points`` grid
+   points and scaled to the whole grid (its cost per point does not depend on the point).
+   Target: ≥ 100×.
+
+Synthetic residuals with the nominal noise of the paper's residuals (Rx3 σ 0.05 V, Rp1 σ 2 ksc,
+B1 σ 150), seeded. Run: ``python bench/bench_hyp.py`` (defaults: 400 runs × 12 000 samples, the
+window [8 s, 12 s) at 1 kHz).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ehafdi.hypotheses import load_hyp
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def best_of(fn, repeats: int) -> float:
+    """Smallest wall time of ``repeats`` calls (the least disturbed by other load)."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--runs", type=int, default=400)
+    ap.add_argument("--samples", type=int, default=12_000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--loop-points", type=int, default=10)
+    args = ap.parse_args()
+
+    rng = np.random.default_rng(2024)
+    shape = (args.runs, args.samples)
+    data = {
+        "Rx3": rng.normal(0.01, 0.05, shape),
+        "Rp1": rng.normal(0.0, 2.0, shape),
+        "B1": rng.normal(0.0, 150.0, shape),
+    }
+    hyp = load_hyp(ROOT / "hypotheses" / "dh1.hyp").compile()
+    th = {"Tx3": 0.06, "Tp1": 1.8}
+    small = {k: v[:2, :100] for k, v in data.items()}
+    hyp.evaluate(small, th)  # JIT / cache load outside the timings
+    grid = {"Tx3": np.linspace(0.0, 0.15, 50), "Tp1": np.linspace(0.3, 4.0, 20)}
+    hyp.sweep(small, grid, window=slice(50, 100))
+    win = slice(8000, 12000) if args.samples >= 12_000 else slice(args.samples // 2, None)
+
+    # 1. evaluation vs reading the inputs once
+    t_read = best_of(lambda: [v.sum() for v in data.values()], args.repeats)
+    t_eval = best_of(lambda: hyp.evaluate(data, th), args.repeats)
+
+    # 2. sweep vs evaluate per grid point
+    t_sweep = best_of(lambda: hyp.sweep(data, grid, window=win), args.repeats)
+    points = [(i, j) for i in range(50) for j in range(20)]
+    pick = [points[k] for k in np.linspace(0, len(points) - 1, args.loop_points).astype(int)]
+
+    def loop() -> None:
+        for i, j in pick:
+            holds, defined = hyp.evaluate3(data, {"Tx3": grid["Tx3"][i], "Tp1": grid["Tp1"][j]})
+            h = holds[:, win]
+            h.sum(axis=1), defined[:, win].sum(axis=1)
+            np.where(h.any(axis=1), h.argmax(axis=1), -1)
+
+    t_loop = best_of(loop, 1) / len(pick) * len(points)
+
+    # the sweep equals the loop at the picked points
+    sw = hyp.sweep(data, grid, window=win)
+    for i, j in pick[:3]:
+        holds = hyp.evaluate(data, {"Tx3": grid["Tx3"][i], "Tp1": grid["Tp1"][j]})
+        assert np.array_equal(sw.alarms[:, i, j], holds[:, win].sum(axis=1))
+
+    mb = sum(v.nbytes for v in data.values()) / 1e6
+    print(
+        f"machine: {platform.machine()} {platform.processor() or ''} "
+        f"{os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
+    )
+    print(f"DH1 on {args.runs} runs x {args.samples} samples ({mb:.0f} MB of inputs)")
+    print(f"  read inputs once (sum)      {t_read * 1e3:9.1f} ms")
+    print(
+        f"  evaluate                    {t_eval * 1e3:9.1f} ms   = {t_eval / t_read:5.2f} x the read"
+        "   (target <= 5)"
+    )
+    print(f"DH1 sweep, 50 x 20 grid (Tx3, Tp1), window {win.start}..{win.stop or args.samples}")
+    print(f"  sweep (one pass)            {t_sweep:9.3f} s")
+    print(f"  evaluate per grid point     {t_loop:9.1f} s    (timed on {len(pick)} points, scaled)")
+    print(f"  speed-up                    {t_loop / t_sweep:9.0f} x   (target >= 100)")
+
+
+if __name__ == "__main__":
+    main()
