@@ -35,6 +35,18 @@ def register(app: typer.Typer) -> None:
         scenario: Path | None = typer.Option(
             None, "--scenario", help="Scenario TOML (default: the paper's scenario)."
         ),
+        preset: list[str] | None = typer.Option(
+            None,
+            "--preset",
+            metavar="[NAME=]PRESET",
+            help="Named tuning, e.g. fast (every estimator that has it) or E1=fast (repeatable).",
+        ),
+        set_: list[str] | None = typer.Option(
+            None,
+            "--set",
+            metavar="NAME.FIELD=VALUE",
+            help="Override one config field, e.g. E3.tau_K=50 (repeatable).",
+        ),
         plugins: list[Path] | None = typer.Option(
             None,
             "--plugins",
@@ -48,7 +60,12 @@ def register(app: typer.Typer) -> None:
         from ehafdi.estimators.registry import load_registry
         from ehafdi.reports.residuals import check_plot_path
         from ehafdi.scenario import load_scenario, parse_fault, validate_fault
-        from ehafdi.study.residuals import check_out_path, residual_study, save_study
+        from ehafdi.study.residuals import (
+            check_out_path,
+            estimator_configs,
+            residual_study,
+            save_study,
+        )
 
         sc = load_scenario(scenario)
         if seed is not None and seed < 0:
@@ -66,11 +83,14 @@ def register(app: typer.Typer) -> None:
         if plot is not None:
             check_plot_path(plot)
         registry = load_registry([str(p) for p in plugins or ()])
+        run_names = names if names is not None else registry.names()
+        configs = estimator_configs(registry, run_names, presets=preset or (), sets=set_ or ())
         with _progress(disable=as_json) as progress:
             study = residual_study(
                 sc,
                 case,
                 estimators=names,
+                configs=configs,
                 runs=runs,
                 seed=seed,
                 registry=registry,

@@ -42,9 +42,24 @@ __all__ = ["Estimator", "EstimatorConfig", "decimation_factor"]
 @dataclass(frozen=True)
 class EstimatorConfig:
     """Base of every estimator's frozen tunables. ``rate`` of ``None`` means the scenario's
-    output (measurement) rate."""
+    output (measurement) rate.
+
+    ``PRESETS`` maps a tuning name to field overrides of the defaults (``"default"`` is always
+    ``{}``); :meth:`preset` builds one, and ``ehafdi residuals --preset`` picks one by name.
+    """
 
     rate: float | None = None  # estimator rate [Hz]
+
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"default": {}}
+
+    @classmethod
+    def preset(cls, name: str) -> EstimatorConfig:
+        """The named tuning: the defaults with ``PRESETS[name]`` applied."""
+        if name not in cls.PRESETS:
+            raise ConfigError(
+                f"unknown estimator preset {name!r}; known presets: {sorted(cls.PRESETS)}"
+            )
+        return cls(**cls.PRESETS[name])
 
 
 def decimation_factor(measurement_rate: float, rate: float, *, who: str = "estimator") -> int:

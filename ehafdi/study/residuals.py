@@ -29,6 +29,7 @@ __all__ = [
     "ResidualStudy",
     "check_out_path",
     "check_registered",
+    "estimator_configs",
     "residual_stats",
     "residual_study",
     "run_estimators",
@@ -244,6 +245,109 @@ def _resolve(
             seen.append(n)
     classes = [registry.get(n) for n in seen]
     return classes, {n: registry.origin(n) for n in seen}
+
+
+def _convert(text: str, default: Any, key: str) -> Any:
+    """``text`` as the type of the field's default value (what ``--set`` accepts)."""
+    t = text.strip()
+    try:
+        if isinstance(default, bool):
+            if t.lower() in ("true", "yes", "1", "on"):
+                return True
+            if t.lower() in ("false", "no", "0", "off"):
+                return False
+            raise ValueError("expected true or false")
+        if isinstance(default, int):
+            return int(t)
+        if isinstance(default, str):
+            return t
+        if isinstance(default, tuple):
+            return tuple(float(v) for v in t.split(",") if v.strip())
+        if default is None and t.lower() == "none":
+            return None
+        return float(t)
+    except ValueError as exc:
+        kind = "None or a number" if default is None else type(default).__name__
+        raise ConfigError(f"--set {key}={text}: expected {kind} ({exc})") from None
+
+
+def estimator_configs(
+    registry: Registry,
+    names: Sequence[str],
+    *,
+    presets: Sequence[str] = (),
+    sets: Sequence[str] = (),
+) -> dict[str, EstimatorConfig]:
+    """Configs of the estimators ``names`` from preset names and ``NAME.FIELD=VALUE`` overrides.
+
+    Parameters
+    ----------
+    registry
+        Where the estimator classes are looked up.
+    names
+        The estimators that will run.
+    presets
+        ``"PRESET"`` (every estimator in ``names`` whose ``Config.PRESETS`` has it; at least one
+        must) or ``"NAME=PRESET"``.
+    sets
+        ``"NAME.FIELD=VALUE"``, applied after the presets; the value is read as the type of the
+        field's default (bool, int, float, str, comma-separated floats for a tuple).
+
+    Raises
+    ------
+    ConfigError
+        Unknown estimator, preset or field, or a value the config rejects (naming the option).
+    """
+    classes = {n: registry.get(n) for n in names}
+    chosen: dict[str, str] = {}
+    for item in presets:
+        if "=" in item:
+            est, _, preset = (v.strip() for v in item.partition("="))
+            if est not in classes:
+                raise ConfigError(
+                    f"--preset {item}: estimator {est!r} is not run; running {list(classes)}"
+                )
+            try:
+                classes[est].Config.preset(preset)
+            except ConfigError as exc:
+                raise ConfigError(f"--preset {item}: {exc}") from None
+            chosen[est] = preset
+        else:
+            preset = item.strip()
+            having = [n for n, c in classes.items() if preset in getattr(c.Config, "PRESETS", {})]
+            if not having:
+                raise ConfigError(
+                    f"--preset {item}: no estimator among {list(classes)} has a preset {preset!r}"
+                )
+            chosen.update(dict.fromkeys(having, preset))
+    overrides: dict[str, dict[str, Any]] = {}
+    for item in sets:
+        key, eq, value = item.partition("=")
+        est, dot, field = key.strip().partition(".")
+        if not (eq and dot and est and field):
+            raise ConfigError(f"--set {item}: expected NAME.FIELD=VALUE such as E1.tau_K=10")
+        if est not in classes:
+            raise ConfigError(
+                f"--set {item}: estimator {est!r} is not run; running {list(classes)}"
+            )
+        fields = {f.name: f for f in dataclasses.fields(classes[est].Config)}
+        if field not in fields:
+            raise ConfigError(
+                f"--set {item}: {est} has no setting {field!r}; settings: {', '.join(fields)}"
+            )
+        default = getattr(classes[est].Config(), field)
+        overrides.setdefault(est, {})[field] = _convert(value, default, key.strip())
+    configs: dict[str, EstimatorConfig] = {}
+    for n in set(chosen) | set(overrides):
+        cls = classes[n]
+        base = cls.Config.preset(chosen[n]) if n in chosen else cls.Config()
+        try:
+            configs[n] = dataclasses.replace(base, **overrides.get(n, {}))
+        except ConfigError as exc:
+            raise ConfigError(f"--set for {n}: {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"--set for {n}: {exc}") from None
+    return configs
 
 
 def residual_study(

@@ -142,3 +142,43 @@ def test_bad_options(args, match, plugins, tmp_path, monkeypatch, capsys):
     code, _, err = run_cli(monkeypatch, capsys, *base, *args)
     assert code == 2
     assert match in one_error_line(err)
+
+
+def test_set_changes_a_config_field(plugins, monkeypatch, capsys):
+    args = ["residuals", "--estimators", "Dx", "--plugins", str(plugins), "--json"]
+    code, out, err = run_cli(monkeypatch, capsys, *args, "--set", "Dx.rate=500")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["rate"] == 500.0 and doc["samples"] == 6000  # decimated by 2
+    assert doc["residuals"]["Rdx"]["shift"] == pytest.approx(0.09, abs=1e-12)
+
+
+def test_fast_preset_reaches_the_builtins(monkeypatch, capsys):
+    args = ["residuals", "--estimators", "E3", "--fault", "F4=100", "--json"]
+    shifts = {}
+    for extra in ([], ["--preset", "fast"], ["--preset", "E3=fast"]):
+        code, out, err = run_cli(monkeypatch, capsys, *args, *extra)
+        assert code == 0, err
+        shifts[" ".join(extra)] = json.loads(out)["residuals"]["K3"]["shift"]
+    # issue 3: with the fast-tracking preset F4 +100 moves K3 to about −100 (within ±25 %)
+    assert -125 < shifts["--preset fast"] < -75
+    assert shifts["--preset fast"] == shifts["--preset E3=fast"] != shifts[""]
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["--set", "Dx.rate"], "expected NAME.FIELD=VALUE"),
+        (["--set", "Dx.gain=1"], "Dx has no setting 'gain'; settings: rate"),
+        (["--set", "E1.rate=1"], "estimator 'E1' is not run"),
+        (["--set", "Dx.rate=fast"], "--set Dx.rate=fast: expected None or a number"),
+        (["--set", "Dx.rate=300"], "must divide the measurement rate"),
+        (["--preset", "turbo"], "no estimator among ['Dx'] has a preset 'turbo'"),
+        (["--preset", "Dx=turbo"], "--preset Dx=turbo: unknown estimator preset 'turbo'"),
+    ],
+)
+def test_bad_config_options(args, match, plugins, monkeypatch, capsys):
+    base = ["residuals", "--estimators", "Dx", "--plugins", str(plugins)]
+    code, _, err = run_cli(monkeypatch, capsys, *base, *args)
+    assert code == 2
+    assert match in one_error_line(err)

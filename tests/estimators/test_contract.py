@@ -262,3 +262,15 @@ def test_registered_estimator_keeps_the_contract(name, nominal):
     info = _REGISTRY.info(name)
     out = check_estimator(info.cls, sc, meas, origin=info.origin)
     assert out.values.shape == (2, len(info.cls.residuals), meas.n_samples)
+
+
+def test_presets():
+    @dataclass(frozen=True)
+    class Tuned(EstimatorConfig):
+        gain: float = 0.5
+        PRESETS = {"default": {}, "fast": {"gain": 0.9}}  # noqa: RUF012
+
+    assert Tuned.preset("fast") == Tuned(gain=0.9) and Tuned.preset("default") == Tuned()
+    assert EstimatorConfig.preset("default") == EstimatorConfig()
+    with pytest.raises(ConfigError, match=r"unknown estimator preset 'slow'; known presets"):
+        Tuned.preset("slow")
