@@ -289,7 +289,7 @@ class E2Config(DekfConfig):
     q_c: tuple[float, ...] = (1e-7, 1e-3, 1.0, 1e-5, 0.1)
     p0: tuple[float, ...] = (1e-4, 1e-2, 1.0, 1e-4, 1.0)
     substeps: int = 2
-    input_noise_gain: float = 1.5  # first-order hold of i_cm: NEES-tuned (docs/estimators.md)
+    input_noise_gain: float = 1.7  # first-order hold of i_cm: NEES-tuned (docs/estimators.md)
 
 
 @dataclass(frozen=True)
