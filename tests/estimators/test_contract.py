@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -239,6 +240,9 @@ def test_validate_output_checks_decimated_time_base():
 # --- every registered estimator keeps the contract -----------------------------------------------
 
 _REGISTRY = load_registry(env=False)
+if "O3" not in _REGISTRY:  # the example plugin not pip-installed (CI installs it): load its source
+    _SRC = Path(__file__).resolve().parents[2] / "plugins" / "ehafdi-observer" / "src"
+    _REGISTRY = load_registry([_SRC], env=False)
 
 
 @pytest.fixture(scope="module")
@@ -253,7 +257,7 @@ def nominal():
 
 def test_registry_loaded_cleanly():
     assert _REGISTRY.errors == []
-    assert {"E1", "E2", "E3"} <= set(_REGISTRY.names())
+    assert {"E1", "E2", "E3", "O3"} <= set(_REGISTRY.names())  # built-ins and the example
 
 
 @pytest.mark.parametrize("name", _REGISTRY.names())
