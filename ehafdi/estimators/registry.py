@@ -20,6 +20,7 @@ import dataclasses
 import difflib
 import hashlib
 import importlib.util
+import math
 import os
 import sys
 import sysconfig
@@ -80,6 +81,7 @@ class EstimatorInfo:
             "consumes": list(self.cls.consumes),
             "residuals": list(self.cls.residuals),
             "config": _config_defaults(self.cls),
+            "presets": sorted(getattr(self.cls.Config, "PRESETS", {"default": {}})),
         }
 
 
@@ -99,8 +101,19 @@ class LoadError:
 
 
 def _config_defaults(cls: type[Estimator]) -> dict[str, Any]:
+    """Default config values, JSON-ready (numbers, strings, lists, None; anything else as repr)."""
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, (list, tuple)):
+            return [plain(x) for x in v]
+        if v is None or isinstance(v, (bool, int, str)):
+            return v
+        if isinstance(v, float) and math.isfinite(v):
+            return v
+        return repr(v)
+
     try:
-        return {k: repr(v) for k, v in dataclasses.asdict(cls.Config()).items()}
+        return {k: plain(v) for k, v in dataclasses.asdict(cls.Config()).items()}
     except Exception as exc:  # reported, not raised: listing must work on a broken plugin
         return {"<error>": f"{type(exc).__name__}: {exc}"}
 

@@ -40,6 +40,7 @@ def test_json_lists_the_builtins_with_their_origin(monkeypatch, capsys):
     assert by_name["E3"]["residuals"] == ["Rx3", "K3"]
     assert by_name["E3"]["origin"].startswith("ehafdi ") and by_name["E3"]["plugin"] == "dekf"
     assert set(by_name["E3"]["consumes"]) == {"x_m", "P_mm"}
+    assert "fast" in by_name["E1"]["presets"]  # the fast-tracking preset
     assert doc["errors"] == []
 
 
@@ -50,6 +51,7 @@ def test_directory_plugin_listed_with_its_file(tmp_path, monkeypatch, capsys):
     (dx,) = [e for e in json.loads(out)["estimators"] if e["name"] == "Dx"]
     assert dx["origin"] == str((d / "diff.py").resolve())
     assert dx["consumes"] == ["x_m", "x_c"] and dx["residuals"] == ["Rdx"]
+    assert dx["config"] == {"rate": None} and dx["presets"] == ["default"]
     code, out, _ = run_cli(monkeypatch, capsys, "estimators", "--plugins", str(d))
     assert code == 0 and "Dx" in out and "Rdx" in out and "E1" in out
 
