@@ -81,12 +81,13 @@ def scipy_run(sc: Scenario, run: int, method: str, **tol) -> np.ndarray:
     return out
 
 
-def best_of(repeat: int, fn) -> float:
-    best = math.inf
+def best_of(repeat: int, fn) -> tuple[float, float]:
+    """(best wall time, CPU time of that repetition summed over threads) in seconds."""
+    best = (math.inf, math.inf)
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t)
+        best = min(best, (time.perf_counter() - t, time.process_time() - c))
     return best
 
 
@@ -131,14 +132,15 @@ def main() -> None:
 
     us = 1e6 / ms
     print()
-    print(f"{'':28s}{'wall [s]':>10s}{'µs / sim ms':>14s}{'vs LSODA':>10s}")
-    print(f"{'scipy LSODA, 1 run':28s}{t_lsoda:10.3f}{t_lsoda * us:14.2f}{1.0:10.1f}")
-    print(f"{'ehafdi, 1 run':28s}{t_one:10.3f}{t_one * us:14.2f}{t_lsoda / t_one:10.1f}")
-    per = t_batch / args.batch
-    print(
-        f"{'ehafdi, batch ' + str(args.batch) + ' (per run)':28s}{per:10.4f}{per * us:14.3f}"
-        f"{t_lsoda / per:10.1f}"
-    )
+    print("wall = best of the repeats; cpu = process CPU time of that repeat, all threads")
+    print(f"{'':28s}{'wall [s]':>10s}{'cpu [s]':>10s}{'µs / sim ms':>14s}{'vs LSODA':>10s}")
+    rows = [
+        ("scipy LSODA, 1 run", t_lsoda[0], t_lsoda[1]),
+        ("ehafdi, 1 run", t_one[0], t_one[1]),
+        (f"ehafdi, batch {args.batch} (per run)", t_batch[0] / args.batch, t_batch[1] / args.batch),
+    ]
+    for name, wall, cpu in rows:
+        print(f"{name:28s}{wall:10.4f}{cpu:10.4f}{wall * us:14.3f}{t_lsoda[0] / wall:10.1f}")
 
     ref_sc = replace(sc, timing=TimingSpec(t_end=args.ref_t_end, steady_start=args.ref_t_end / 2))
     tight = scipy_run(ref_sc, 0, "Radau", rtol=1e-10, atol=1e-10)
