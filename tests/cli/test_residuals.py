@@ -182,3 +182,16 @@ def test_bad_config_options(args, match, plugins, monkeypatch, capsys):
     code, _, err = run_cli(monkeypatch, capsys, *base, *args)
     assert code == 2
     assert match in one_error_line(err)
+
+
+def test_scenario_file_sets_the_window_and_length(plugins, tmp_path, monkeypatch, capsys):
+    toml = tmp_path / "short.toml"
+    toml.write_text(
+        "[timing]\nt_end = 4.0\nsteady_start = 3.0\n\n[faults]\nonset = 1.0\nfull = 2.0\n"
+    )
+    args = ["residuals", "--scenario", str(toml), "--estimators", "Dx", "--plugins", str(plugins)]
+    code, out, err = run_cli(monkeypatch, capsys, *args, "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["window"] == {"start": 3.0, "end": 4.0} and doc["samples"] == 4000
+    assert doc["residuals"]["Rdx"]["shift"] == pytest.approx(0.09, abs=1e-12)  # default F1=0.09
