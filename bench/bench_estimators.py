@@ -1,0 +1,241 @@
+"""Benchmark: one EKF step of Estimator 1's model with filterpy vs ehafdi, and E1-E3 over a 12 s run.
+
+Side by side in one process, on the same simulated measurements (default scenario, no fault):
+
+* filterpy ``ExtendedKalmanFilter`` on E1's model as a joint (augmented, 8-state) EKF — filterpy
+  has no dual EKF: mean by RK4 (2 × 0.5 ms) on plain Python floats, Φ = expm(A·T) with scipy, Q_d
+  by ``filterpy.common.van_loan_discretization`` every step. Its Jacobian comes from ehafdi's numba
+  ``model_jac`` (one call, cheaper than any Python Jacobian: this favours filterpy).
+* ehafdi single run (``threads=1``) in ``joint`` mode (the same algorithm) and ``dual`` mode (the
+  default), and ehafdi batched (all numba threads) per run.
+* the three estimators with their default tunings over one 12 s run, single and batched.
+
+    python bench/bench_estimators.py               # 300 filterpy steps, batch of 32
+    python bench/bench_estimators.py --batch 64 --threads 2
+    python bench/bench_estimators.py --tradeoff --runs 20      # the tuning trade-off table
+    python bench/bench_estimators.py --consistency --runs 50   # NIS / NEES summary
+
+``--tradeoff`` and ``--consistency`` print the figures of docs/estimators.md (not timings).
+"""
+
+from __future__ import annotations
+
+import os
+
+# small matrices: BLAS threads only add overhead (and spin on a shared box) — give filterpy's
+# scipy calls one thread, set before numpy loads
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from ehafdi.estimators.dekf import E1, E2, E3, models  # noqa: E402
+from ehafdi.plant import simulate  # noqa: E402
+from ehafdi.scenario import NF, Scenario  # noqa: E402
+
+
+def e1_rhs(sc: Scenario, eps_dz: float, eps_sgn: float, floor: float):
+    """E1's model (models.py) on plain floats, state (x v P d_a d_b x_n θK θβ)."""
+    p = sc.plant
+    g = 981.0 / p.m
+    ks_nom = 5730.0 * p.K_SD / p.l_T**2
+    w2, w14 = p.omega_v**2, 1.4 * p.omega_v
+
+    def sp(z):
+        return max(z, 0.0) + math.log1p(math.exp(-abs(z)))
+
+    def f(z, u):
+        x, v, P, da, db, xn, tk, tb = z
+        beta = p.beta * math.exp(tb)
+        s = eps_dz * (sp((da - p.dead_zone) / eps_dz) - sp((-da - p.dead_zone) / eps_dz))
+        q = p.Co * s * math.sqrt(max(p.P_s - P * math.tanh(s / eps_sgn), floor))
+        ic = p.K_v * (xn + p.K_p * p.K_pfb * u)
+        return [
+            v,
+            g * (-ks_nom * (1 + tk) * x - p.b_eq * v + p.a * P),
+            4 * beta / p.V_o * (q - p.a * v - p.C_2g * P),
+            db,
+            -w2 * da - w14 * db + p.rks * w2 * ic,
+            p.K_pfb * (-p.K_i * x - p.K_p * v + p.K_i * u),
+            0.0,
+            0.0,
+        ]
+
+    return f
+
+
+def filterpy_steps(sc, meas, n_steps):
+    """Seconds per step of a filterpy joint EKF on E1's model (see the module docstring)."""
+    from filterpy.common import van_loan_discretization
+    from filterpy.kalman import ExtendedKalmanFilter
+    from scipy.linalg import expm
+
+    cfg = E1.Config()
+    prm = models.plant_vector(sc.plant, eps_dz=cfg.eps_dz, eps_sgn=cfg.eps_sgn, floor=cfg.floor)
+    f = e1_rhs(sc, cfg.eps_dz, cfg.eps_sgn, cfg.floor)
+    T, h = 1e-3, 0.5e-3
+    H = np.zeros((2, 8))
+    H[0, 0], H[1, 2] = sc.plant.K_pfb, 1.0
+    qw = [(T / cfg.tau_K) ** 2, (T / cfg.tau_beta) ** 2]
+    G = np.diag(np.sqrt(np.r_[cfg.q_c, np.array(qw) / T]))
+    ekf = ExtendedKalmanFilter(dim_x=8, dim_z=2)
+    ekf.x = np.r_[models.equilibrium(1, sc.plant, 2.0, prm), 0.0, 0.0]
+    ekf.P = np.diag(np.r_[cfg.p0, cfg.sigma0_K**2, cfg.sigma0_beta**2])
+    ekf.R = np.diag([sc.sensors.sigma_x_m**2, sc.sensors.sigma_P_mm**2])
+    xc = meas["x_c"][0]
+    y = np.stack([meas["x_m"][0], meas["P_mm"][0]], axis=1)
+    A6, Fth, Fu = np.zeros((6, 6)), np.zeros((6, 2)), np.zeros(6)
+
+    def rk4(z, u0, u1):
+        z = list(z)
+        for sub in range(2):
+            t0 = sub * h
+            ua, um, ub = (u0 + (u1 - u0) * (t / T) for t in (t0, t0 + h / 2, t0 + h))
+            k1 = f(z, ua)
+            k2 = f([a + h / 2 * b for a, b in zip(z, k1, strict=True)], um)
+            k3 = f([a + h / 2 * b for a, b in zip(z, k2, strict=True)], um)
+            k4 = f([a + h * b for a, b in zip(z, k3, strict=True)], ub)
+            z = [
+                a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+                for a, b1, b2, b3, b4 in zip(z, k1, k2, k3, k4, strict=True)
+            ]
+        return np.array(z)
+
+    t = 0.0
+    for k in range(0, n_steps + 1):
+        if k == 1:  # step 0 warms up (numba dispatch of model_jac, scipy imports)
+            t = time.perf_counter()
+        k = max(k, 1)
+        z = ekf.x
+        models.model_jac(1, z[:6], xc[k - 1], z[6:], prm, A6, Fth, Fu)
+        A = np.zeros((8, 8))
+        A[:6, :6], A[:6, 6:] = A6, Fth
+        ekf.F = expm(A * T)
+        _, ekf.Q = van_loan_discretization(A, G, T)
+        ekf.x = rk4(z, xc[k - 1], xc[k])
+        ekf.P = ekf.F @ ekf.P @ ekf.F.T + ekf.Q
+        ekf.update(y[k], HJacobian=lambda _x: H, Hx=lambda x: H @ x)
+    return (time.perf_counter() - t) / n_steps
+
+
+def best_of(fn, repeat=3):
+    out = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t)
+    return min(out)
+
+
+def tradeoff(runs: int) -> None:
+    """Steady-window residual shifts (fault − NF, CRN) and K/B tracking times, both presets."""
+    from ehafdi.scenario import FaultCase
+
+    sc = Scenario()
+    cases = [FaultCase("F1", 0.11), FaultCase("F2", 5.0), FaultCase("F4", 100.0)]
+    cases.append(FaultCase("F5", -2000.0))
+    sims = {c.label: simulate(sc, c, runs=runs) for c in [NF, *cases]}
+    w = slice(8000, 12000)
+    for preset in ("default", "fast"):
+        print(f"\npreset {preset!r}: Δ steady-window mean (fault − NF) [units] (Δ/σ_NF per sample)")
+        res = {}
+        for cls in (E1, E2, E3):
+            est = cls(sc, cls.Config.preset(preset))
+            for lab, sim in sims.items():
+                r = est.run(sim.measurements)
+                for nme in r.names:
+                    res[(lab, nme)] = r[nme]
+        names = [n for cls in (E1, E2, E3) for n in cls.residuals]
+        print("  case    " + "".join(f"{n:>16s}" for n in names))
+        for c in cases:
+            cells = []
+            for nme in names:
+                nf, fa = res[("NF", nme)], res[(c.label, nme)]
+                d = float((fa[:, w] - nf[:, w]).mean())
+                sd = float(nf[:, 1000:].std())
+                cells.append(f"{d:+9.3g} ({d / sd:+4.1f})")
+            print(f"  {c.label:<8s}" + "".join(f"{x:>16s}" for x in cells))
+        print("  NF means: " + ", ".join(f"{n} {float(res[('NF', n)][:, w].mean()):+.3g}"
+                                       for n in names))  # fmt: skip
+        for lab, nme, true in (("F4=+100", "K1", -100), ("F4=+100", "K2", -100),
+                               ("F4=+100", "K3", -100), ("F5=-2000", "B1", 2000),
+                               ("F5=-2000", "B2", 2000)):  # fmt: skip
+            d = (res[(lab, nme)] - res[("NF", nme)]).mean(axis=0)
+            final = d[w].mean()
+            t50 = np.argmax(np.abs(d) >= 0.5 * abs(final)) / 1000.0
+            t90 = np.argmax(np.abs(d) >= 0.9 * abs(final)) / 1000.0
+            print(f"  {nme} under {lab}: {final:+.1f} of {true:+d} ({final / true:.0%}), "
+                  f"t50 {t50:.2f} s, t90 {t90:.2f} s (ramp 6 → 8 s)")  # fmt: skip
+
+
+def consistency_report(runs: int) -> None:
+    """NIS / NEES on the default scenario, no fault, t ∈ [1, 12) s (the test's statistics)."""
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).parents[1] / "tests/estimators/test_dekf_estimators.py"
+    spec = importlib.util.spec_from_file_location("_t", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for name, row in mod.consistency(runs).items():
+        print(f"  {name}: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items()))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=300, help="filterpy steps to time")
+    ap.add_argument("--batch", type=int, default=32, help="runs in the batched timing")
+    ap.add_argument("--threads", type=int, default=None, help="numba threads when batched")
+    ap.add_argument("--tradeoff", action="store_true", help="print the tuning trade-off table")
+    ap.add_argument("--consistency", action="store_true", help="print the NIS/NEES summary")
+    ap.add_argument("--runs", type=int, default=20, help="runs for --tradeoff / --consistency")
+    args = ap.parse_args()
+    if args.tradeoff or args.consistency:
+        if args.tradeoff:
+            tradeoff(args.runs)
+        if args.consistency:
+            consistency_report(args.runs)
+        return
+    import numba
+
+    threads = args.threads or numba.config.NUMBA_NUM_THREADS
+    sc = Scenario()
+    sim = simulate(sc, NF, runs=args.batch)
+    one = sim.measurements.run(0)
+    N = one.n_samples
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+          f"numba {numba.__version__}, {threads} numba threads when batched")  # fmt: skip
+
+    fp = filterpy_steps(sc, sim.measurements, args.steps)
+    rows = [("filterpy ExtendedKalmanFilter, joint, E1 model", fp, 1.0)]
+    for mode in ("joint", "dual"):
+        est = E1(sc, E1.Config(mode=mode))
+        est.filter(one, threads=1)  # compile / warm up
+        s1 = best_of(lambda est=est: est.filter(one, threads=1)) / N
+        sb = best_of(lambda est=est: est.filter(sim.measurements, threads=threads), 2)
+        sb /= N * args.batch
+        rows.append((f"ehafdi E1 {mode}, single run", s1, fp / s1))
+        rows.append((f"ehafdi E1 {mode}, batched {args.batch} (per run)", sb, fp / sb))
+    print(f"\none EKF step of E1's model ({args.steps} filterpy steps, {N} ehafdi steps)")
+    for name, sec, ratio in rows:
+        print(f"  {name:<48s} {sec * 1e6:9.2f} µs/step   {ratio:8.1f}× filterpy")
+
+    print("\nall three estimators (default tunings) over one 12 s run")
+    tot1 = totb = 0.0
+    for cls in (E1, E2, E3):
+        est = cls(sc)
+        est.run(one)
+        s1 = best_of(lambda est=est: est.run(one))
+        sb = best_of(lambda est=est: est.run(sim.measurements), 2) / args.batch
+        tot1, totb = tot1 + s1, totb + sb
+        print(f"  {cls.name}: single run {s1 * 1e3:8.1f} ms   batched {sb * 1e3:8.2f} ms/run")
+    print(f"  E1+E2+E3: single run {tot1 * 1e3:8.1f} ms   batched {totb * 1e3:8.2f} ms/run")
+
+
+if __name__ == "__main__":
+    main()
