@@ -23,3 +23,37 @@ def test_hypothesis_error_renders_carets():
     lines = err.render().splitlines()
     assert lines[1].strip() == "Rx9 > T"
     assert lines[2] == "    " + "  " + "^^^"
+
+
+def test_typer_exit_code_reaches_the_process(monkeypatch):
+    import sys
+
+    import pytest
+    import typer
+
+    from ehafdi.cli import app as app_module
+
+    def boom() -> None:
+        raise typer.Exit(code=2)
+
+    sub = typer.Typer()
+    sub.command("boom")(boom)
+    sub.command("other")(lambda: None)
+    monkeypatch.setattr(app_module, "app", sub)
+    monkeypatch.setattr(sys, "argv", ["ehafdi", "boom"])
+    with pytest.raises(SystemExit) as exc:
+        app_module.main()
+    assert exc.value.code == 2
+
+
+def test_usage_error_is_one_message_and_exit_2():
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-c", "from ehafdi.cli.app import main; main()", "--no-such-option"],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr

@@ -54,9 +54,14 @@ def fail(message: str) -> typer.Exit:
 
 
 def main() -> None:
-    """Console-script entry point: run the app, turning every EhafdiError into one line + exit 2."""
+    """Console-script entry point: run the app, turning every EhafdiError into one line + exit 2.
+
+    The app runs in click's standalone mode, which already turns usage errors into a message and
+    exit code 2 and ``typer.Exit`` into its code; only EhafdiError needs handling here. Any other
+    exception is a bug in ehafdi and keeps its traceback.
+    """
     try:
-        app(standalone_mode=False)
+        app()
     except EhafdiError as exc:
         from rich.console import Console
         from rich.markup import escape
@@ -65,14 +70,3 @@ def main() -> None:
             f"[red]error:[/red] {escape(exc.render())}"
         )
         sys.exit(2)
-    except typer.Exit as exc:
-        sys.exit(exc.exit_code)
-    except typer.Abort:
-        sys.exit(1)
-    except Exception as exc:  # click usage errors carry their own exit code
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            sys.exit(2)
-        raise
