@@ -6,3 +6,4 @@ nav:
   - Home: index.md
   - Writing a plugin: plugins.md
   - Model: model.md
+  - Hypotheses: hypotheses.md

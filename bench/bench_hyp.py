@@ -8,6 +8,8 @@
    points and scaled to the whole grid (its cost per point does not depend on the point).
    Target: ≥ 100×.
 
+Times are the smallest CPU time (``time.process_time``) of ``--repeats`` calls, so other processes on
+a shared machine disturb them less than wall time would; every timed path is single-threaded.
 Synthetic residuals with the nominal noise of the paper's residuals (Rx3 σ 0.05 V, Rp1 σ 2 ksc,
 B1 σ 150), seeded. Run: ``python bench/bench_hyp.py`` (defaults: 400 runs × 12 000 samples, the
 window [8 s, 12 s) at 1 kHz).
@@ -23,18 +25,21 @@ from pathlib import Path
 
 import numpy as np
 
-from ehafdi.hypotheses import load_hyp
+from ehafdi.hypotheses import compile_hypothesis, load_hyp
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
+CLOCK = time.process_time  # CPU time of this process: robust on a machine shared with others
+
+
 def best_of(fn, repeats: int) -> float:
-    """Smallest wall time of ``repeats`` calls (the least disturbed by other load)."""
+    """Smallest CPU time of ``repeats`` calls (everything measured here is single-threaded)."""
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(CLOCK() - t0)
     return min(times)
 
 
@@ -42,7 +47,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=400)
     ap.add_argument("--samples", type=int, default=12_000)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--loop-points", type=int, default=10)
     args = ap.parse_args()
 
@@ -64,6 +69,9 @@ def main() -> None:
     # 1. evaluation vs reading the inputs once
     t_read = best_of(lambda: [v.sum() for v in data.values()], args.repeats)
     t_eval = best_of(lambda: hyp.evaluate(data, th), args.repeats)
+    only_mean = compile_hypothesis("mean(Rp1, 30) > 0")
+    only_mean.evaluate(small, {})
+    t_mean = best_of(lambda: only_mean.evaluate(data, {}), args.repeats)
 
     # 2. sweep vs evaluate per grid point
     t_sweep = best_of(lambda: hyp.sweep(data, grid, window=win), args.repeats)
@@ -95,6 +103,10 @@ def main() -> None:
     print(
         f"  evaluate                    {t_eval * 1e3:9.1f} ms   = {t_eval / t_read:5.2f} x the read"
         "   (target <= 5)"
+    )
+    print(
+        f"    of which mean(Rp1, 30)    {t_mean * 1e3:9.1f} ms   = {t_mean / t_read:5.2f} x the read"
+        "   (30 additions per sample, oldest first)"
     )
     print(f"DH1 sweep, 50 x 20 grid (Tx3, Tp1), window {win.start}..{win.stop or args.samples}")
     print(f"  sweep (one pass)            {t_sweep:9.3f} s")

@@ -69,7 +69,7 @@ FUNCTIONS: dict[str, Primitive] = {
             ("x",),
             (NUM,),
             NUM,
-            "|x[k]|.",
+            "the absolute value of x[k].",
             "when x[k] is undefined",
             "abs(B1) < 200",
         ),
@@ -122,3 +122,21 @@ FUNCTIONS: dict[str, Primitive] = {
         ),
     )
 }
+
+
+def function_table_markdown() -> str:
+    """The function reference table of ``docs/hypotheses.md``, generated from :data:`FUNCTIONS`.
+
+    A test checks the docs page holds exactly this text.
+    """
+    lines = [
+        "| function | arguments | result | value at sample k | undefined | example |",
+        "|---|---|---|---|---|---|",
+    ]
+    for p in FUNCTIONS.values():
+        args = ", ".join(f"{name}: {kind}" for name, kind in zip(p.params, p.kinds, strict=True))
+        lines.append(
+            f"| `{p.signature}` | {args} | {p.result} | {p.summary} | {p.undefined} | "
+            f"`{p.example}` |"
+        )
+    return "\n".join(lines)
