@@ -17,7 +17,8 @@ import numpy as np
 
 from ehafdi.errors import ConfigError
 from ehafdi.plant.faults import fault_code
-from ehafdi.plant.reference import reference_draws
+from ehafdi.plant.reference import STREAM_REFERENCE, reference_draws
+from ehafdi.scenario.equilibrium import Equilibrium, equilibrium
 from ehafdi.scenario.spec import NF, FaultCase, Scenario
 from ehafdi.scenario.validate import validate_fault, validate_scenario
 from ehafdi.signals import SignalSet
@@ -37,56 +38,8 @@ MEASUREMENTS = ("x_c", "x_m", "P_mm", "i_cm")
 STATES = ("x", "v", "P_m", "d_a", "d_b", "x_n", "i_c")
 
 # Random streams of run r: SeedSequence([seed, r, stream]) -- never keyed by the fault case.
-STREAM_REFERENCE, STREAM_SENSORS, STREAM_PROCESS = 0, 1, 2
-
-
-@dataclass(frozen=True)
-class Equilibrium:
-    """The steady state at x = x0 under a constant reference x_c = x0 (eha-model.md §2)."""
-
-    x: float  # [cm]
-    v: float  # [cm/s]
-    P_m: float  # [ksc]
-    d_a: float  # [mA-equivalent]
-    d_b: float  # [mA/s]
-    x_n: float  # [V]
-    i_c: float  # [mA]
-    Q_d: float  # [cm³/s]
-
-    def vector(self) -> np.ndarray:
-        """(x, v, P_m, d_a, d_b, x_n), shape (6,)."""
-        return np.array([self.x, self.v, self.P_m, self.d_a, self.d_b, self.x_n])
-
-
-def equilibrium(scenario: Scenario) -> Equilibrium:
-    """Derive the equilibrium at ``x = scenario.reference.x0``.
-
-    v = 0; the seal spring is held by the pressure (a P_m = k_seal x); the valve supplies the
-    leakage (Q_d = C_2g P_m); the spool opening s solves the orifice law for that flow and d_a sits
-    outside the dead zone by dz; the valve at rest gives i_c = d_a / (r k_s); x_n makes the PI
-    law produce that current at x_c = x0 (and dx_n/dt = 0 there).
-    """
-    p = scenario.plant
-    x0 = scenario.reference.x0
-    k_seal = 5730.0 * p.K_SD / p.l_T**2
-    P0 = k_seal * x0 / p.a
-    Q0 = p.C_2g * P0
-    drop = p.P_s - abs(P0)
-    if drop <= 0.0:
-        raise ConfigError(
-            f"reference.x0 = {x0!r}: the seal load needs P_m = {P0:.4g} ksc, beyond plant.P_s = "
-            f"{p.P_s!r}; expected a position the supply pressure can hold"
-        )
-    s0 = Q0 / (p.Co * math.sqrt(drop))
-    d_a = s0 + math.copysign(p.dead_zone, s0) if s0 != 0.0 else 0.0
-    i_c = d_a / p.rks
-    if abs(i_c) >= p.i_max or abs(Q0) >= p.Q_max:
-        raise ConfigError(
-            f"reference.x0 = {x0!r}: holding it needs i_c = {i_c:.4g} mA, Q_d = {Q0:.4g} cm³/s, "
-            "beyond the saturation limits plant.i_max / plant.Q_max"
-        )
-    x_n = i_c / p.K_v - p.K_p * p.K_pfb * x0
-    return Equilibrium(x=x0, v=0.0, P_m=P0, d_a=d_a, d_b=0.0, x_n=x_n, i_c=i_c, Q_d=Q0)
+STREAM_SENSORS, STREAM_PROCESS = 1, 2  # and STREAM_REFERENCE = 0 (reference.py)
+__streams__ = (STREAM_REFERENCE, STREAM_SENSORS, STREAM_PROCESS)
 
 
 def timing_grid(scenario: Scenario) -> tuple[int, int, int]:

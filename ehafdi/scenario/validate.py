@@ -180,9 +180,9 @@ def validate_scenario(sc: Scenario) -> None:
             f"timing.dt = {t.dt!r}: expected at most 5e8 plant steps per run "
             f"(timing.t_end / timing.dt = {t.t_end / t.dt:.3g})"
         )
-    from ehafdi.plant.simulate import equilibrium
+    from ehafdi.scenario.equilibrium import equilibrium
 
-    equilibrium(sc)
+    equilibrium(sc)  # raises when the plant cannot hold x0
 
 
 _FAULT_RE = re.compile(r"^\s*([A-Za-z0-9_]+)\s*=\s*(.*?)\s*$")
