@@ -39,7 +39,7 @@ STATES = ("x", "v", "P_m", "d_a", "d_b", "x_n", "i_c")
 
 # Random streams of run r: SeedSequence([seed, r, stream]) -- never keyed by the fault case.
 STREAM_SENSORS, STREAM_PROCESS = 1, 2  # and STREAM_REFERENCE = 0 (reference.py)
-__streams__ = (STREAM_REFERENCE, STREAM_SENSORS, STREAM_PROCESS)
+STREAMS = (STREAM_REFERENCE, STREAM_SENSORS, STREAM_PROCESS)
 
 
 def timing_grid(scenario: Scenario) -> tuple[int, int, int]:
