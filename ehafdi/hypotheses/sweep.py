@@ -41,7 +41,7 @@ from ehafdi.hypotheses.compile import Batch, prepare_signals
 __all__ = ["Plan", "Sweep", "plan", "sweep"]
 
 _FLIP = {">": "<", ">=": "<=", "<": ">", "<=": ">="}
-_CHUNK_SAMPLES = 4_000_000  # samples (rows × n) per chunk: bounds the per-call working memory
+_CHUNK_SAMPLES = 1 << 20  # samples (rows × n) per chunk: bounds the working memory of one call
 _PREFIX_CELLS = 20_000_000  # grid points × rows × warm-up samples per direct warm-up chunk
 
 
