@@ -4,16 +4,12 @@ Python RK4 loop (tests/naive.py), step halving, process noise."""
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import replace
-from pathlib import Path
 
+import naive  # tests/naive.py, on pytest's pythonpath (pyproject.toml)
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ for naive.py
-import naive
 
 from ehafdi.plant import equilibrium, reference_draws, simulate
 from ehafdi.scenario import Scenario

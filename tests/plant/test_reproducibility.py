@@ -4,10 +4,9 @@ streams (reference draws, sensor noise) have the stated statistics."""
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import replace
-from pathlib import Path
 
+import naive  # tests/naive.py, on pytest's pythonpath (pyproject.toml)
 import numpy as np
 from scipy.stats import chi2
 
@@ -17,9 +16,6 @@ from ehafdi.scenario.spec import ProcessNoise, SensorSpec, TimingSpec
 
 DEFAULT = Scenario()
 QUIET = SensorSpec(sigma_x_m=0.0, sigma_P_mm=0.0, sigma_i_cm=0.0)
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ for naive.py
-import naive  # noqa: E402
 
 
 def short(t_end: float, **timing) -> Scenario:
