@@ -192,3 +192,21 @@ def test_ieee_division_matches_naive():
     sig = {"Rx1": np.array([1.0, -1.0, 0.0, 2.0]), "Rx2": np.array([0.0, 0.0, 0.0, -0.0])}
     ref = naive.hyp_naive_values(h.tree, sig, {})
     assert h.evaluate(sig, {}).tolist() == [v is True for v in ref] == [True, True, False, True]
+
+
+def test_layering_and_lazy_imports():
+    # hypotheses/ works on any mapping name → array: it never imports the estimators or the bank,
+    # and importing it pulls in neither numba nor lark (so `ehafdi --help` stays fast)
+    import subprocess
+
+    code = (
+        "import sys, ehafdi.hypotheses, ehafdi.cli.hyp\n"
+        "bad = [m for m in sys.modules if m.startswith(('ehafdi.estimators', 'ehafdi.bank'))]\n"
+        "assert not bad, bad\n"
+        "assert 'numba' not in sys.modules and 'lark' not in sys.modules\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+    pkg = Path(__file__).resolve().parents[2] / "ehafdi" / "hypotheses"
+    for path in pkg.glob("*.py"):
+        src = path.read_text()
+        assert "ehafdi.estimators" not in src and "ehafdi.bank" not in src, path
