@@ -91,13 +91,30 @@ def window_count(b, n, out):
 
 @nb.njit(cache=True)
 def window_all(b, n, out):
-    """out[r, k] = b held at every sample k-n+1..k (needs k >= n-1): a run-length count."""
+    """out[r, k] = b held at every sample k-n+1..k (false for k < n-1)."""
     rows, m = b.shape
     for r in range(rows):
-        run = 0
-        for k in range(m):
-            run = run + 1 if b[r, k] else 0
-            out[r, k] = run >= n
+        br = b[r]
+        orow = out[r]
+        if n <= 16:  # short windows: an and of n shifted rows, which vectorises
+            for k in range(min(n - 1, m)):
+                orow[k] = False
+            w = m - (n - 1)
+            if w <= 0:
+                continue
+            dst = orow[n - 1 :]
+            first = br[:w]
+            for j in range(w):
+                dst[j] = first[j]
+            for i in range(1, n):
+                src = br[i : i + w]
+                for j in range(w):
+                    dst[j] = dst[j] and src[j]
+        else:  # long windows: a run-length count
+            run = 0
+            for k in range(m):
+                run = run + 1 if br[k] else 0
+                orow[k] = run >= n
 
 
 @nb.njit(cache=True)

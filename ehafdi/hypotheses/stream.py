@@ -64,18 +64,15 @@ class Stream:
         sample
             Residual name → value at this sample (every name in ``hypothesis.residuals``).
         """
+        return self.value(sample) is True
+
+    def value(self, sample: Mapping[str, float]) -> bool | None:
+        """Like :meth:`push`, but returns the three-valued decision (None = undefined)."""
         values: dict[str, float] = {}
         for name in self._hyp.residuals:
             if name not in sample:
                 raise HypothesisError(f"missing residual {name!r} in the pushed sample")
             values[name] = float(sample[name])
-        result = self._eval(self._hyp.tree, values)
-        self.k += 1
-        return result is True
-
-    def value(self, sample: Mapping[str, float]) -> bool | None:
-        """Like :meth:`push`, but returns the three-valued decision (None = undefined)."""
-        values = {name: float(sample[name]) for name in self._hyp.residuals}
         result = self._eval(self._hyp.tree, values)
         self.k += 1
         return result

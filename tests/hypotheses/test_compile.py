@@ -210,3 +210,18 @@ def test_layering_and_lazy_imports():
     for path in pkg.glob("*.py"):
         src = path.read_text()
         assert "ehafdi.estimators" not in src and "ehafdi.bank" not in src, path
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 16, 17, 40])
+def test_consec_and_count_both_kernel_paths(n):
+    # short windows (n <= 16) and long ones take different kernel paths; both equal the naive loop
+    rng = np.random.default_rng(n)
+    x = (rng.random((3, 120)) < 0.93).astype(float)
+    h = compile_hypothesis(f"consec(Rx1 > 0.5, {n}) | count(Rx2 > 0.5, {n}) >= {n // 2 + 1}", RES)
+    sig = {"Rx1": x, "Rx2": x[::-1].copy()}
+    holds, defined = h.evaluate3(sig, {})
+    for r in range(3):
+        ref = naive.hyp_naive_values(h.tree, {k: v[r] for k, v in sig.items()}, {})
+        assert holds[r].tolist() == [v is True for v in ref]
+        assert defined[r].tolist() == [v is not None for v in ref]
+    assert holds.any()
