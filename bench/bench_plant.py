@@ -128,19 +128,24 @@ def main() -> None:
     simulate(sc, runs=1)  # compile / load the cache outside the timings
     t_one = best_of(args.repeat, lambda: simulate(sc, runs=[0]))
     t_batch = best_of(args.repeat, lambda: simulate(sc, runs=args.batch))
-    t_lsoda = best_of(1, lambda: scipy_run(sc, 0, "LSODA"))
+    t_lsoda = best_of(args.repeat, lambda: scipy_run(sc, 0, "LSODA"))
 
     us = 1e6 / ms
     print()
     print("wall = best of the repeats; cpu = process CPU time of that repeat, all threads")
-    print(f"{'':28s}{'wall [s]':>10s}{'cpu [s]':>10s}{'µs / sim ms':>14s}{'vs LSODA':>10s}")
+    print("vs LSODA: wall-time ratio; per core: CPU-time ratio (what one free core would give)")
+    head = f"{'':28s}{'wall [s]':>10s}{'cpu [s]':>10s}{'µs / sim ms':>14s}{'vs LSODA':>10s}"
+    print(head + f"{'per core':>10s}")
     rows = [
         ("scipy LSODA, 1 run", t_lsoda[0], t_lsoda[1]),
         ("ehafdi, 1 run", t_one[0], t_one[1]),
         (f"ehafdi, batch {args.batch} (per run)", t_batch[0] / args.batch, t_batch[1] / args.batch),
     ]
     for name, wall, cpu in rows:
-        print(f"{name:28s}{wall:10.4f}{cpu:10.4f}{wall * us:14.3f}{t_lsoda[0] / wall:10.1f}")
+        print(
+            f"{name:28s}{wall:10.4f}{cpu:10.4f}{wall * us:14.3f}{t_lsoda[0] / wall:10.1f}"
+            f"{t_lsoda[1] / cpu:10.1f}"
+        )
 
     ref_sc = replace(sc, timing=TimingSpec(t_end=args.ref_t_end, steady_start=args.ref_t_end / 2))
     tight = scipy_run(ref_sc, 0, "Radau", rtol=1e-10, atol=1e-10)
