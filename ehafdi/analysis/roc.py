@@ -407,21 +407,27 @@ def auc(pfa: np.ndarray, pd: np.ndarray) -> float:
 
 
 def consec_gaussian_roc(
-    pfa: np.ndarray | float, shift: float, sigma: float, n: int = 2
+    pfa: np.ndarray | float, shift: np.ndarray | float, sigma: float, n: int = 2
 ) -> np.ndarray:
-    """Analytical ROC of ``consec(r > T, n)`` on white Gaussian noise with a mean shift.
+    """Analytical ROC of ``consec(r > T, n)`` on white Gaussian noise plus a mean shift.
 
-    Under NF ``r ~ N(μ, σ²)`` i.i.d., under the fault ``N(μ + shift, σ²)``; then per sample
-    ``P_FA = Q(z)^n`` and ``P_D = Q(z - shift/σ)^n`` with ``z = (T - μ)/σ``, so
-    ``P_D = Q(Q⁻¹(P_FA^{1/n}) - shift/σ)^n``. For a white innovation this is the ceiling of any
+    Under NF ``r ~ N(μ, σ²)`` i.i.d., under the fault ``N(μ + δ, σ²)``; then per sample
+    ``P_FA = Q(z)^n`` and ``P_D = Q(z - δ/σ)^n`` with ``z = (T - μ)/σ``, so
+    ``P_D = Q(Q⁻¹(P_FA^{1/n}) - δ/σ)^n``. For a white innovation this is the ceiling of any
     hypothesis that adds gates (a conjunction only lowers both rates along a concave ROC).
+
+    A shift that varies slowly over time (δ_k ≈ δ_{k-1}) is given as an array of its values
+    (e.g. quantiles of its distribution over the window): ``P_D`` is then the mean of
+    ``Q(z - δ_k/σ)^n`` over them, the same noise model with the measured shift at each sample.
 
     Parameters
     ----------
     pfa
         Per-sample false-alarm rates in [0, 1], any shape.
-    shift, sigma
-        Mean shift under the fault and NF standard deviation (same units).
+    shift
+        Mean shift under the fault (a scalar), or shift values to average over, shape ``(m,)``.
+    sigma
+        NF standard deviation (same units).
     n
         Consecutive samples required.
 
@@ -436,11 +442,18 @@ def consec_gaussian_roc(
         raise ConfigError(f"Gaussian ROC needs sigma > 0 and n ≥ 1, got sigma={sigma}, n={n}")
     p = np.clip(np.asarray(pfa, float), 0.0, 1.0)
     z = norm.isf(p ** (1.0 / n))
-    return norm.sf(z - shift / sigma) ** n
+    d = np.atleast_1d(np.asarray(shift, float)).reshape((-1,) + (1,) * p.ndim)
+    return np.mean(norm.sf(z[None, ...] - d / sigma) ** n, axis=0)
 
 
-def shift_and_sigma(fault: np.ndarray, nominal: np.ndarray) -> tuple[float, float]:
-    """Mean shift of a residual under a fault against NF, and its NF standard deviation.
+def shift_and_sigma(
+    fault: np.ndarray, nominal: np.ndarray, n_quantiles: int = 200
+) -> tuple[np.ndarray, float]:
+    """The shift of a residual under a fault against NF, sample by sample, and its NF σ.
+
+    Under common random numbers run r sees the same noise under the fault and under NF, so the
+    per-sample difference ``fault − nominal`` is the fault's shift at each sample (the noise
+    cancels). Its distribution over the window is summarised by ``n_quantiles`` mid-quantiles.
 
     Parameters
     ----------
@@ -449,12 +462,16 @@ def shift_and_sigma(fault: np.ndarray, nominal: np.ndarray) -> tuple[float, floa
 
     Returns
     -------
-    (shift, sigma)
-        ``mean(fault) - mean(nominal)`` and the NF sd pooled over runs and samples (ddof 1).
+    (shifts, sigma)
+        Shift quantiles, shape ``(n_quantiles,)`` (their mean is the mean shift), and the NF
+        standard deviation pooled over runs and samples (ddof 1).
     """
     f = np.asarray(fault, float)
     n = np.asarray(nominal, float)
-    return float(f.mean() - n.mean()), float(n.std(ddof=1))
+    if f.shape != n.shape:
+        raise ConfigError(f"fault and NF windows differ in shape: {f.shape} vs {n.shape}")
+    q = np.quantile(f - n, (np.arange(n_quantiles) + 0.5) / n_quantiles)
+    return q, float(n.std(ddof=1))
 
 
 @dataclass(frozen=True, eq=False)

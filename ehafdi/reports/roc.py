@@ -242,8 +242,9 @@ def summary_lines(study: Any) -> list[str]:
             ex = ceiling_excess(study, grid)
             lines.append(
                 f"{grid.target}: white-Gaussian ceiling of consec({ceiling.residual} > "
-                f"{ceiling.threshold}, {ceiling.n}) at the measured shift {ceiling.shift:.4g} and "
-                f"NF σ {ceiling.sigma:.4g} ({ceiling.shift / ceiling.sigma:.2f} σ): P_D ≤ "
+                f"{ceiling.threshold}, {ceiling.n}) at the measured shift {ceiling.shift:.4g} "
+                f"(sd {float(np.std(ceiling.shifts)):.2g} over the window) and NF σ "
+                f"{ceiling.sigma:.4g} ({ceiling.shift / ceiling.sigma:.2f} σ): P_D ≤ "
                 f"{float(ceiling.pd(study.acceptance.pfa_max)):.3f} at P_FA = "
                 f"{study.acceptance.pfa_max:g}; cells above it beyond their intervals: "
                 f"{int((ex > 0).sum())} of {int(np.isfinite(ex).sum())} checked "

@@ -142,22 +142,29 @@ class RocOptions:
     run_method: str = "wilson"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Ceiling:
     """The white-Gaussian ROC of ``consec(residual > T, n)`` at the measured shift and noise.
 
-    ``pd(pfa)`` is the largest per-sample P_D an i.i.d. Gaussian residual with this shift and σ
-    allows; added gates only lower it (see :func:`~ehafdi.analysis.roc.consec_gaussian_roc`).
+    ``shifts`` are quantiles of the fault's per-sample shift of the residual over the per-sample
+    window (fault − NF on the same runs); ``pd(pfa)`` is the largest per-sample P_D white Gaussian
+    noise of the NF σ plus that shift allows; added gates only lower it (see
+    :func:`~ehafdi.analysis.roc.consec_gaussian_roc`).
     """
 
     residual: str
     threshold: str
     n: int
-    shift: float
+    shifts: np.ndarray
     sigma: float
 
+    @property
+    def shift(self) -> float:
+        """Mean shift."""
+        return float(np.mean(self.shifts))
+
     def pd(self, pfa: np.ndarray | float) -> np.ndarray:
-        return consec_gaussian_roc(pfa, self.shift, self.sigma, self.n)
+        return consec_gaussian_roc(pfa, self.shifts, self.sigma, self.n)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -165,6 +172,7 @@ class Ceiling:
             "threshold": self.threshold,
             "n": self.n,
             "shift": self.shift,
+            "shift_sd": float(np.std(self.shifts)),
             "sigma": self.sigma,
             "shift_over_sigma": self.shift / self.sigma,
         }
@@ -455,9 +463,9 @@ def roc_study(
     ceilings: dict[str, Ceiling] = {}
     if n_consec is not None and NF.label in ceiling_data:
         for c in cases:
-            shift, sigma = shift_and_sigma(ceiling_data[c.label], ceiling_data[NF.label])
+            shifts, sigma = shift_and_sigma(ceiling_data[c.label], ceiling_data[NF.label])
             if sigma > 0:
-                ceilings[c.label] = Ceiling(residual, axes[0], n_consec, shift, sigma)
+                ceilings[c.label] = Ceiling(residual, axes[0], n_consec, shifts, sigma)
     t_rates = time.perf_counter() - t0
     if progress is not None:
         progress("done", 1, 1)

@@ -237,6 +237,11 @@ def test_pair_test_ceiling_against_simulation():
         d = float(((x[:-1] + shift > t) & (x[1:] + shift > t)).mean())
         # 400 000 pair indicators (lag-1 correlated): SE below 1e-3; accept 5e-3
         assert consec_gaussian_roc(fa, shift, sigma, 2) == pytest.approx(d, abs=5e-3)
+    # a shift that varies over time: the mean over its values of the constant-shift curve
+    pf = np.array([0.01, 0.1])
+    mixed = consec_gaussian_roc(pf, np.array([0.04, 0.14]), sigma, 2)
+    halves = (consec_gaussian_roc(pf, 0.04, sigma, 2) + consec_gaussian_roc(pf, 0.14, sigma, 2)) / 2
+    np.testing.assert_allclose(mixed, halves, rtol=1e-12)
     # the notes' numbers: a 1.8σ shift reaches only 0.82 at P_FA = 0.1, 2.11σ reaches 0.9
     assert float(consec_gaussian_roc(0.1, 1.8, 1.0, 2)) == pytest.approx(0.822, abs=1e-3)
     assert float(consec_gaussian_roc(0.1, 2.11, 1.0, 2)) == pytest.approx(0.90, abs=2e-3)
@@ -247,8 +252,9 @@ def test_gated_pair_test_stays_below_its_ceiling(synthetic):
     win = slice(800, 1200)
     f = _direct_counts(s["f"], s["gate"], TX, TG, win)
     nf = _direct_counts(s["nf"], s["gate"], TX, TG, win)
-    shift, sigma = shift_and_sigma(s["f"][:, win], s["nf"][:, win])
-    assert shift == pytest.approx(1.5, abs=1e-12)  # CRN: the shift is exact
+    shifts, sigma = shift_and_sigma(s["f"][:, win], s["nf"][:, win])
+    np.testing.assert_allclose(shifts, 1.5, atol=1e-12)  # CRN: the shift is exact
+    shift = shifts
     pd, fa = per_sample_rate(f), per_sample_rate(nf)
     ceiling = consec_gaussian_roc(fa.hi, shift, sigma, 2)
     assert (pd.lo <= ceiling).all()

@@ -154,7 +154,7 @@ def test_ceiling_drawn_and_never_exceeded(dh1):
         assert (c.residual, c.threshold, c.n) == ("Rx3", "Tx3", 2)
         mag = float(g.target.split("=")[1])
         # the synthetic shift is 0.42 × magnitude; 24 runs × 4000 samples: se of a mean < 1e-3
-        assert c.shift == pytest.approx(0.42 * mag, abs=2e-3)
+        assert c.shift == pytest.approx(0.42 * mag, abs=1e-9)  # CRN: noise cancels exactly
         assert c.sigma == pytest.approx(0.05, rel=0.02)
         ex = ceiling_excess(dh1, g)
         assert np.isfinite(ex).sum() > 0 and not (ex > 0).any()
