@@ -304,6 +304,23 @@ def _simulate(
 def _call_kernel(kernels, threads: int | None, *args) -> None:
     import numba
 
+    p, y0, ref_u, sens, _amp, proc = args[:6]
+    meas, states, counts = args[-3:]
+    R = meas.shape[0]
+    # the kernel trusts its inputs: check the packing and the shapes it indexes
+    if p.shape != (kernels.N_PARAMS,) or y0.shape != (7,):
+        raise AssertionError(f"plant kernel: parameter vector {p.shape}, initial state {y0.shape}")
+    for arr, lead in (
+        (ref_u, (R,)),
+        (sens, (R, 3)),
+        (proc, (R, 6)),
+        (meas, (R, 4)),
+        (states, (R, 7)),
+        (counts, (R, 3)),
+    ):
+        if arr.shape[: len(lead)] != lead or not arr.flags.c_contiguous:
+            raise AssertionError(f"plant kernel: array of shape {arr.shape}, expected {lead}+")
+
     if threads is None:
         kernels.simulate_batch(*args)
         return
