@@ -19,7 +19,7 @@ import inspect
 import json
 import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import Executor, Future, as_completed
+from concurrent.futures import BrokenExecutor, Executor, Future, as_completed
 from dataclasses import asdict, dataclass, is_dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -29,7 +29,7 @@ import numpy as np
 
 from ehafdi.bank.cache import ChunkStore, resolve_cache_dir
 from ehafdi.bank.executors import InlineExecutor
-from ehafdi.errors import ConfigError, PluginError
+from ehafdi.errors import ConfigError, ExecutorError, PluginError
 from ehafdi.estimators.base import Estimator
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
 from ehafdi.signals import SignalSet
@@ -397,6 +397,13 @@ class ResidualBank:
                 futures[executor.submit(compute_chunk, *args(task))] = task
             for fut in as_completed(futures):
                 finish(futures[fut], fut.result())
+        except BrokenExecutor as exc:
+            for fut in futures:
+                fut.cancel()
+            raise ExecutorError(
+                f"a worker process died while computing residual chunks ({exc}); chunks already "
+                f"finished are kept in {self.root}"
+            ) from None
         except BaseException:
             for fut in futures:
                 fut.cancel()

@@ -72,6 +72,7 @@ class DMatrixStudy:
         out["reference_seed"] = reference_seed(self.scenario.monte_carlo.seed)
         out["logic"] = self.logic.to_json()
         out["nf_spread"] = self.nf_spread
+        out["timings"] = dict(self.timings)
         return out
 
 
@@ -195,11 +196,11 @@ def run_dmatrix(
     requests.append(Request(ref_sc, NF, runs, estimators))
 
     own = None
+    missing = bank.missing_runs(requests)
     if executor is None and scheduler is not None:
-        own = executor = make_executor(
-            jobs, scheduler
-        )  # contacted up front: a bad address fails now
-    elif executor is None and bank.missing_runs(requests):
+        # contacted up front: a bad address fails now, even when the cache is warm
+        own = executor = make_executor(jobs, scheduler)
+    elif executor is None and missing:
         # a local pool only when something must be computed (a warm run starts no processes)
         own = executor = make_executor(jobs, None)
     try:
@@ -244,6 +245,7 @@ def run_dmatrix(
             "analysis_s": t_done - t_built,
             "total_s": t_done - t_start,
             "chunks_computed": float(bank.computed_chunks),
+            "runs_computed": float(missing),
         },
     )
 

@@ -79,7 +79,10 @@ def test_warm_cache_recomputes_nothing_and_gives_the_same_numbers(
     code1, out1, _ = run_cli(args, capsys, monkeypatch)
     code2, out2, _ = run_cli(args, capsys, monkeypatch)
     assert code1 == code2 == 0
-    assert json.loads(out1) == json.loads(out2)
+    doc1, doc2 = json.loads(out1), json.loads(out2)
+    assert doc2["timings"]["runs_computed"] == 0
+    doc1.pop("timings"), doc2.pop("timings")
+    assert doc1 == doc2
     from ehafdi.study.dmatrix import run_dmatrix
 
     st = run_dmatrix(
@@ -230,3 +233,42 @@ def test_env_cache_dir(short_toml, tmp_path, capsys, monkeypatch):
     )
     assert code == 0, err
     assert list((tmp_path / "env").rglob("*.chunk"))
+
+
+@pytest.mark.slow
+def test_default_scenario_reproduces_table2_structure(tmp_path):
+    """The paper's scenario, the default number of runs: Table 2's structural claims.
+
+    Prints the number of cells agreeing with Table 2 (recorded in docs/dmatrix.md).
+    """
+    from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2, agreement
+    from ehafdi.study.dmatrix import DMATRIX_RUNS, run_dmatrix
+
+    st = run_dmatrix(Scenario(), runs=DMATRIX_RUNS, cache_dir=tmp_path, jobs=2)
+    dm = st.dmatrix
+    assert dm.residuals == PAPER_RESIDUALS
+    row = {f: dict(zip(dm.residuals, map(int, dm.matrix[i]), strict=True))
+           for i, f in enumerate(dm.faults)}  # fmt: skip
+    # F3: exactly 0 on every E1 / E3 residual (they never read i_cm: Δ is exactly 0)
+    f3 = dm.faults.index("F3")
+    for r in (*E1, *E3):
+        assert row["F3"][r] == 0 and dm.delta[f3, dm.residuals.index(r)] == 0.0
+    assert any(row["F3"][r] for r in E2)
+    # F5: 1 exactly on B1 and B2
+    assert [r for r in dm.residuals if row["F5"][r]] == ["B1", "B2"]
+    # F1: Rp1 = 0 and B1 = 0; NF row all 0
+    assert row["F1"]["Rp1"] == 0 and row["F1"]["B1"] == 0
+    assert not any(row["NF"].values())
+    # F2 vs F4: identical on every residual but E2's β estimate (see docs/dmatrix.md)
+    differ = [r for r in dm.residuals if row["F2"][r] != row["F4"][r]]
+    assert set(differ) <= {"B2"}, differ
+    agree, total, diff = agreement(dm, PAPER_TABLE2, PAPER_RESIDUALS)
+    print(f"\nagreement with the paper's Table 2: {agree}/{total} cells")
+    for f, r, ours, paper in diff:
+        i, j = dm.faults.index(f), dm.residuals.index(r)
+        print(f"  {f}/{r}: ours {ours}, paper {paper} (z_rr {dm.z_rr[i, j]:+.2f}, "
+              f"z_ps {dm.z_ps[i, j]:+.3f})")  # fmt: skip
+    print(f"non-isolable groups: {dm.non_isolable}; F2/F4 differ in {differ}")
+    for g in st.logic.groups:
+        print(f"  {g.label}: {g.best}  (alternatives: {', '.join(map(str, g.rules[1:])) or '-'})")
+    assert agree >= 50  # Table 2 has 60 cells; the feasibility study found 53-56 reproducible
