@@ -26,34 +26,44 @@ __all__ = [
     "validate_section",
 ]
 
+
+def _pos(what: str) -> tuple[str, float | None, bool, str]:
+    return ("float", 0.0, False, what)
+
+
+def _nonneg(what: str) -> tuple[str, float | None, bool, str]:
+    return ("float", 0.0, True, what)
+
+
+def _finite(what: str) -> tuple[str, float | None, bool, str]:
+    return ("float", None, True, what)
+
+
 # (kind, lower bound, lower inclusive, expectation text) per key path. kind: "float", "int",
 # "choice:<a>|<b>", "floats6".
-_POS = ("float", 0.0, False, "a positive number")
-_NONNEG = ("float", 0.0, True, "a number >= 0")
-_ANY = ("float", None, True, "a finite number")
 FIELD_RULES: dict[str, tuple[str, float | None, bool, str]] = {
-    "plant.K_SD": (*_POS[:3], "a positive number [kgf·m/deg]"),
-    "plant.beta": (*_POS[:3], "a positive number [kgf/cm²]"),
-    "plant.P_s": (*_POS[:3], "a positive number [ksc]"),
-    "plant.l_T": (*_POS[:3], "a positive number [cm]"),
-    "plant.a": (*_POS[:3], "a positive number [cm²]"),
-    "plant.m": (*_POS[:3], "a positive number [kg]"),
-    "plant.b_eq": (*_NONNEG[:3], "a number >= 0 [kgf/(cm/s)]"),
-    "plant.V_o": (*_POS[:3], "a positive number [cm³]"),
-    "plant.C_2g": (*_NONNEG[:3], "a number >= 0 [cm³/s per ksc]"),
-    "plant.Co": (*_POS[:3], "a positive number [cm⁴/(√kgf·s·mA)]"),
-    "plant.omega_v": (*_POS[:3], "a positive number [rad/s]"),
-    "plant.rks": (*_POS[:3], "a positive number [-]"),
-    "plant.K_v": (*_POS[:3], "a positive number [mA/V]"),
-    "plant.K_p": (*_NONNEG[:3], "a number >= 0 [-]"),
-    "plant.K_i": (*_NONNEG[:3], "a number >= 0 [1/s]"),
-    "plant.K_pfb": (*_POS[:3], "a positive number [V/cm]"),
-    "plant.i_max": (*_POS[:3], "a positive number [mA]"),
-    "plant.Q_max": (*_POS[:3], "a positive number [cm³/s]"),
-    "plant.dead_zone": (*_NONNEG[:3], "a number >= 0 [mA]"),
-    "sensors.sigma_x_m": (*_NONNEG[:3], "a noise σ >= 0 [V]"),
-    "sensors.sigma_P_mm": (*_NONNEG[:3], "a noise σ >= 0 [ksc]"),
-    "sensors.sigma_i_cm": (*_NONNEG[:3], "a noise σ >= 0 [mA]"),
+    "plant.K_SD": _pos("a positive number [kgf·m/deg]"),
+    "plant.beta": _pos("a positive number [kgf/cm²]"),
+    "plant.P_s": _pos("a positive number [ksc]"),
+    "plant.l_T": _pos("a positive number [cm]"),
+    "plant.a": _pos("a positive number [cm²]"),
+    "plant.m": _pos("a positive number [kg]"),
+    "plant.b_eq": _nonneg("a number >= 0 [kgf/(cm/s)]"),
+    "plant.V_o": _pos("a positive number [cm³]"),
+    "plant.C_2g": _nonneg("a number >= 0 [cm³/s per ksc]"),
+    "plant.Co": _pos("a positive number [cm⁴/(√kgf·s·mA)]"),
+    "plant.omega_v": _pos("a positive number [rad/s]"),
+    "plant.rks": _pos("a positive number [-]"),
+    "plant.K_v": _pos("a positive number [mA/V]"),
+    "plant.K_p": _nonneg("a number >= 0 [-]"),
+    "plant.K_i": _nonneg("a number >= 0 [1/s]"),
+    "plant.K_pfb": _pos("a positive number [V/cm]"),
+    "plant.i_max": _pos("a positive number [mA]"),
+    "plant.Q_max": _pos("a positive number [cm³/s]"),
+    "plant.dead_zone": _nonneg("a number >= 0 [mA]"),
+    "sensors.sigma_x_m": _nonneg("a noise σ >= 0 [V]"),
+    "sensors.sigma_P_mm": _nonneg("a noise σ >= 0 [ksc]"),
+    "sensors.sigma_i_cm": _nonneg("a noise σ >= 0 [mA]"),
     "sensors.noise_at": ("choice:output|plant", None, True, '"output" or "plant"'),
     "process_noise.q": (
         "floats6",
@@ -61,18 +71,18 @@ FIELD_RULES: dict[str, tuple[str, float | None, bool, str]] = {
         True,
         "6 spectral densities >= 0 [units²/s] for w1..w6",
     ),
-    "reference.mean": (*_ANY[:3], "a finite number [cm]"),
-    "reference.variance": (*_NONNEG[:3], "a variance >= 0 [cm²]"),
-    "reference.hold": (*_POS[:3], "a positive duration [s]"),
-    "reference.cutoff_hz": (*_POS[:3], "a positive frequency [Hz]"),
-    "reference.x0": (*_ANY[:3], "a finite position [cm]"),
-    "timing.dt": (*_POS[:3], "a positive plant step [s]"),
+    "reference.mean": _finite("a finite number [cm]"),
+    "reference.variance": _nonneg("a variance >= 0 [cm²]"),
+    "reference.hold": _pos("a positive duration [s]"),
+    "reference.cutoff_hz": _pos("a positive frequency [Hz]"),
+    "reference.x0": _finite("a finite position [cm]"),
+    "timing.dt": _pos("a positive plant step [s]"),
     "timing.integrator": ("choice:rk4|euler", None, True, '"rk4" or "euler"'),
-    "timing.output_rate": (*_POS[:3], "a positive rate [Hz]"),
-    "timing.t_end": (*_POS[:3], "a positive duration [s]"),
-    "timing.steady_start": (*_NONNEG[:3], "a time >= 0 [s]"),
-    "faults.onset": (*_NONNEG[:3], "a time >= 0 [s]"),
-    "faults.full": (*_POS[:3], "a positive time [s]"),
+    "timing.output_rate": _pos("a positive rate [Hz]"),
+    "timing.t_end": _pos("a positive duration [s]"),
+    "timing.steady_start": _nonneg("a time >= 0 [s]"),
+    "faults.onset": _nonneg("a time >= 0 [s]"),
+    "faults.full": _pos("a positive time [s]"),
     "monte_carlo.seed": ("int", 0.0, True, "an integer >= 0"),
     "monte_carlo.runs": ("int", 1.0, True, "an integer >= 1"),
 }
