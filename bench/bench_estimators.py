@@ -137,8 +137,8 @@ def tradeoff(runs: int) -> None:
     from ehafdi.scenario import FaultCase
 
     sc = Scenario()
-    cases = [FaultCase("F1", 0.11), FaultCase("F2", 5.0), FaultCase("F4", 100.0)]
-    cases.append(FaultCase("F5", -2000.0))
+    cases = [FaultCase("F1", 0.11), FaultCase("F2", 5.0), FaultCase("F3", 1.0)]
+    cases += [FaultCase("F4", 100.0), FaultCase("F5", -2000.0)]
     sims = {c.label: simulate(sc, c, runs=runs) for c in [NF, *cases]}
     w = slice(8000, 12000)
     for preset in ("default", "fast"):
