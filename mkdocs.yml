@@ -6,4 +6,5 @@ nav:
   - Home: index.md
   - Writing a plugin: plugins.md
   - Model: model.md
+  - Estimators: estimators.md
   - Hypotheses: hypotheses.md
