@@ -305,6 +305,7 @@ def test_bad_input_is_one_line_exit_2(monkeypatch, capsys, tmp_path, args, needl
 
 
 # --- study-sized, on the default scenario with the real bank (slow) ---------------------------
+# Set EHAFDI_TEST_CACHE to a bank directory to reuse residuals between sessions.
 
 
 @pytest.fixture(scope="module")
@@ -314,38 +315,81 @@ def real_bank(tmp_path_factory):
     from ehafdi.bank import ResidualBank, make_executor
 
     cache = os.environ.get("EHAFDI_TEST_CACHE") or tmp_path_factory.mktemp("bank")
-    return ResidualBank(cache), make_executor(None)
+    ex = make_executor(None)
+    yield ResidualBank(cache), ex
+    ex.shutdown()
 
 
 def _real(real_bank, path, runs=400, **kw):
     bank, ex = real_bank
-    return roc_study(f"{HYP}/{path}", options=RocOptions(runs=runs, **kw), bank=bank, executor=ex)
+    return roc_study(path, options=RocOptions(runs=runs, **kw), bank=bank, executor=ex)
+
+
+def _monotone(st):
+    for g in st.grids:
+        for rate in ("sample", "run"):
+            for iv in (g.pd(rate), g.pfa(rate)):
+                m = monotonicity(iv.estimate)
+                assert m[0] in ("decreasing", "constant") and m[1] in ("increasing", "constant")
 
 
 @pytest.mark.slow
 def test_study_dh1_as_printed(real_bank):
     from ehafdi.reports.roc import ceiling_excess
 
-    st = _real(real_bank, "dh1.hyp")
-    g09 = next(g for g in st.grids if g.target == "F1=+0.09")
+    st = _real(real_bank, f"{HYP}/dh1.hyp")
+    _monotone(st)
     for g in st.grids:  # per sample: never above the white-Gaussian ceiling beyond the CIs
         ex = ceiling_excess(st, g)
-        assert np.isfinite(ex).sum() > 0 and not (ex > 0).any()
+        assert np.isfinite(ex).sum() > 100 and not (ex > 0).any()
         assert g.recommend("sample", Acceptance()) is None  # the printed DH1 cannot make it
+        assert float(st.ceilings[g.target].pd(0.1)) < 0.9
     # per run, with Tx3 up to 0.2 V: P_D > 0.9 at P_FA < 0.1 at F1 = +0.09 (feasibility 0.96/0.04)
+    g09 = next(g for g in st.grids if g.target == "F1=+0.09")
     assert g09.recommend("run", Acceptance()) is not None
 
 
 @pytest.mark.slow
-def test_study_dh1_mean_variant_per_sample(real_bank):
-    st = _real(real_bank, "dh1_mean.hyp", faults=(FaultCase("F1", 0.09),))
-    assert st.grids[0].recommend("sample", Acceptance()) is not None  # feasibility 0.95/0.05
+def test_study_dh1_per_run_on_bounds_with_1000_runs(real_bank):
+    # a per-run P_FA near 0.1 needs about 1000 runs for a ±0.02 interval (notes §B.4)
+    st = _real(real_bank, f"{HYP}/dh1.hyp", runs=1000, faults=(FaultCase("F1", 0.09),))
+    rec = st.grids[0].recommend("run", Acceptance(on="bounds"))
+    assert rec is not None and rec.pd_lo > 0.9 and rec.pfa_hi < 0.1
 
 
 @pytest.mark.slow
-def test_study_dh2_per_run_f4(real_bank):
-    for path in ("dh2.hyp", "dh2_abs.hyp"):
-        st = _real(real_bank, path, faults=(FaultCase("F4", 60.0), FaultCase("F2", 2.0)))
-        f4 = next(g for g in st.grids if g.target == "F4=+60")
-        if path == "dh2_abs.hyp":
-            assert f4.recommend("run", Acceptance()) is not None
+def test_study_dh1_mean_variant_per_sample(real_bank):
+    st = _real(real_bank, f"{HYP}/dh1_mean.hyp", faults=(FaultCase("F1", 0.09),))
+    _monotone(st)
+    rec = st.grids[0].recommend("sample", Acceptance(on="bounds"))  # feasibility 0.95/0.05
+    assert rec is not None
+
+
+@pytest.mark.slow
+def test_study_table6_fas_f2_against_nf(real_bank, tmp_path):
+    """FAS {F2=+5} vs NF at the same thresholds: signed Rx3 gives a lower P_FA under F2 (Rx3
+    moves negative), |Rx3| does not (the paper's Table 6 remark)."""
+    abs_hyp = tmp_path / "dh1_abs.hyp"
+    abs_hyp.write_text(
+        "hypothesis DH1_abs targets F1\n"
+        "  consec(abs(Rx3) > Tx3, 2) & abs(mean(Rp1, 30)) < Tp1 & abs(B1) < 200\n"
+        "sweep Tx3 = 0.01, 0.025, 0.05, 0.055, 0.06, 0.065\nsweep Tp1 = 1.0, 1.1\n"
+    )
+    t6 = {"Tx3": (0.01, 0.025, 0.05, 0.055, 0.06, 0.065), "Tp1": (1.0, 1.1)}
+    kw = {"faults": (FaultCase("F1", 0.09),), "fas": (NF, FaultCase("F2", 5.0)), "sweeps": t6}
+    signed = _real(real_bank, f"{HYP}/dh1.hyp", **kw).grids[0]
+    absolute = _real(real_bank, str(abs_hyp), **kw).grids[0]
+    fa = {k: signed.false_alarm[k].sample.estimate for k in ("NF", "F2=+5")}
+    assert (fa["F2=+5"] < fa["NF"]).all()
+    fa_abs = {k: absolute.false_alarm[k].sample.estimate for k in ("NF", "F2=+5")}
+    assert (fa_abs["F2=+5"] >= fa_abs["NF"]).all()
+
+
+@pytest.mark.slow
+def test_study_dh2_per_run(real_bank):
+    kw = {"faults": (FaultCase("F4", 60.0), FaultCase("F2", 2.0))}
+    printed = _real(real_bank, f"{HYP}/dh2.hyp", **kw)
+    assert {g.target for g in printed.grids} == {"F4=+60", "F2=+2"}  # reported, whatever it gives
+    absolute = _real(real_bank, f"{HYP}/dh2_abs.hyp", **kw)
+    f4 = next(g for g in absolute.grids if g.target == "F4=+60")
+    assert f4.recommend("run", Acceptance()) is not None  # > 90 % detected at < 10 % FA vs NF
