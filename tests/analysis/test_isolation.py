@@ -144,3 +144,29 @@ def test_bad_matrix():
         derive_logic(np.array([[2, 0]]), ["F1"], ["A", "B"])
     with pytest.raises(ConfigError, match="shape"):
         derive_logic(np.array([[1, 0]]), ["F1"], ["A", "B", "C"])
+
+
+def test_table3_rules_are_sound_on_table2_but_not_minimal():
+    # the paper's Table 3, checked with the same Rule.holds as the derived rules
+    from ehafdi.analysis.isolation import Literal, Rule
+
+    def rule(text):
+        lits = [Literal(t.lstrip("¬"), t.startswith("¬")) for t in text.split("·")]
+        return Rule(tuple(lits), 0.0)
+
+    table3 = {
+        ("F1",): "Rx3·¬Rp1·¬B1",
+        ("F2", "F4"): "Rx3·Rp1",
+        ("F3",): "¬Rx1·Rx2·Rp2",
+        ("F5",): "B1",
+    }
+    rows = {f: TABLE2[i] for i, f in enumerate(FAULTS)}
+    rows["NF"] = np.zeros(10, dtype=int)
+    derived = {g.faults: g for g in derive_logic(TABLE2, FAULTS, RES).groups}
+    for group, text in table3.items():
+        r = rule(text)
+        for f, row in rows.items():
+            assert r.holds(row, RES) == (f in group), (text, f)
+        # every derived rule is at most as long; Table 3 is longer for F1, F2/F4 and F3
+        assert len(derived[group].best.literals) <= len(r.literals)
+    assert [len(derived[g].best.literals) for g in table3] == [2, 1, 2, 1]
