@@ -36,7 +36,7 @@ def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
     """One filter period of classical RK4 with ``nsub`` substeps, and its exact tangent-linear map.
 
     ``xo`` (n,) receives the mean at the end of the period; ``Z`` (n, n + p + 2) receives
-    ``[Φ | G | Γ₀ | Γ₁] = ∂xo/∂[x, θ, u0, u1]``, the derivative of this discrete map itself (so the covariance
+    ``[Φ | G | Γ₀ | Γ₁] = ∂xo/∂[x, θ, u0, u1]`` (with ``Z`` of n + p columns, only ``[Φ | G]``), the derivative of this discrete map itself (so the covariance
     transition is consistent with the mean, estimation-and-semantics.md §A.7 rule 1). The input is
     held at ``u0`` (zero-order hold) or, with ``linear_input``, interpolated from ``u0`` to ``u1``.
     ``w`` is a :func:`rk4_work` tuple of scratch arrays.
@@ -44,7 +44,7 @@ def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
     xs, kacc, ksum, f, Fu, A, Fth, Zs, dK, dKsum = w
     n = x.shape[0]
     p = th.shape[0]
-    c = n + p + 2
+    c = Z.shape[1]  # n + p (no input columns: a noise-free input) or n + p + 2
     h = T / nsub
     for i in range(n):
         xo[i] = x[i]
@@ -95,8 +95,9 @@ def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
                             dK[i, j] += aiq * Zs[q, j]
                 for j in range(p):
                     dK[i, n + j] += Fth[i, j]
-                dK[i, n + p] += Fu[i] * du0
-                dK[i, n + p + 1] += Fu[i] * du1
+                if c > n + p:
+                    dK[i, n + p] += Fu[i] * du0
+                    dK[i, n + p + 1] += Fu[i] * du1
                 for j in range(c):
                     dKsum[i, j] += wt * dK[i, j]
         for i in range(n):
@@ -339,7 +340,8 @@ def _filter_run(
     Pz = np.zeros((nz, nz))
     Pz[:n, :n] = P0
     Pz[n:, n:] = Pw0
-    Z = np.zeros((n, n + p + 2))
+    # the input columns Γ₀, Γ₁ are only propagated when the input is noisy
+    Z = np.zeros((n, n + p + 2 if Ru > 0.0 else n + p))
     wrk = rk4_work(n, p)
     wvl = np.zeros((9 * n, n))
     A = np.zeros((n, n))
@@ -397,9 +399,11 @@ def _filter_run(
             # Q += σ_u² (Γ₀Γ₀ᵀ + Γ₁Γ₁ᵀ) (Γ₁ = 0 for a zero-order hold)
             for i in range(n):
                 for j in range(n):
-                    Qt[i, j] = Qd[i, j] + Ru * (
-                        Z[i, n + p] * Z[j, n + p] + Z[i, n + p + 1] * Z[j, n + p + 1]
-                    )
+                    Qt[i, j] = Qd[i, j]
+                    if Ru > 0.0:
+                        Qt[i, j] += Ru * (
+                            Z[i, n + p] * Z[j, n + p] + Z[i, n + p + 1] * Z[j, n + p + 1]
+                        )
             for i in range(n):
                 x[i] = xp[i]
             if mode == MODE_JOINT:
