@@ -205,3 +205,16 @@ def test_consistency_reduced():
 @pytest.mark.slow
 def test_consistency_50_runs():
     _check(consistency(50), min_share=0.4)
+
+
+def test_importing_and_building_estimators_does_not_load_numba():
+    """`ehafdi --help` and `ehafdi estimators` stay fast: numba loads only when a filter runs."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; import ehafdi.estimators.dekf as d; from ehafdi.scenario import Scenario; "
+        "[c(Scenario()) for c in (d.E1, d.E2, d.E3)]; print('numba' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
