@@ -8,3 +8,4 @@ nav:
   - Model: model.md
   - Estimators: estimators.md
   - Hypotheses: hypotheses.md
+  - D-matrix: dmatrix.md

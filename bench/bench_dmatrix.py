@@ -41,6 +41,31 @@ def run(args: list[str], env: dict[str, str]) -> tuple[float, float, dict]:
     return wall, cpu, json.loads(proc.stdout)
 
 
+_COMPILE = """
+import time
+t = time.process_time()
+from ehafdi.estimators.registry import load_registry
+from ehafdi.plant import simulate
+from ehafdi.scenario import NF, Scenario
+sc = Scenario()
+meas = simulate(sc, NF, runs=1).measurements
+print(f"plant {time.process_time() - t:.1f}")
+reg = load_registry()
+for name in ("E1", "E2", "E3"):
+    t = time.process_time()
+    reg.get(name)(sc).run(meas)
+    print(f"{name} {time.process_time() - t:.1f}")
+"""
+
+
+def compile_times(env: dict[str, str]) -> str:
+    """CPU seconds of the first call (numba compilation + one run) of the plant and E1-E3."""
+    out = subprocess.run(
+        [sys.executable, "-c", _COMPILE], capture_output=True, text=True, env=env, check=True
+    ).stdout.split()
+    return ", ".join(f"{a} {b} s" for a, b in zip(out[::2], out[1::2], strict=True))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=None, help="runs per case (default: the CLI's)")
@@ -74,6 +99,10 @@ def main() -> None:
         env["NUMBA_CACHE_DIR"] = str(tmp / "numba")
         cold_env = env
         if not opts.skip_cold:
+            compile_env = dict(env, NUMBA_CACHE_DIR=str(tmp / "numba-compile"))
+            print(
+                f"first call, CPU (numba compile + 1 run, one process): {compile_times(compile_env)}"
+            )
             args = ["dmatrix", "--json", "--jobs", "2", "--cache-dir", str(tmp / "bank"), *runs]
             w, c, doc = run(args, cold_env)
             if opts.save:

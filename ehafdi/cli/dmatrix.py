@@ -65,6 +65,9 @@ class ProgressBar:
                 speed = task.finished_speed or task.speed
                 return f"{speed:.2f} runs/s" if speed else "– runs/s"
 
+        console = Console(stderr=True)
+        # no bar (not even its blank line) when stderr is not a terminal or --json was asked
+        disable = disable or not console.is_terminal
         self.bar = Progress(
             TextColumn("simulating"),
             BarColumn(),
@@ -72,7 +75,7 @@ class ProgressBar:
             TaskProgressColumn(),
             _Rate(""),
             TimeRemainingColumn(),
-            console=Console(stderr=True),
+            console=console,
             transient=True,
             disable=disable,
         )
