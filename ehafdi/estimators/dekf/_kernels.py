@@ -262,33 +262,48 @@ def _quad_inv(A, e, L, tmp):
 
 
 @njit(cache=True)
-def _joseph(P, K, H, R, tmpA, tmpB, IKH):
-    """P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ (Joseph form: stays symmetric positive definite)."""
+def _joseph(P, K, H, R, tmpA, tmpB, W):
+    """P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ (Joseph form: stays symmetric positive definite).
+
+    The product is formed with H's low rank: T = P − K(HP), then T − (THᵀ)Kᵀ (m ≤ n).
+    ``tmpA``, ``tmpB``, ``W``: n × n scratch.
+    """
     n = P.shape[0]
     m = H.shape[0]
-    for i in range(n):
-        for j in range(n):
-            acc = 1.0 if i == j else 0.0
-            for q in range(m):
-                acc -= K[i, q] * H[q, j]
-            IKH[i, j] = acc
-    _matmul(IKH, P, tmpA)
-    for i in range(n):
+    HP = W[:m, :]
+    for a in range(m):
         for j in range(n):
             acc = 0.0
             for q in range(n):
-                acc += tmpA[i, q] * IKH[j, q]
-            tmpB[i, j] = acc
+                acc += H[a, q] * P[q, j]
+            HP[a, j] = acc
     for i in range(n):
         for j in range(n):
-            acc = 0.0
+            acc = P[i, j]
             for a in range(m):
-                for b in range(m):
-                    acc += K[i, a] * R[a, b] * K[j, b]
-            tmpB[i, j] += acc
+                acc -= K[i, a] * HP[a, j]
+            tmpA[i, j] = acc  # (I − KH) P
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for q in range(n):
+                acc += tmpA[i, q] * H[a, q]
+            tmpB[i, a] = acc  # (I − KH) P Hᵀ
+            acc = 0.0
+            for b in range(m):
+                acc += K[i, b] * R[b, a]
+            W[i, a] = acc  # K R (HP is no longer needed)
     for i in range(n):
         for j in range(n):
-            P[i, j] = 0.5 * (tmpB[i, j] + tmpB[j, i])
+            acc = tmpA[i, j]
+            for a in range(m):
+                acc += (W[i, a] - tmpB[i, a]) * K[j, a]
+            P[i, j] = acc
+    for i in range(n):
+        for j in range(i + 1, n):
+            v = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = v
+            P[j, i] = v
 
 
 @njit(cache=True)
@@ -364,6 +379,11 @@ def _filter_run(
     Hz[:, :n] = H
     Kz = np.zeros((nz, m))
     nu = np.zeros(m)
+    HPb = np.zeros((m, nz))
+    qq = max(p, m)  # the parameter Joseph update needs m ≤ its scratch size
+    jp1 = np.zeros((qq, qq))
+    jp2 = np.zeros((qq, qq))
+    jp3 = np.zeros((qq, qq))
     S = np.zeros((m, m))
     Si = np.zeros((m, m))
     Lm = np.zeros((m, m))
@@ -373,8 +393,6 @@ def _filter_run(
     Swi = np.zeros((m, m))
     Kw = np.zeros((p, m))
     t_pp = np.zeros((p, p))
-    t_pp2 = np.zeros((p, p))
-    t_pp3 = np.zeros((p, p))
     Lp = np.zeros((p, p))
     Ln = np.zeros((n, n))
     tmpn = np.zeros(n)
@@ -464,13 +482,19 @@ def _filter_run(
                 acc -= H[a, q] * x[q]
             nu[a] = acc
             innov[r, k, a] = acc
+        # HP = H P⁻ (m × n, or m × (n + p) for the joint filter); S = HP Hᵀ + R, P⁻Hᵀ = (HP)ᵀ
+        ncol = nz if mode == MODE_JOINT else n
+        for a in range(m):
+            for j in range(ncol):
+                acc = 0.0
+                for q in range(n):
+                    acc += H[a, q] * (Pz[q, j] if mode == MODE_JOINT else P[q, j])
+                HPb[a, j] = acc
         for a in range(m):
             for b in range(m):
                 acc = R[a, b]
-                for i in range(n):
-                    for j in range(n):
-                        pij = Pz[i, j] if mode == MODE_JOINT else P[i, j]
-                        acc += H[a, i] * pij * H[b, j]
+                for j in range(n):
+                    acc += HPb[a, j] * H[b, j]
                 S[a, b] = acc
         _inv_spd(S, Si, Lm)
         acc = 0.0
@@ -483,8 +507,7 @@ def _filter_run(
                 for a in range(m):
                     acc = 0.0
                     for b in range(m):
-                        for q in range(n):
-                            acc += Pz[i, q] * H[b, q] * Si[b, a]
+                        acc += HPb[b, i] * Si[b, a]
                     Kz[i, a] = acc
             for i in range(nz):
                 acc = 0.0
@@ -508,8 +531,7 @@ def _filter_run(
                 for a in range(m):
                     acc = 0.0
                     for b in range(m):
-                        for q in range(n):
-                            acc += P[i, q] * H[b, q] * Si[b, a]
+                        acc += HPb[b, i] * Si[b, a]
                     Kx[i, a] = acc
             for i in range(n):
                 acc = 0.0
@@ -539,7 +561,7 @@ def _filter_run(
                     for a in range(m):
                         acc += Kw[i, a] * nu[a]
                     th[i] += acc
-                _joseph(Pw, Kw, C, S, t_pp, t_pp2, t_pp3)
+                _joseph(Pw, Kw, C, S, jp1, jp2, jp3)
                 if mode == MODE_DUAL:
                     # Ψ ← (I − K H) Ψ⁻ (the ∂K/∂θ·ν term is dropped, §A.4)
                     for i in range(n):

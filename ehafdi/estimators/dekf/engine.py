@@ -228,6 +228,8 @@ def run_filter(
     y = _f64(y, "y", (None, None, None))
     n_runs, N, m = y.shape
     H = _f64(H, "H", (m, n))
+    if m > n:
+        raise ConfigError(f"dual EKF: {m} measurements of {n} states; need m ≤ n")
     R = _f64(R, "R", (m, m))
     Qc = _f64(Qc, "Qc", (n, n))
     P0 = _f64(P0, "P0", (n, n))

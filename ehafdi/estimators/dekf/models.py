@@ -261,14 +261,18 @@ def model_fj(model, x, u, th, prm, f, A, Fth, Fu):
     eps_dz = prm[_EPSDZ]
     z1 = (x[3] - dz) / eps_dz
     z2 = (-x[3] - dz) / eps_dz
-    e1 = math.exp(-abs(z1))
-    e2 = math.exp(-abs(z2))
+    # beyond |z| = 40 the softplus tail e^{-|z|} < 5e-18 is below any term it is added to:
+    # skip the exponentials there (most of the time; they dominate the model's cost)
+    e1 = math.exp(-abs(z1)) if abs(z1) < 40.0 else 0.0
+    e2 = math.exp(-abs(z2)) if abs(z2) < 40.0 else 0.0
     s = eps_dz * ((max(z1, 0.0) + math.log1p(e1)) - (max(z2, 0.0) + math.log1p(e2)))
     ds = (1.0 / (1.0 + e1) if z1 >= 0.0 else e1 / (1.0 + e1)) + (
         1.0 / (1.0 + e2) if z2 >= 0.0 else e2 / (1.0 + e2)
     )
     eps = prm[_EPSSGN]
-    sg = math.tanh(s / eps)
+    zs = s / eps
+    # tanh(z) rounds to ±1 in float64 for |z| > 19.1
+    sg = math.tanh(zs) if abs(zs) < 20.0 else math.copysign(1.0, zs)
     arg = prm[_PS] - x[2] * sg
     if arg > prm[_FLOOR]:
         r = math.sqrt(arg)
