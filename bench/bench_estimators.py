@@ -10,6 +10,9 @@ Side by side in one process, on the same simulated measurements (default scenari
   default), and ehafdi batched (all numba threads) per run.
 * the three estimators with their default tunings over one 12 s run, single and batched.
 
+Single-run figures are given as wall time and as process CPU time (robust to other load on the
+machine); batched figures are wall time per run.
+
     python bench/bench_estimators.py               # 300 filterpy steps, batch of 32
     python bench/bench_estimators.py --batch 64 --threads 2
     python bench/bench_estimators.py --tradeoff --runs 20      # the tuning trade-off table
@@ -106,10 +109,10 @@ def filterpy_steps(sc, meas, n_steps):
             ]
         return np.array(z)
 
-    t = 0.0
+    t = c = 0.0
     for k in range(0, n_steps + 1):
         if k == 1:  # step 0 warms up (numba dispatch of model_jac, scipy imports)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
         k = max(k, 1)
         z = ekf.x
         models.model_jac(1, z[:6], xc[k - 1], z[6:], prm, A6, Fth, Fu)
@@ -120,15 +123,15 @@ def filterpy_steps(sc, meas, n_steps):
         ekf.x = rk4(z, xc[k - 1], xc[k])
         ekf.P = ekf.F @ ekf.P @ ekf.F.T + ekf.Q
         ekf.update(y[k], HJacobian=lambda _x: H, Hx=lambda x: H @ x)
-    return (time.perf_counter() - t) / n_steps
+    return (time.perf_counter() - t) / n_steps, (time.process_time() - c) / n_steps
 
 
-def best_of(fn, repeat=3):
+def best_of(fn, repeat=3, clock=time.perf_counter):
     out = []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        out.append(time.perf_counter() - t)
+        out.append(clock() - t)
     return min(out)
 
 
@@ -211,19 +214,22 @@ def main() -> None:
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"numba {numba.__version__}, {threads} numba threads when batched")  # fmt: skip
 
-    fp = filterpy_steps(sc, sim.measurements, args.steps)
-    rows = [("filterpy ExtendedKalmanFilter, joint, E1 model", fp, 1.0)]
+    fp, fp_cpu = filterpy_steps(sc, sim.measurements, args.steps)
+    rows = [("filterpy ExtendedKalmanFilter, joint, E1 model", fp, 1.0, fp_cpu, 1.0)]
     for mode in ("joint", "dual"):
         est = E1(sc, E1.Config(mode=mode))
         est.filter(one, threads=1)  # compile / warm up
         s1 = best_of(lambda est=est: est.filter(one, threads=1)) / N
+        c1 = best_of(lambda est=est: est.filter(one, threads=1), clock=time.process_time) / N
         sb = best_of(lambda est=est: est.filter(sim.measurements, threads=threads), 2)
         sb /= N * args.batch
-        rows.append((f"ehafdi E1 {mode}, single run", s1, fp / s1))
-        rows.append((f"ehafdi E1 {mode}, batched {args.batch} (per run)", sb, fp / sb))
+        rows.append((f"ehafdi E1 {mode}, single run", s1, fp / s1, c1, fp_cpu / c1))
+        rows.append((f"ehafdi E1 {mode}, batched {args.batch} (per run)", sb, fp / sb, None, None))
     print(f"\none EKF step of E1's model ({args.steps} filterpy steps, {N} ehafdi steps)")
-    for name, sec, ratio in rows:
-        print(f"  {name:<48s} {sec * 1e6:9.2f} µs/step   {ratio:8.1f}× filterpy")
+    print(f"  {'':<48s} {'wall µs/step':>12s} {'× filterpy':>10s} {'CPU µs/step':>12s} {'×':>7s}")
+    for name, sec, ratio, cpu, cratio in rows:
+        cpu_s = f"{cpu * 1e6:12.2f} {cratio:7.1f}" if cpu is not None else ""
+        print(f"  {name:<48s} {sec * 1e6:12.2f} {ratio:10.1f} {cpu_s}")
 
     print("\nall three estimators (default tunings) over one 12 s run")
     tot1 = totb = 0.0
