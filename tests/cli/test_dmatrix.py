@@ -49,13 +49,13 @@ def cache(tmp_path_factory):
 
 
 def base(short_toml, cache, runs=3):
-    return ["--scenario", str(short_toml), "--runs", str(runs), "--cache-dir", str(cache)]
+    # in-process (--jobs 1): the numba kernels this test process compiled are reused
+    args = ["--scenario", str(short_toml), "--runs", str(runs), "--cache-dir", str(cache)]
+    return [*args, "--jobs", "1"]
 
 
 def test_dmatrix_json_structure_and_exact_zeros(short_toml, cache, capsys, monkeypatch):
-    code, out, err = run_cli(
-        ["dmatrix", *base(short_toml, cache), "--jobs", "1", "--json"], capsys, monkeypatch
-    )
+    code, out, err = run_cli(["dmatrix", *base(short_toml, cache), "--json"], capsys, monkeypatch)
     assert code == 0, err
     doc = json.loads(out)
     assert {"faults", "residuals", "matrix", "effect", "non_isolable"} <= set(doc)
@@ -140,6 +140,17 @@ def test_logic_json_and_hyp_skeletons_that_hyp_check_accepts(
         assert len(hf.sweeps) == len(g["literals"])
     code, out, err = run_cli(["hyp", "check", *map(str, files)], capsys, monkeypatch)
     assert code == 0, err + out
+    # every derived rule is sound on this D-matrix: true on its own rows, false on the others
+    # and on NF's ideal (all-zero) signature
+    res = doc["residuals"]
+    code, out, _ = run_cli(["dmatrix", *base(short_toml, cache), "--json"], capsys, monkeypatch)
+    dm = json.loads(out)
+    rows = dict(zip(dm["faults"][:-1], dm["matrix"][:-1], strict=True)) | {"NF": [0] * len(res)}
+    for g in doc["groups"]:
+        for lit_set in [g["literals"]]:
+            for f, row in rows.items():
+                holds = all(bool(row[res.index(x["residual"])]) != x["negated"] for x in lit_set)
+                assert holds == (f in g["faults"]), (g["rule"], f)
 
 
 def test_logic_on_the_papers_table2_is_no_longer_than_table3(capsys, monkeypatch):
@@ -157,7 +168,7 @@ def test_logic_on_the_papers_table2_is_no_longer_than_table3(capsys, monkeypatch
 
 def test_bank_info_and_clear(tmp_path, short_toml, capsys, monkeypatch):
     c = tmp_path / "c"
-    run_cli(["dmatrix", *base(short_toml, c, runs=2), "--residuals", "Rx3", "--jobs", "1"], capsys,
+    run_cli(["dmatrix", *base(short_toml, c, runs=2), "--residuals", "Rx3"], capsys,
             monkeypatch)  # fmt: skip
     code, out, _ = run_cli(["bank", "info", "--cache-dir", str(c), "--json"], capsys, monkeypatch)
     info = json.loads(out)
@@ -208,7 +219,7 @@ def test_not_writable_cache_dir(short_toml, tmp_path, capsys, monkeypatch):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     code, _out, err = run_cli(
-        ["dmatrix", *base(short_toml, blocker / "cache"), "--jobs", "1"], capsys, monkeypatch
+        ["dmatrix", *base(short_toml, blocker / "cache")], capsys, monkeypatch
     )
     assert code == 2 and "not writable" in err and len(err.strip().splitlines()) == 1
     assert blocker.read_text() == "x"
@@ -269,6 +280,11 @@ def test_default_scenario_reproduces_table2_structure(tmp_path):
         print(f"  {f}/{r}: ours {ours}, paper {paper} (z_rr {dm.z_rr[i, j]:+.2f}, "
               f"z_ps {dm.z_ps[i, j]:+.3f})")  # fmt: skip
     print(f"non-isolable groups: {dm.non_isolable}; F2/F4 differ in {differ}")
+    zero = np.zeros(len(dm.residuals), dtype=int)
     for g in st.logic.groups:
         print(f"  {g.label}: {g.best}  (alternatives: {', '.join(map(str, g.rules[1:])) or '-'})")
+        for rule in g.rules:  # sound on the default D-matrix
+            for i, f in enumerate(dm.faults[:-1]):
+                assert rule.holds(dm.matrix[i], dm.residuals) == (f in g.faults)
+            assert not rule.holds(zero, dm.residuals)
     assert agree >= 50  # Table 2 has 60 cells; the feasibility study found 53-56 reproducible
