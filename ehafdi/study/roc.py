@@ -573,8 +573,9 @@ def residual_roc(
 ) -> ResidualRoc:
     """The ROC of one residual against NF (``residual > T``), a curve per fault magnitude.
 
-    The threshold grid is ``n_thresholds`` quantiles of the pooled window samples of every case,
-    so each curve is resolved where its samples lie; the AUC is the trapezoid area of the
+    The threshold grid is ``n_thresholds`` quantiles of the pooled window samples of every case
+    (resolving the per-sample curves) and as many of the per-run maxima over the per-run window
+    (resolving the per-run curves); the AUC is the trapezoid area of the
     per-sample curve closed with (0, 0) and (1, 1).
     """
     scenario = scenario or Scenario()
@@ -632,7 +633,10 @@ def residual_roc(
     t0 = time.perf_counter()
     sample_win, run_win, _ = _window_slices(sets[0], window, onset, deadline)
     pooled = np.concatenate([np.ravel(s[residual][:, sample_win]) for s in sets])
-    grid = np.unique(np.quantile(pooled, np.linspace(0.0, 1.0, n_thresholds)))
+    # per-run maxima over the per-run window: the thresholds where per-run rates change
+    maxima = np.concatenate([s[residual][:, run_win].max(axis=1) for s in sets])
+    q = np.linspace(0.0, 1.0, n_thresholds)
+    grid = np.unique(np.concatenate([np.quantile(pooled, q), np.quantile(maxima, q)]))
     name = "T" + residual[1:] if residual.startswith("R") else "T" + residual
     rates: dict[str, dict[str, Any]] = {}
     for c, s in zip(cases, sets, strict=True):
