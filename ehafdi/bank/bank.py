@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from ehafdi.bank.cache import ChunkStore, resolve_cache_dir
+from ehafdi.bank.cache import Chunk, ChunkStore, resolve_cache_dir
 from ehafdi.bank.executors import InlineExecutor
 from ehafdi.errors import ConfigError, ExecutorError, PluginError
 from ehafdi.estimators.base import Estimator
@@ -256,6 +256,8 @@ class ResidualBank:
         self.chunk_runs = chunk_runs
         self.store = ChunkStore(self.root)
         self.computed_chunks = 0  # chunks computed (not read) by this bank object, for tests/bench
+        self.last_runs_computed = 0  # runs computed by the last residuals / residuals_many call
+        self._memo: dict[tuple[str, int], Chunk] | None = None
 
     # public API ---------------------------------------------------------------------------------
     def residuals(
@@ -298,14 +300,33 @@ class ResidualBank:
         *,
         executor: Executor | None = None,
         progress: Progress | None = None,
+        executor_factory: Callable[[], Executor] | None = None,
     ) -> list[SignalSet]:
-        """Several requests at once, so that their missing chunks share one executor queue."""
-        plans = [self._plan(req) for req in requests]
-        tasks = self._missing(plans)
-        if tasks:
-            self.store.ensure_writable()
-            self._run(tasks, executor, progress)
-        return [self._assemble(plan) for plan in plans]
+        """Several requests at once, so that their missing chunks share one executor queue.
+
+        ``executor_factory`` (used when ``executor`` is ``None``) is called only if some chunk
+        is missing, and the executor it returns is shut down afterwards: a fully cached request
+        starts no worker processes. :attr:`last_runs_computed` tells how many runs were computed.
+        """
+        # chunks read or computed during this call, so each is read from disk at most once
+        self._memo = {}
+        try:
+            plans = [self._plan(req) for req in requests]
+            tasks = self._missing(plans)
+            self.last_runs_computed = sum(len(t.runs) for t in tasks)
+            if tasks:
+                self.store.ensure_writable()
+                own = None
+                if executor is None and executor_factory is not None:
+                    own = executor = executor_factory()
+                try:
+                    self._run(tasks, executor, progress)
+                finally:
+                    if own is not None:
+                        own.shutdown()
+            return [self._assemble(plan) for plan in plans]
+        finally:
+            self._memo = None
 
     def missing_runs(self, requests: Sequence[Request]) -> int:
         """How many runs (counted per chunk task) the requests would compute; 0 when all cached."""
@@ -356,9 +377,14 @@ class ResidualBank:
         return list(tasks.values())
 
     def _read(self, key: str, chunk: int, est: Estimator):
+        memo = self._memo
+        if memo is not None and (key, chunk) in memo:
+            return memo[(key, chunk)]
         ch = self.store.read_chunk(key, chunk)
         if ch is not None and ch.names != tuple(est.residuals):
-            return None
+            ch = None
+        if memo is not None and ch is not None:
+            memo[(key, chunk)] = ch
         return ch
 
     # computing ----------------------------------------------------------------------------------
@@ -379,6 +405,9 @@ class ResidualBank:
                 _check_output(est, names, values, len(task.runs))
                 # each chunk is written as soon as it exists: a killed build keeps it
                 self.store.write_chunk(key, task.chunk, values, names, dt, t0, task.runs)
+                if self._memo is not None:  # what was just written need not be read back
+                    values.setflags(write=False)
+                    self._memo[(key, task.chunk)] = Chunk(values, tuple(names), dt, t0, task.runs)
             self.computed_chunks += 1
             done += len(task.runs)
             if progress:

@@ -196,18 +196,21 @@ def run_dmatrix(
     requests.append(Request(ref_sc, NF, runs, estimators))
 
     own = None
-    missing = bank.missing_runs(requests)
     if executor is None and scheduler is not None:
         # contacted up front: a bad address fails now, even when the cache is warm
         own = executor = make_executor(jobs, scheduler)
-    elif executor is None and missing:
-        # a local pool only when something must be computed (a warm run starts no processes)
-        own = executor = make_executor(jobs, None)
     try:
-        sets = bank.residuals_many(requests, executor=executor, progress=progress)
+        # a local pool is made only when a chunk is missing (a warm run starts no processes)
+        sets = bank.residuals_many(
+            requests,
+            executor=executor,
+            progress=progress,
+            executor_factory=lambda: make_executor(jobs, None),
+        )
     finally:
         if own is not None:
             own.shutdown()
+    missing = bank.last_runs_computed
     t_built = time.perf_counter()
 
     idx = [produced.index(r) for r in cols]
