@@ -316,8 +316,8 @@ def _residual_outputs(
     for h in (
         "target",
         "AUC (per sample)",
-        "P_D at P_FA ≈ 0.1 (per sample)",
-        "P_D at P_FA ≈ 0.1 (per run)",
+        "P_D at P_FA < 0.1 (per sample)",
+        "P_D at P_FA < 0.1 (per run)",
     ):
         tab.add_column(h, justify="right")
     import numpy as np
@@ -326,9 +326,9 @@ def _residual_outputs(
         row = [lab, f"{roc.auc[lab]:.3f}"]
         for r in ("sample", "run"):
             fa = roc.pfa[r].estimate
-            ok = np.flatnonzero(fa <= 0.1)
+            ok = np.flatnonzero(fa < 0.1)
             if ok.size:
-                i = ok[np.argmax(fa[ok])]  # the threshold whose P_FA is closest to 0.1 from below
+                i = ok[np.argmax(fa[ok])]  # the largest P_FA below 0.1 (lowest threshold)
                 row.append(
                     f"{c[r].estimate[i]:.3f} (P_FA {fa[i]:.3f}, {roc.threshold} = {roc.thresholds[i]:.4g})"
                 )
