@@ -9,3 +9,4 @@ nav:
   - Estimators: estimators.md
   - Hypotheses: hypotheses.md
   - D-matrix: dmatrix.md
+  - ROC: roc.md
