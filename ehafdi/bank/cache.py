@@ -190,6 +190,7 @@ class ChunkStore:
                         "chunks": len(chunks),
                         "bytes": size,
                         "case": meta.get("case"),
+                        "seed": meta.get("seed"),
                         "estimator": meta.get("estimator"),
                         "residuals": meta.get("residuals"),
                         "chunk_runs": meta.get("chunk_runs"),

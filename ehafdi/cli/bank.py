@@ -45,12 +45,13 @@ def register(app: typer.Typer) -> None:
         con.print(f"cache {info['path']}: {len(info['entries'])} entries, {_human(info['bytes'])}")
         if info["entries"]:
             t = Table()
-            for h in ("key", "case", "estimator", "residuals", "chunks", "size"):
+            for h in ("key", "case", "seed", "estimator", "residuals", "chunks", "size"):
                 t.add_column(h)
             for e in info["entries"]:
                 t.add_row(
                     e["key"][:12],
                     str(e["case"]),
+                    str(e["seed"]),
                     str(e["estimator"]),
                     " ".join(e["residuals"] or []),
                     str(e["chunks"]),
