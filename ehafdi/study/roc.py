@@ -438,10 +438,27 @@ def roc_study(
             progress("sweep", i, len(all_cases))
         sig = sets[i]
         data = {name: sig[name] for name in compiled.residuals}
+        warm = compiled.warmup(sig.rate)
         per = []
         for win in (sample_win, run_win):
-            sw = compiled.sweep(data, grid, window=win, rate=sig.rate)
-            per.append(SweepCounts.from_sweep(sw, win, sig.dt))
+            # a decision at sample k reads samples k - warmup .. k only (trailing windows), so
+            # sweeping the slice from win.start - warmup gives the same decisions in the window
+            lo = max(0, win.start - warm)
+            part = {k: v[:, lo : win.stop] for k, v in data.items()}
+            sw = compiled.sweep(
+                part, grid, window=slice(win.start - lo, win.stop - lo), rate=sig.rate
+            )
+            first = np.where(np.asarray(sw.first) >= 0, np.asarray(sw.first) + lo, -1)
+            per.append(
+                SweepCounts(
+                    tuple(sw.axes),
+                    tuple(np.asarray(v, float) for v in sw.values),
+                    np.asarray(sw.alarms),
+                    first,
+                    win,
+                    sig.dt,
+                )
+            )
         counts[case.label] = (per[0], per[1])
         if n_consec is not None:
             ceiling_data[case.label] = np.array(sig[residual][:, sample_win])

@@ -114,6 +114,9 @@ def test_study_rates_equal_direct_evaluation(dh1):
         d = hyp.evaluate(sig.as_dict(), th, rate=RATE)
         assert g.pd("sample").estimate[i, j] == pytest.approx(d[:, 8000:12000].mean(), abs=1e-12)
         assert g.pd("run").estimate[i, j] == d[:, 6000:12000].any(axis=1).mean()
+        delays = [np.flatnonzero(row)[0] / RATE for row in d[:, 6000:12000] if row.any()]
+        if delays:  # first alarms survive the study's warm-up-trimmed sweep slices
+            assert g.detection.delays.median[i, j] == pytest.approx(np.median(delays), abs=1e-12)
 
 
 def test_defaults_come_from_the_hyp_file_then_the_paper(dh1):
