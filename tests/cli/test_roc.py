@@ -401,3 +401,29 @@ def test_study_dh2_per_run(real_bank):
     absolute = _real(real_bank, f"{HYP}/dh2_abs.hyp", **kw)
     f4 = next(g for g in absolute.grids if g.target == "F4=+60")
     assert f4.recommend("run", Acceptance()) is not None  # > 90 % detected at < 10 % FA vs NF
+
+
+def test_cli_fas_all_and_deadline(monkeypatch, capsys):
+    code, out, err = _run_cli(
+        monkeypatch,
+        capsys,
+        "--hyp",
+        f"{HYP}/dh1.hyp",
+        *SMALL,
+        "--fault",
+        "F1=0.09",
+        "--fas",
+        "all",
+        "--deadline",
+        "500ms",
+        "--json",
+    )
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["fas"] == ["NF", "F2=+5", "F3=+1", "F4=+100", "F5=-2000"]
+    assert doc["windows"]["run"] == [6.0, 6.5]
+    rates = doc["targets"][0]["rates"]["run"]
+    assert set(rates["pfa"]) == set(doc["fas"])
+    pfa_max = np.asarray(rates["pfa_max"]["estimate"])
+    per_case = np.stack([np.asarray(rates["pfa"][c]["estimate"]) for c in doc["fas"]])
+    np.testing.assert_array_equal(pfa_max, per_case.max(axis=0))
