@@ -210,3 +210,22 @@ def test_bad_requests(tmp_path, sc):
         bank.residuals(sc, NF, 1, [PosResidual(sc), PosResidual(sc)])
     with pytest.raises(ConfigError, match="chunk_runs"):
         ResidualBank(tmp_path, chunk_runs=0)
+
+
+def test_nf_reuse_premise_holds_for_the_registered_estimators(sc):
+    # the bank gives an estimator its NF residuals under a sensor bias on a channel it does not
+    # consume; check that premise end to end on every registered estimator, without the bank
+    from ehafdi.estimators.registry import load_registry
+
+    reg = load_registry()
+    checked = []
+    for code, mag in (("F1", 0.11), ("F2", 5.0), ("F3", 1.0)):
+        case = FaultCase(code, mag)
+        nf = simulate(sc, NF, runs=[3]).measurements
+        f = simulate(sc, case, runs=[3]).measurements
+        for name in reg.names():
+            est = reg.get(name)(sc)
+            if effective_case(case, est) == NF:
+                np.testing.assert_array_equal(est.run(nf).values, est.run(f).values)
+                checked.append((code, name))
+    assert {("F3", "E1"), ("F3", "E3")} <= set(checked)
