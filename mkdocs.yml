@@ -4,9 +4,12 @@ docs_dir: docs
 strict: true
 nav:
   - Home: index.md
-  - Writing a plugin: plugins.md
-  - Model: model.md
+  - Quickstart: quickstart.md
+  - The model: model.md
   - Estimators: estimators.md
+  - Writing a plugin: plugins.md
   - Hypotheses: hypotheses.md
-  - D-matrix: dmatrix.md
-  - ROC: roc.md
+  - D-matrix and isolation: dmatrix.md
+  - ROC and thresholds: roc.md
+  - CLI reference: cli.md
+  - Performance: performance.md
