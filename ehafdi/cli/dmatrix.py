@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
 
 import typer
+
+from ehafdi.cli._progress import ProgressBar
 
 __all__ = ["StudyOptions", "register", "run_study"]
 
@@ -44,54 +45,6 @@ def _split(text: str | None) -> list[str] | None:
 
         raise ConfigError(f"--residuals {text!r}: expected names such as Rx1,Rp1")
     return names
-
-
-class ProgressBar:
-    """A rich progress bar on stderr: runs done, runs/s, time left (``progress(done, total)``)."""
-
-    def __init__(self, disable: bool) -> None:
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TaskProgressColumn,
-            TextColumn,
-            TimeRemainingColumn,
-        )
-
-        class _Rate(TextColumn):
-            def render(self, task):  # runs per second so far
-                speed = task.finished_speed or task.speed
-                return f"{speed:.2f} runs/s" if speed else "– runs/s"
-
-        console = Console(stderr=True)
-        # no bar (not even its blank line) when stderr is not a terminal or --json was asked
-        disable = disable or not console.is_terminal
-        self.bar = Progress(
-            TextColumn("simulating"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TaskProgressColumn(),
-            _Rate(""),
-            TimeRemainingColumn(),
-            console=console,
-            transient=True,
-            disable=disable,
-        )
-        self.task = None
-
-    def __enter__(self) -> ProgressBar:
-        self.bar.__enter__()
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.bar.__exit__(*exc)
-
-    def __call__(self, done: int, total: int) -> None:
-        if self.task is None:
-            self.task = self.bar.add_task("runs", total=total)
-        self.bar.update(self.task, completed=done, total=total)
 
 
 def run_study(

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import typer
 
+from ehafdi.cli._progress import ProgressBar
+
 __all__ = ["register"]
 
 
@@ -85,7 +87,7 @@ def register(app: typer.Typer) -> None:
         registry = load_registry([str(p) for p in plugins or ()])
         run_names = names if names is not None else registry.names()
         configs = estimator_configs(registry, run_names, presets=preset or (), sets=set_ or ())
-        with _progress(disable=as_json) as progress:
+        with ProgressBar(disable=as_json, unit="steps") as progress:
             study = residual_study(
                 sc,
                 case,
@@ -112,30 +114,6 @@ def register(app: typer.Typer) -> None:
             print_load_errors(registry, warn=True)
 
     del residuals_cmd
-
-
-class _progress:
-    """A rich progress bar on stderr driven by the study's ``progress(what, done, total)``."""
-
-    def __init__(self, disable: bool) -> None:
-        from rich.console import Console
-        from rich.progress import Progress
-
-        console = Console(stderr=True)
-        self._bar = Progress(console=console, transient=True, disable=disable)
-        self._task = None
-
-    def __enter__(self):
-        self._bar.__enter__()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._bar.__exit__(*exc)
-
-    def __call__(self, what: str, done: int, total: int) -> None:
-        if self._task is None:
-            self._task = self._bar.add_task(what, total=total)
-        self._bar.update(self._task, completed=done, total=total, description=what)
 
 
 def _print_stats(study, doc: dict) -> None:

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import typer
 
+from ehafdi.cli._progress import ProgressBar
+
 __all__ = ["parse_duration", "parse_fault_list", "parse_sweep", "parse_window", "register"]
 
 _DUR = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(ms|s)?\s*$")
@@ -177,7 +179,7 @@ def register(app: typer.Typer) -> None:
             )
             executor = make_executor(jobs, scheduler)
             try:
-                with _progress(disable=as_json) as progress:
+                with _bar(as_json) as progress:
                     study = roc_study(
                         hyp,
                         scenario=sc,
@@ -200,7 +202,7 @@ def register(app: typer.Typer) -> None:
             raise ConfigError("--residual chooses its own threshold grid; drop --sweep")
         executor = make_executor(jobs, scheduler)
         try:
-            with _progress(disable=as_json) as progress:
+            with _bar(as_json) as progress:
                 roc = residual_roc(
                     residual,
                     faults or [],
@@ -221,35 +223,9 @@ def register(app: typer.Typer) -> None:
     del roc_cmd
 
 
-class _progress:
-    """A rich progress bar on stderr driven by ``progress(what, done, total)``."""
-
-    def __init__(self, disable: bool) -> None:
-        from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-        self._bar = Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            TextColumn("{task.completed}/{task.total}"),
-            TimeRemainingColumn(),
-            console=Console(stderr=True),
-            transient=True,
-            disable=disable,
-        )
-        self._task = None
-
-    def __enter__(self):
-        self._bar.__enter__()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._bar.__exit__(*exc)
-
-    def __call__(self, what: str, done: int, total: int) -> None:
-        if self._task is None:
-            self._task = self._bar.add_task(what, total=total)
-        self._bar.update(self._task, completed=done, total=total, description=what)
+def _bar(quiet: bool) -> ProgressBar:
+    # the bank counts runs, the sweep stage counts fault cases
+    return ProgressBar(disable=quiet, unit="cases", units={"residuals": "runs"})
 
 
 def _console():
