@@ -441,10 +441,14 @@ class ResidualBank:
     # assembling ---------------------------------------------------------------------------------
     def _assemble(self, plan: dict[str, Any]) -> SignalSet:
         runs = plan["runs"]
-        sets = []
+        cr = self.chunk_runs
+        chunks = sorted({r // cr for r in runs})
+        # each estimator's chunks, in estimator order; the output is allocated once and every
+        # chunk's rows are copied straight into it (no per-estimator stack, no concatenate)
+        per_est: list[dict[int, Chunk]] = []
         for est, (key, _) in zip(plan["ests"], plan["keys"], strict=True):
-            parts: dict[int, Any] = {}
-            for c in sorted({r // self.chunk_runs for r in runs}):
+            parts: dict[int, Chunk] = {}
+            for c in chunks:
                 ch = self._read(key, c, est)
                 if ch is None:  # removed or corrupted between build and read: build it again
                     self._run(
@@ -457,10 +461,35 @@ class ResidualBank:
                             f"{self.store.entry_dir(key)}"
                         )
                 parts[c] = ch
-            rows = [parts[r // self.chunk_runs].values[r % self.chunk_runs] for r in runs]
-            first = parts[runs[0] // self.chunk_runs]
-            sets.append(SignalSet(first.names, np.stack(rows), first.dt, first.t0))
-        return SignalSet.merge(sets) if len(sets) > 1 else sets[0]
+            per_est.append(parts)
+        first = per_est[0][chunks[0]]
+        n_samples = first.values.shape[2]
+        for est, parts in zip(plan["ests"], per_est, strict=True):
+            for ch in parts.values():
+                if ch.values.shape[2] != n_samples or ch.dt != first.dt or ch.t0 != first.t0:
+                    raise PluginError(
+                        f"{est.name}: its residuals differ in time base from "
+                        f"{plan['ests'][0].name}'s ({ch.values.shape[2]} samples, dt {ch.dt:g}; "
+                        f"expected {n_samples}, dt {first.dt:g})"
+                    )
+        names = tuple(n for parts in per_est for n in parts[chunks[0]].names)
+        # float64 out whatever the storage: a float32 chunk is widened exactly in this one copy
+        out = np.empty((len(runs), len(names), n_samples), dtype=np.float64)
+        pos = np.asarray(runs)
+        col = 0
+        for parts in per_est:
+            width = len(parts[chunks[0]].names)
+            for c, ch in parts.items():
+                sel = np.flatnonzero(pos // cr == c)
+                local = pos[sel] - c * cr
+                a, b = int(sel[0]), int(sel[-1]) + 1
+                if b - a == sel.size and np.all(np.diff(local) == 1):
+                    # consecutive runs (the usual case): one block copy
+                    out[a:b, col : col + width] = ch.values[local[0] : local[-1] + 1]
+                else:
+                    out[sel, col : col + width] = ch.values[local]
+            col += width
+        return SignalSet(names, out, first.dt, first.t0)
 
 
 def _run_indices(runs: int | range | Sequence[int]) -> list[int]:

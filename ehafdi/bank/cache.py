@@ -10,9 +10,13 @@ An entry key is the SHA-256 of everything that determines its numbers (see
 
     b"EHAFDI-CHUNK-1\\n" | uint32 header length | JSON header | payload (C-order array bytes)
 
-The header carries the array's shape, dtype, signal names, time base, run indices and the SHA-256
-of the payload. A file whose magic, header, length or checksum does not match is *corrupt*: it is
-deleted and recomputed, never used. Every write goes to a temporary file in the same directory
+The header carries the array's shape, dtype, signal names, time base, run indices and the CRC-32
+of the payload (chunks written before the CRC carry a SHA-256, still verified). A file whose
+magic, header, length or checksum does not match is *corrupt*: it is deleted and recomputed, never
+used. The CRC detects every burst error up to 32 bits and any other corruption with probability
+1 − 2⁻³² (it guards against disk and write faults, not against an adversary), at about twice
+SHA-256's speed on this project's machine (1.3 vs 0.57 GB/s, see ``docs/performance.md``). The
+payload is read straight into a preallocated array (:meth:`ChunkStore.read_chunk`), not copied. Every write goes to a temporary file in the same directory
 and is moved into place with :func:`os.replace` (atomic on POSIX and Windows), so a killed build
 leaves finished chunks whole and no partial chunk under a chunk's name.
 """
@@ -26,6 +30,7 @@ import os
 import shutil
 import struct
 import tempfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -138,7 +143,7 @@ class ChunkStore:
                 f"chunk {index} of entry {key[:12]}: values of shape {arr.shape} do not match "
                 f"{len(runs)} runs × {len(names)} signals"
             )
-        payload = arr.tobytes(order="C")
+        payload = memoryview(arr).cast("B")  # the array's bytes, not a copy
         header = {
             "shape": list(arr.shape),
             "dtype": arr.dtype.str,
@@ -146,24 +151,28 @@ class ChunkStore:
             "dt": float(dt),
             "t0": float(t0),
             "runs": [int(r) for r in runs],
-            "sha256": hashlib.sha256(payload).hexdigest(),
+            "crc32": zlib.crc32(payload),
         }
         hb = json.dumps(header, sort_keys=True).encode()
         path = self.chunk_path(key, index)
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._atomic_write(path, MAGIC + struct.pack("<I", len(hb)) + hb + payload)
+        self._atomic_write(path, MAGIC + struct.pack("<I", len(hb)) + hb, payload)
         return path
 
     def read_chunk(self, key: str, index: int) -> Chunk | None:
-        """The chunk, or ``None`` when it is missing or corrupt (a corrupt file is deleted)."""
+        """The chunk, or ``None`` when it is missing or corrupt (a corrupt file is deleted).
+
+        The payload is read with ``readinto`` into a fresh array of the header's shape and dtype
+        (one copy, from the OS into the result) and its checksum verified before it is returned.
+        """
         path = self.chunk_path(key, index)
         try:
-            data = path.read_bytes()
+            with open(path, "rb") as f:
+                chunk = _read_verified(f, os.fstat(f.fileno()).st_size)
         except (FileNotFoundError, NotADirectoryError):
             return None
         except OSError as exc:
             raise BankError(f"cannot read cache chunk {path}: {exc.strerror}") from None
-        chunk = _decode(data)
         if chunk is None:
             # corrupt or partial: never used; removed so it is recomputed
             with contextlib.suppress(OSError):
@@ -210,12 +219,13 @@ class ChunkStore:
 
     # internals ----------------------------------------------------------------------------------
     @staticmethod
-    def _atomic_write(path: Path, data: bytes) -> None:
+    def _atomic_write(path: Path, *parts: bytes | memoryview) -> None:
         # temp file in the same directory, fsync, then os.replace: readers see old or new, never half
         fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX, dir=path.parent)
         try:
             with os.fdopen(fd, "wb") as f:
-                f.write(data)
+                for data in parts:
+                    f.write(data)
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, path)
@@ -227,30 +237,36 @@ class ChunkStore:
             raise
 
 
-def _decode(data: bytes) -> Chunk | None:
-    """Parse and verify a chunk file's bytes; ``None`` when anything does not match."""
+def _read_verified(f: Any, size: int) -> Chunk | None:
+    """Parse and verify a chunk file open at offset 0 (``size`` bytes); ``None`` on any mismatch."""
     n = len(MAGIC)
-    if len(data) < n + 4 or data[:n] != MAGIC:
+    lead = f.read(n + 4)
+    if len(lead) < n + 4 or lead[:n] != MAGIC:
         return None
-    (hlen,) = struct.unpack("<I", data[n : n + 4])
+    (hlen,) = struct.unpack("<I", lead[n:])
     start = n + 4 + hlen
-    if start > len(data):
+    if start > size:
         return None
     try:
-        header = json.loads(data[n + 4 : start])
+        header = json.loads(f.read(hlen))
         shape = tuple(int(s) for s in header["shape"])
         dtype = np.dtype(header["dtype"])
-        expected = int(np.prod(shape)) * dtype.itemsize
-        payload = data[start:]
-        if len(payload) != expected:
-            return None
-        if hashlib.sha256(payload).hexdigest() != header["sha256"]:
-            return None
-        values = np.frombuffer(payload, dtype=dtype).reshape(shape)
         names = tuple(header["names"])
         runs = tuple(int(r) for r in header["runs"])
         if len(shape) != 3 or shape[0] != len(runs) or shape[1] != len(names):
             return None
+        if size - start != int(np.prod(shape)) * dtype.itemsize:
+            return None
+        values = np.empty(shape, dtype=dtype)
+        buf = memoryview(values).cast("B")
+        if f.readinto(buf) != len(buf) or f.read(1):
+            return None  # the file changed under us: shorter or longer than its header says
+        if "crc32" in header:
+            if zlib.crc32(buf) != int(header["crc32"]):
+                return None
+        elif hashlib.sha256(buf).hexdigest() != header["sha256"]:  # chunks from before the CRC
+            return None
+        values.setflags(write=False)
         return Chunk(values, names, float(header["dt"]), float(header["t0"]), runs)
-    except (ValueError, KeyError, TypeError):
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError):
         return None
