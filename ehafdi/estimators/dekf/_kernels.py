@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ehafdi.estimators.dekf.models import model_fj, model_jac
 
@@ -306,9 +306,10 @@ def _joseph(P, K, H, R, tmpA, tmpB, W):
             P[j, i] = v
 
 
-@njit(cache=True)
-def _filter_run(
-    r,
+@njit(cache=True, nogil=True)
+def dekf_runs(
+    first,
+    stride,
     model,
     prm,
     H,
@@ -341,314 +342,11 @@ def _filter_run(
     nees,
     nees_par,
 ):
-    """One run ``r`` of :func:`dekf_batch` (a plain function: parfor bodies compile slowly)."""
-    N, m = y.shape[1], y.shape[2]
-    n = x0.shape[0]
-    p = th0.shape[0]
-    nz = n + p
-    x = x0.copy()
-    xp = np.zeros(n)
-    th = th0.copy()
-    P = P0.copy()
-    Pw = Pw0.copy()
-    Psi = np.zeros((n, p))
-    Pz = np.zeros((nz, nz))
-    Pz[:n, :n] = P0
-    Pz[n:, n:] = Pw0
-    # the input columns Γ₀, Γ₁ are only propagated when the input is noisy
-    Z = np.zeros((n, n + p + 2 if Ru > 0.0 else n + p))
-    wrk = rk4_work(n, p)
-    wvl = np.zeros((9 * n, n))
-    A = np.zeros((n, n))
-    Fth = np.zeros((n, p))
-    Fu = np.zeros(n)
-    Qd = np.zeros((n, n))
-    Qt = np.zeros((n, n))
-    Phi = np.zeros((n, n))
-    G = np.zeros((n, p))
-    Gs = np.zeros((n, p))
-    t_nn = np.zeros((n, n))
-    t_nn2 = np.zeros((n, n))
-    t_nn3 = np.zeros((n, n))
-    t_np = np.zeros((n, p))
-    Fz = np.zeros((nz, nz))
-    t_zz = np.zeros((nz, nz))
-    t_zz2 = np.zeros((nz, nz))
-    t_zz3 = np.zeros((nz, nz))
-    Hz = np.zeros((m, nz))
-    Hz[:, :n] = H
-    Kz = np.zeros((nz, m))
-    nu = np.zeros(m)
-    HPb = np.zeros((m, nz))
-    qq = max(p, m)  # the parameter Joseph update needs m ≤ its scratch size
-    jp1 = np.zeros((qq, qq))
-    jp2 = np.zeros((qq, qq))
-    jp3 = np.zeros((qq, qq))
-    S = np.zeros((m, m))
-    Si = np.zeros((m, m))
-    Lm = np.zeros((m, m))
-    Kx = np.zeros((n, m))
-    C = np.zeros((m, p))
-    Sw = np.zeros((m, m))
-    Swi = np.zeros((m, m))
-    Kw = np.zeros((p, m))
-    t_pp = np.zeros((p, p))
-    Lp = np.zeros((p, p))
-    Ln = np.zeros((n, n))
-    tmpn = np.zeros(n)
-    tmpp = np.zeros(p)
-    e = np.zeros(n)
-    eth = np.zeros(p)
-    Ptot = np.zeros((n, n))
-    for k in range(N):
-        if k > 0:
-            # --- time update: mean by RK4 substeps, [Φ | G | Γ] by its tangent-linear map
-            rk4_tl(model, x, u[r, k - 1], u[r, k], linear_input, th, prm, T, nsub, xp, Z, wrk)
-            for i in range(n):
-                for j in range(n):
-                    Phi[i, j] = Z[i, j]
-                for j in range(p):
-                    G[i, j] = Z[i, n + j]
-            if (k - 1) % qd_every == 0:
-                # Q_d by van Loan on the Jacobian at the step's start (the posterior)
-                model_jac(model, x, u[r, k - 1], th, prm, A, Fth, Fu)
-                vanloan(A, Qc, T, scale, Qd, wvl)
-            # measured-input noise through the discrete map's input derivatives:
-            # Q += σ_u² (Γ₀Γ₀ᵀ + Γ₁Γ₁ᵀ) (Γ₁ = 0 for a zero-order hold)
-            for i in range(n):
-                for j in range(n):
-                    Qt[i, j] = Qd[i, j]
-                    if Ru > 0.0:
-                        Qt[i, j] += Ru * (
-                            Z[i, n + p] * Z[j, n + p] + Z[i, n + p + 1] * Z[j, n + p + 1]
-                        )
-            for i in range(n):
-                x[i] = xp[i]
-            if mode == MODE_JOINT:
-                # F_z = [[Φ, G], [0, I]], Q_z = blkdiag(Q, Q_w)
-                Fz[:, :] = 0.0
-                for i in range(n):
-                    for j in range(n):
-                        Fz[i, j] = Phi[i, j]
-                    for j in range(p):
-                        Fz[i, n + j] = G[i, j]
-                for j in range(p):
-                    Fz[n + j, n + j] = 1.0
-                _matmul(Fz, Pz, t_zz)
-                for i in range(nz):
-                    for j in range(nz):
-                        acc = 0.0
-                        for q in range(nz):
-                            acc += t_zz[i, q] * Fz[j, q]
-                        t_zz2[i, j] = acc
-                for i in range(nz):
-                    for j in range(nz):
-                        if i < n and j < n:
-                            q_ij = Qt[i, j]
-                        elif i >= n and j >= n:
-                            q_ij = Qw[i - n, j - n]
-                        else:
-                            q_ij = 0.0
-                        Pz[i, j] = 0.5 * (t_zz2[i, j] + t_zz2[j, i]) + q_ij
-            else:
-                # parameter time update (random walk), state covariance, sensitivity
-                for i in range(p):
-                    for j in range(p):
-                        Pw[i, j] += Qw[i, j]
-                _matmul(Phi, P, t_nn)
-                for i in range(n):
-                    for j in range(n):
-                        acc = 0.0
-                        for q in range(n):
-                            acc += t_nn[i, q] * Phi[j, q]
-                        t_nn2[i, j] = acc
-                for i in range(n):
-                    for j in range(n):
-                        P[i, j] = 0.5 * (t_nn2[i, j] + t_nn2[j, i]) + Qt[i, j]
-                if mode == MODE_DUAL:
-                    # recurrent sensitivity Ψ⁻ = G + Φ Ψ (Wan & Nelson's dual EKF)
-                    _matmul(Phi, Psi, t_np)
-                    for i in range(n):
-                        for j in range(p):
-                            Psi[i, j] = G[i, j] + t_np[i, j]
-                else:
-                    for i in range(n):
-                        for j in range(p):
-                            Gs[i, j] = G[i, j]
-        # --- innovation (shared by both filters)
-        for a in range(m):
-            acc = y[r, k, a]
-            for q in range(n):
-                acc -= H[a, q] * x[q]
-            nu[a] = acc
-            innov[r, k, a] = acc
-        # HP = H P⁻ (m × n, or m × (n + p) for the joint filter); S = HP Hᵀ + R, P⁻Hᵀ = (HP)ᵀ
-        ncol = nz if mode == MODE_JOINT else n
-        for a in range(m):
-            for j in range(ncol):
-                acc = 0.0
-                for q in range(n):
-                    acc += H[a, q] * (Pz[q, j] if mode == MODE_JOINT else P[q, j])
-                HPb[a, j] = acc
-        for a in range(m):
-            for b in range(m):
-                acc = R[a, b]
-                for j in range(n):
-                    acc += HPb[a, j] * H[b, j]
-                S[a, b] = acc
-        _inv_spd(S, Si, Lm)
-        acc = 0.0
-        for a in range(m):
-            for b in range(m):
-                acc += nu[a] * Si[a, b] * nu[b]
-        nis[r, k] = acc
-        if mode == MODE_JOINT:
-            for i in range(nz):
-                for a in range(m):
-                    acc = 0.0
-                    for b in range(m):
-                        acc += HPb[b, i] * Si[b, a]
-                    Kz[i, a] = acc
-            for i in range(nz):
-                acc = 0.0
-                for a in range(m):
-                    acc += Kz[i, a] * nu[a]
-                if i < n:
-                    x[i] += acc
-                else:
-                    th[i - n] += acc
-            _joseph(Pz, Kz, Hz, R, t_zz, t_zz2, t_zz3)
-        else:
-            # parameter filter's linearisation C = H Ψ⁻ (recurrent) or H G (static)
-            for a in range(m):
-                for j in range(p):
-                    acc = 0.0
-                    for q in range(n):
-                        acc += H[a, q] * (Psi[q, j] if mode == MODE_DUAL else Gs[q, j])
-                    C[a, j] = acc
-            # state update, Joseph form
-            for i in range(n):
-                for a in range(m):
-                    acc = 0.0
-                    for b in range(m):
-                        acc += HPb[b, i] * Si[b, a]
-                    Kx[i, a] = acc
-            for i in range(n):
-                acc = 0.0
-                for a in range(m):
-                    acc += Kx[i, a] * nu[a]
-                x[i] += acc
-            _joseph(P, Kx, H, R, t_nn, t_nn2, t_nn3)
-            if p > 0:
-                # parameter update with R^e = S (prediction-error reading): S^w = C P^w Cᵀ + S
-                for a in range(m):
-                    for b in range(m):
-                        acc = S[a, b]
-                        for i in range(p):
-                            for j in range(p):
-                                acc += C[a, i] * Pw[i, j] * C[b, j]
-                        Sw[a, b] = acc
-                _inv_spd(Sw, Swi, Lm)
-                for i in range(p):
-                    for a in range(m):
-                        acc = 0.0
-                        for b in range(m):
-                            for j in range(p):
-                                acc += Pw[i, j] * C[b, j] * Swi[b, a]
-                        Kw[i, a] = acc
-                for i in range(p):
-                    acc = 0.0
-                    for a in range(m):
-                        acc += Kw[i, a] * nu[a]
-                    th[i] += acc
-                _joseph(Pw, Kw, C, S, jp1, jp2, jp3)
-                if mode == MODE_DUAL:
-                    # Ψ ← (I − K H) Ψ⁻ (the ∂K/∂θ·ν term is dropped, §A.4)
-                    for i in range(n):
-                        for j in range(p):
-                            acc = Psi[i, j]
-                            for a in range(m):
-                                for q in range(n):
-                                    acc -= Kx[i, a] * H[a, q] * Psi[q, j]
-                            t_np[i, j] = acc
-                    for i in range(n):
-                        for j in range(p):
-                            Psi[i, j] = t_np[i, j]
-        # --- outputs
-        for j in range(p):
-            theta[r, k, j] = th[j]
-            v = Pz[n + j, n + j] if mode == MODE_JOINT else Pw[j, j]
-            sig_th[r, k, j] = math.sqrt(max(v, 0.0))
-        if store_x or use_truth:
-            if mode == MODE_JOINT:
-                for i in range(n):
-                    for j in range(n):
-                        Ptot[i, j] = Pz[i, j]
-            else:
-                # state covariance with the parameter uncertainty carried in: P + Ψ P^w Ψᵀ
-                for i in range(n):
-                    for j in range(n):
-                        acc = P[i, j]
-                        if mode == MODE_DUAL:
-                            for a in range(p):
-                                for b in range(p):
-                                    acc += Psi[i, a] * Pw[a, b] * Psi[j, b]
-                        Ptot[i, j] = acc
-        if store_x:
-            for i in range(n):
-                xpost[r, k, i] = x[i]
-                xsd[r, k, i] = math.sqrt(max(Ptot[i, i], 0.0))
-        if use_truth:
-            for i in range(n):
-                e[i] = x[i] - truth_x[r, k, i]
-            nees[r, k] = _quad_inv(Ptot, e, Ln, tmpn)
-            if p > 0:
-                for j in range(p):
-                    eth[j] = th[j] - truth_th[r, k, j]
-                if mode == MODE_JOINT:
-                    for i in range(p):
-                        for j in range(p):
-                            t_pp[i, j] = Pz[n + i, n + j]
-                    nees_par[r, k] = _quad_inv(t_pp, eth, Lp, tmpp)
-                else:
-                    nees_par[r, k] = _quad_inv(Pw, eth, Lp, tmpp)
+    """Run the dual (or joint) EKF over runs ``first, first + stride, …`` of a batch.
 
-
-@njit(cache=True, parallel=True)
-def dekf_batch(
-    model,
-    prm,
-    H,
-    R,
-    Qc,
-    Ru,
-    x0,
-    P0,
-    th0,
-    Pw0,
-    Qw,
-    y,
-    u,
-    T,
-    nsub,
-    linear_input,
-    mode,
-    qd_every,
-    scale,
-    truth_x,
-    truth_th,
-    use_truth,
-    store_x,
-    innov,
-    nis,
-    theta,
-    sig_th,
-    xpost,
-    xsd,
-    nees,
-    nees_par,
-):
-    """Run the dual (or joint) EKF over every run of a batch, in parallel over runs.
+    The GIL is released (``nogil``): the engine runs one call per thread with ``stride`` = the
+    number of threads. Runs are independent, so a run's bits do not depend on the split. (No
+    ``parallel=True``: a parfor around this body tripled its compile time.)
 
     Shapes: ``y`` (runs, N, m) measurements, ``u`` (runs, N) input samples; ``H`` (m, n), ``R``
     (m, m), ``Qc`` (n, n) continuous process noise density, ``Ru`` input-noise variance; ``x0``
@@ -657,38 +355,274 @@ def dekf_batch(
     parameters and their σ, ``xpost``/``xsd`` (runs, N or 1, n) posterior states and σ, ``nees``/``nees_par`` (runs, N) against
     ``truth_x`` (runs, N, n) and ``truth_th`` (runs, N, p) when ``use_truth``.
     """
-    for r in prange(y.shape[0]):
-        _filter_run(
-            r,
-            model,
-            prm,
-            H,
-            R,
-            Qc,
-            Ru,
-            x0,
-            P0,
-            th0,
-            Pw0,
-            Qw,
-            y,
-            u,
-            T,
-            nsub,
-            linear_input,
-            mode,
-            qd_every,
-            scale,
-            truth_x,
-            truth_th,
-            use_truth,
-            store_x,
-            innov,
-            nis,
-            theta,
-            sig_th,
-            xpost,
-            xsd,
-            nees,
-            nees_par,
-        )
+    for r in range(first, y.shape[0], stride):
+        N, m = y.shape[1], y.shape[2]
+        n = x0.shape[0]
+        p = th0.shape[0]
+        nz = n + p
+        x = x0.copy()
+        xp = np.zeros(n)
+        th = th0.copy()
+        P = P0.copy()
+        Pw = Pw0.copy()
+        Psi = np.zeros((n, p))
+        Pz = np.zeros((nz, nz))
+        Pz[:n, :n] = P0
+        Pz[n:, n:] = Pw0
+        # the input columns Γ₀, Γ₁ are only propagated when the input is noisy
+        Z = np.zeros((n, n + p + 2 if Ru > 0.0 else n + p))
+        wrk = rk4_work(n, p)
+        wvl = np.zeros((9 * n, n))
+        A = np.zeros((n, n))
+        Fth = np.zeros((n, p))
+        Fu = np.zeros(n)
+        Qd = np.zeros((n, n))
+        Qt = np.zeros((n, n))
+        Phi = np.zeros((n, n))
+        G = np.zeros((n, p))
+        Gs = np.zeros((n, p))
+        t_nn = np.zeros((n, n))
+        t_nn2 = np.zeros((n, n))
+        t_nn3 = np.zeros((n, n))
+        t_np = np.zeros((n, p))
+        Fz = np.zeros((nz, nz))
+        t_zz = np.zeros((nz, nz))
+        t_zz2 = np.zeros((nz, nz))
+        t_zz3 = np.zeros((nz, nz))
+        Hz = np.zeros((m, nz))
+        Hz[:, :n] = H
+        Kz = np.zeros((nz, m))
+        nu = np.zeros(m)
+        HPb = np.zeros((m, nz))
+        qq = max(p, m)  # the parameter Joseph update needs m ≤ its scratch size
+        jp1 = np.zeros((qq, qq))
+        jp2 = np.zeros((qq, qq))
+        jp3 = np.zeros((qq, qq))
+        S = np.zeros((m, m))
+        Si = np.zeros((m, m))
+        Lm = np.zeros((m, m))
+        Kx = np.zeros((n, m))
+        C = np.zeros((m, p))
+        Sw = np.zeros((m, m))
+        Swi = np.zeros((m, m))
+        Kw = np.zeros((p, m))
+        t_pp = np.zeros((p, p))
+        Lp = np.zeros((p, p))
+        Ln = np.zeros((n, n))
+        tmpn = np.zeros(n)
+        tmpp = np.zeros(p)
+        e = np.zeros(n)
+        eth = np.zeros(p)
+        Ptot = np.zeros((n, n))
+        for k in range(N):
+            if k > 0:
+                # --- time update: mean by RK4 substeps, [Φ | G | Γ] by its tangent-linear map
+                rk4_tl(model, x, u[r, k - 1], u[r, k], linear_input, th, prm, T, nsub, xp, Z, wrk)
+                for i in range(n):
+                    for j in range(n):
+                        Phi[i, j] = Z[i, j]
+                    for j in range(p):
+                        G[i, j] = Z[i, n + j]
+                if (k - 1) % qd_every == 0:
+                    # Q_d by van Loan on the Jacobian at the step's start (the posterior)
+                    model_jac(model, x, u[r, k - 1], th, prm, A, Fth, Fu)
+                    vanloan(A, Qc, T, scale, Qd, wvl)
+                # measured-input noise through the discrete map's input derivatives:
+                # Q += σ_u² (Γ₀Γ₀ᵀ + Γ₁Γ₁ᵀ) (Γ₁ = 0 for a zero-order hold)
+                for i in range(n):
+                    for j in range(n):
+                        Qt[i, j] = Qd[i, j]
+                        if Ru > 0.0:
+                            Qt[i, j] += Ru * (
+                                Z[i, n + p] * Z[j, n + p] + Z[i, n + p + 1] * Z[j, n + p + 1]
+                            )
+                for i in range(n):
+                    x[i] = xp[i]
+                if mode == MODE_JOINT:
+                    # F_z = [[Φ, G], [0, I]], Q_z = blkdiag(Q, Q_w)
+                    Fz[:, :] = 0.0
+                    for i in range(n):
+                        for j in range(n):
+                            Fz[i, j] = Phi[i, j]
+                        for j in range(p):
+                            Fz[i, n + j] = G[i, j]
+                    for j in range(p):
+                        Fz[n + j, n + j] = 1.0
+                    _matmul(Fz, Pz, t_zz)
+                    for i in range(nz):
+                        for j in range(nz):
+                            acc = 0.0
+                            for q in range(nz):
+                                acc += t_zz[i, q] * Fz[j, q]
+                            t_zz2[i, j] = acc
+                    for i in range(nz):
+                        for j in range(nz):
+                            if i < n and j < n:
+                                q_ij = Qt[i, j]
+                            elif i >= n and j >= n:
+                                q_ij = Qw[i - n, j - n]
+                            else:
+                                q_ij = 0.0
+                            Pz[i, j] = 0.5 * (t_zz2[i, j] + t_zz2[j, i]) + q_ij
+                else:
+                    # parameter time update (random walk), state covariance, sensitivity
+                    for i in range(p):
+                        for j in range(p):
+                            Pw[i, j] += Qw[i, j]
+                    _matmul(Phi, P, t_nn)
+                    for i in range(n):
+                        for j in range(n):
+                            acc = 0.0
+                            for q in range(n):
+                                acc += t_nn[i, q] * Phi[j, q]
+                            t_nn2[i, j] = acc
+                    for i in range(n):
+                        for j in range(n):
+                            P[i, j] = 0.5 * (t_nn2[i, j] + t_nn2[j, i]) + Qt[i, j]
+                    if mode == MODE_DUAL:
+                        # recurrent sensitivity Ψ⁻ = G + Φ Ψ (Wan & Nelson's dual EKF)
+                        _matmul(Phi, Psi, t_np)
+                        for i in range(n):
+                            for j in range(p):
+                                Psi[i, j] = G[i, j] + t_np[i, j]
+                    else:
+                        for i in range(n):
+                            for j in range(p):
+                                Gs[i, j] = G[i, j]
+            # --- innovation (shared by both filters)
+            for a in range(m):
+                acc = y[r, k, a]
+                for q in range(n):
+                    acc -= H[a, q] * x[q]
+                nu[a] = acc
+                innov[r, k, a] = acc
+            # HP = H P⁻ (m × n, or m × (n + p) for the joint filter); S = HP Hᵀ + R, P⁻Hᵀ = (HP)ᵀ
+            ncol = nz if mode == MODE_JOINT else n
+            for a in range(m):
+                for j in range(ncol):
+                    acc = 0.0
+                    for q in range(n):
+                        acc += H[a, q] * (Pz[q, j] if mode == MODE_JOINT else P[q, j])
+                    HPb[a, j] = acc
+            for a in range(m):
+                for b in range(m):
+                    acc = R[a, b]
+                    for j in range(n):
+                        acc += HPb[a, j] * H[b, j]
+                    S[a, b] = acc
+            _inv_spd(S, Si, Lm)
+            acc = 0.0
+            for a in range(m):
+                for b in range(m):
+                    acc += nu[a] * Si[a, b] * nu[b]
+            nis[r, k] = acc
+            if mode == MODE_JOINT:
+                for i in range(nz):
+                    for a in range(m):
+                        acc = 0.0
+                        for b in range(m):
+                            acc += HPb[b, i] * Si[b, a]
+                        Kz[i, a] = acc
+                for i in range(nz):
+                    acc = 0.0
+                    for a in range(m):
+                        acc += Kz[i, a] * nu[a]
+                    if i < n:
+                        x[i] += acc
+                    else:
+                        th[i - n] += acc
+                _joseph(Pz, Kz, Hz, R, t_zz, t_zz2, t_zz3)
+            else:
+                # parameter filter's linearisation C = H Ψ⁻ (recurrent) or H G (static)
+                for a in range(m):
+                    for j in range(p):
+                        acc = 0.0
+                        for q in range(n):
+                            acc += H[a, q] * (Psi[q, j] if mode == MODE_DUAL else Gs[q, j])
+                        C[a, j] = acc
+                # state update, Joseph form
+                for i in range(n):
+                    for a in range(m):
+                        acc = 0.0
+                        for b in range(m):
+                            acc += HPb[b, i] * Si[b, a]
+                        Kx[i, a] = acc
+                for i in range(n):
+                    acc = 0.0
+                    for a in range(m):
+                        acc += Kx[i, a] * nu[a]
+                    x[i] += acc
+                _joseph(P, Kx, H, R, t_nn, t_nn2, t_nn3)
+                if p > 0:
+                    # parameter update with R^e = S (prediction-error reading): S^w = C P^w Cᵀ + S
+                    for a in range(m):
+                        for b in range(m):
+                            acc = S[a, b]
+                            for i in range(p):
+                                for j in range(p):
+                                    acc += C[a, i] * Pw[i, j] * C[b, j]
+                            Sw[a, b] = acc
+                    _inv_spd(Sw, Swi, Lm)
+                    for i in range(p):
+                        for a in range(m):
+                            acc = 0.0
+                            for b in range(m):
+                                for j in range(p):
+                                    acc += Pw[i, j] * C[b, j] * Swi[b, a]
+                            Kw[i, a] = acc
+                    for i in range(p):
+                        acc = 0.0
+                        for a in range(m):
+                            acc += Kw[i, a] * nu[a]
+                        th[i] += acc
+                    _joseph(Pw, Kw, C, S, jp1, jp2, jp3)
+                    if mode == MODE_DUAL:
+                        # Ψ ← (I − K H) Ψ⁻ (the ∂K/∂θ·ν term is dropped, §A.4)
+                        for i in range(n):
+                            for j in range(p):
+                                acc = Psi[i, j]
+                                for a in range(m):
+                                    for q in range(n):
+                                        acc -= Kx[i, a] * H[a, q] * Psi[q, j]
+                                t_np[i, j] = acc
+                        for i in range(n):
+                            for j in range(p):
+                                Psi[i, j] = t_np[i, j]
+            # --- outputs
+            for j in range(p):
+                theta[r, k, j] = th[j]
+                v = Pz[n + j, n + j] if mode == MODE_JOINT else Pw[j, j]
+                sig_th[r, k, j] = math.sqrt(max(v, 0.0))
+            if store_x or use_truth:
+                if mode == MODE_JOINT:
+                    for i in range(n):
+                        for j in range(n):
+                            Ptot[i, j] = Pz[i, j]
+                else:
+                    # state covariance with the parameter uncertainty carried in: P + Ψ P^w Ψᵀ
+                    for i in range(n):
+                        for j in range(n):
+                            acc = P[i, j]
+                            if mode == MODE_DUAL:
+                                for a in range(p):
+                                    for b in range(p):
+                                        acc += Psi[i, a] * Pw[a, b] * Psi[j, b]
+                            Ptot[i, j] = acc
+            if store_x:
+                for i in range(n):
+                    xpost[r, k, i] = x[i]
+                    xsd[r, k, i] = math.sqrt(max(Ptot[i, i], 0.0))
+            if use_truth:
+                for i in range(n):
+                    e[i] = x[i] - truth_x[r, k, i]
+                nees[r, k] = _quad_inv(Ptot, e, Ln, tmpn)
+                if p > 0:
+                    for j in range(p):
+                        eth[j] = th[j] - truth_th[r, k, j]
+                    if mode == MODE_JOINT:
+                        for i in range(p):
+                            for j in range(p):
+                                t_pp[i, j] = Pz[n + i, n + j]
+                        nees_par[r, k] = _quad_inv(t_pp, eth, Lp, tmpp)
+                    else:
+                        nees_par[r, k] = _quad_inv(Pw, eth, Lp, tmpp)

@@ -1,7 +1,7 @@
 """Validating wrappers around the dual EKF kernels.
 
 :func:`run_filter` checks shapes, dtypes and values, allocates the outputs and calls
-:func:`ehafdi.estimators.dekf._kernels.dekf_batch`. :func:`discrete_step` and :func:`van_loan`
+:func:`ehafdi.estimators.dekf._kernels.dekf_runs` (one call per thread). :func:`discrete_step` and :func:`van_loan`
 expose one discrete step of a model and its van Loan noise (used by the tests and the benchmark).
 numba is imported only when one of these runs.
 """
@@ -210,7 +210,7 @@ def run_filter(
     store_x
         Keep the posterior states.
     threads
-        numba threads for the run loop (default: numba's setting).
+        Threads for the run loop (default: numba's setting, ``numba.get_num_threads()``).
 
     Returns
     -------
@@ -272,17 +272,20 @@ def run_filter(
         int(substeps), bool(linear_input), MODES[mode], int(qd_every), scale, truth_x,
         truth_theta, use_truth, bool(store_x), innov, nis, theta, sig, xpost, xsd, nees, nees_par,
     )  # fmt: skip
-    if threads is None:
-        _kernels.dekf_batch(*args)
-    else:
-        import numba
+    import numba
 
-        old = numba.get_num_threads()
-        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
-        try:
-            _kernels.dekf_batch(*args)
-        finally:
-            numba.set_num_threads(old)
+    # threads: numba's setting by default, at most one per run; each thread calls the nogil
+    # kernel on runs i, i + t, i + 2t, … (runs are independent: the split changes no bit)
+    t = numba.get_num_threads() if threads is None else int(threads)
+    t = max(1, min(t, numba.config.NUMBA_NUM_THREADS, n_runs))
+    if t == 1:
+        _kernels.dekf_runs(0, 1, *args)
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(t) as pool:
+            for f in [pool.submit(_kernels.dekf_runs, i, t, *args) for i in range(t)]:
+                f.result()
     return FilterResult(
         innov=innov,
         nis=nis,
