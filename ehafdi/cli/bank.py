@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
+
+from ehafdi.cli._common import echo_json
 
 __all__ = ["register"]
 
@@ -36,7 +37,7 @@ def register(app: typer.Typer) -> None:
 
         info = ResidualBank(cache_dir).info()
         if as_json:
-            typer.echo(json.dumps(info, indent=1))
+            echo_json(info, indent=1)
             return
         from rich.console import Console
         from rich.table import Table

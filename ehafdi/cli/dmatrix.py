@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
 
+from ehafdi.cli._common import echo_json, load_plugins, print_written, split_names, stdout_console
 from ehafdi.cli._progress import ProgressBar
 
 __all__ = ["StudyOptions", "register", "run_study"]
@@ -36,17 +36,6 @@ class StudyOptions:
     plugins = typer.Option(None, "--plugins", metavar="DIR", help="Also load plugins from DIR.")
 
 
-def _split(text: str | None) -> list[str] | None:
-    if text is None:
-        return None
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    if not names:
-        from ehafdi.errors import ConfigError
-
-        raise ConfigError(f"--residuals {text!r}: expected names such as Rx1,Rp1")
-    return names
-
-
 def run_study(
     scenario: Path | None,
     runs: int | None,
@@ -60,7 +49,6 @@ def run_study(
 ):
     """Validate the shared options, then run :func:`ehafdi.study.dmatrix.run_dmatrix`."""
     from ehafdi.errors import ConfigError
-    from ehafdi.estimators.registry import load_registry
     from ehafdi.scenario import load_scenario, parse_fault, validate_fault
     from ehafdi.study.dmatrix import DMATRIX_RUNS, run_dmatrix
 
@@ -75,13 +63,14 @@ def run_study(
         raise ConfigError(f"--jobs {jobs}: expected a positive number of worker processes")
     if runs is not None and runs < 2:
         raise ConfigError(f"--runs {runs}: expected at least 2 runs (a run-to-run spread)")
-    registry = load_registry([str(p) for p in plugins or ()])
+    registry = load_plugins(plugins)
+    names = None if residuals is None else split_names(residuals, "--residuals", "Rx1,Rp1")
     with ProgressBar(disable=quiet) as bar:
         return run_dmatrix(
             sc,
             runs=runs or DMATRIX_RUNS,
             faults=overrides,
-            residuals=_split(residuals),
+            residuals=names,
             cache_dir=cache_dir,
             jobs=jobs,
             scheduler=scheduler,
@@ -124,7 +113,7 @@ def register(app: typer.Typer) -> None:
         if plot is not None:
             doc["plot"] = str(plot_heatmap(study.dmatrix, plot))
         if as_json:
-            typer.echo(json.dumps(doc, indent=1))
+            echo_json(doc, indent=1)
             return
         print_dmatrix(study, effects=effects, doc=doc)
 
@@ -133,15 +122,11 @@ def register(app: typer.Typer) -> None:
 
 def print_dmatrix(study, *, effects: bool, doc: dict) -> None:
     """The Table 2-like table, the rule, the non-isolable groups and the agreement with Table 2."""
-    from rich.console import Console
-
     from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2, agreement
     from ehafdi.reports.dmatrix import dmatrix_table, effects_table
 
     dm = study.dmatrix
-    con = Console()
-    if not con.is_terminal:
-        con = Console(width=160)
+    con = stdout_console(width=160)
     con.print(dmatrix_table(dm))
     con.print(f"rule: {dm.rule.describe()}")
     groups = dm.non_isolable
@@ -162,6 +147,4 @@ def print_dmatrix(study, *, effects: bool, doc: dict) -> None:
         f"[dim]{dm.n_runs} runs per case; estimators {', '.join(study.estimators)}; "
         f"{int(t['chunks_computed'])} chunks computed; {t['total_s']:.1f} s[/dim]"
     )
-    for key in ("csv", "plot"):
-        if key in doc:
-            con.print(f"wrote {doc[key]}")
+    print_written(con, doc, ("csv", "plot"))

@@ -2,20 +2,20 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
+
+from ehafdi.cli._common import echo_json, load_plugins, stderr_console
 
 __all__ = ["print_load_errors", "register"]
 
 
 def print_load_errors(registry, *, warn: bool) -> None:
     """One line per plugin that failed to load, on stderr (yellow warning or red error)."""
-    from rich.console import Console
     from rich.markup import escape
 
-    con = Console(stderr=True, highlight=False, soft_wrap=True)
+    con = stderr_console()
     tag = "[yellow]warning:[/yellow]" if warn else "[red]error:[/red]"
     for err in registry.errors:
         con.print(f"{tag} {escape(str(err))}")
@@ -44,9 +44,8 @@ def register(app: typer.Typer) -> None:
         Exits with code 2 when a plugin failed to load (or, with --check, broke the contract).
         """
         from ehafdi.errors import PluginError
-        from ehafdi.estimators.registry import load_registry
 
-        registry = load_registry([str(p) for p in plugins or ()])
+        registry = load_plugins(plugins)
         checks: dict[str, str] = {}
         if check:
             from ehafdi.study.residuals import check_registered
@@ -59,7 +58,7 @@ def register(app: typer.Typer) -> None:
             }
             if check:
                 doc["checks"] = checks
-            typer.echo(json.dumps(doc, indent=2))
+            echo_json(doc, indent=2)
         else:
             _print_table(registry, checks)
         problems = [str(e) for e in registry.errors]

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
+
+from ehafdi.cli._common import echo_json, split_names, stderr_console
 
 __all__ = ["register"]
 
@@ -13,12 +14,7 @@ __all__ = ["register"]
 def _residual_names(residuals: str | None, plugin_dirs: list[Path]) -> tuple[str, ...]:
     """``--residuals`` if given, else every residual a registered estimator produces."""
     if residuals is not None:
-        names = tuple(r.strip() for r in residuals.split(",") if r.strip())
-        if not names:
-            from ehafdi.errors import ConfigError
-
-            raise ConfigError("--residuals: expected comma-separated residual names, got none")
-        return names
+        return tuple(split_names(residuals, "--residuals", "Rx1,Rp1"))
     from ehafdi.estimators.registry import load_registry
     from ehafdi.hypotheses import PAPER_RESIDUALS
 
@@ -69,7 +65,6 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print JSON."),
     ) -> None:
         """Parse and check each file: exit 0 when all are valid, else one error per bad file, exit 2."""
-        from rich.console import Console
         from rich.markup import escape
 
         from ehafdi.errors import HypothesisError
@@ -87,9 +82,9 @@ def register(app: typer.Typer) -> None:
                 results.append({"file": str(path), "valid": True, **_summary(f, h)})
         bad = [r for r in results if not r["valid"]]
         if as_json:
-            typer.echo(json.dumps(results, indent=2))
+            echo_json(results, indent=2)
         else:
-            err_console = Console(stderr=True, highlight=False, soft_wrap=True)
+            err_console = stderr_console()
             for r in results:
                 if r["valid"]:
                     sweeps = ", ".join(f"{t} ({len(v)} values)" for t, v in r["sweeps"].items())
@@ -142,7 +137,7 @@ def register(app: typer.Typer) -> None:
             "direct": {t: why for t, why in plan.items() if why is not None},
         }
         if as_json:
-            typer.echo(json.dumps(info, indent=2))
+            echo_json(info, indent=2)
             return
         lines = [
             f"{info['name']} targets {', '.join(info['targets'])}  ({file})",

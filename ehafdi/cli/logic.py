@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
 
+from ehafdi.cli._common import echo_json, stdout_console
 from ehafdi.cli.dmatrix import StudyOptions, run_study
 
 __all__ = ["register"]
@@ -34,8 +34,6 @@ def register(app: typer.Typer) -> None:
         plugins: list[Path] | None = StudyOptions.plugins,
     ) -> None:
         """Shortest isolating conjunction per fault group, with exonerations (¬), like Table 3."""
-        from rich.console import Console
-
         from ehafdi.errors import ConfigError
         from ehafdi.reports.dmatrix import logic_table, write_hyp_skeletons
 
@@ -78,11 +76,9 @@ def register(app: typer.Typer) -> None:
             )
             doc["hyp_files"] = [str(p) for p in paths]
         if as_json:
-            typer.echo(json.dumps(doc, indent=1))
+            echo_json(doc, indent=1)
             return
-        con = Console()
-        if not con.is_terminal:
-            con = Console(width=160)
+        con = stdout_console(width=160)
         con.print(logic_table(logic))
         groups = logic.non_isolable
         if groups:

@@ -3,11 +3,18 @@ print per-residual statistics over the steady window, plot the residual grid."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
 
+from ehafdi.cli._common import (
+    check_seed_and_runs,
+    echo_json,
+    load_plugins,
+    print_written,
+    split_names,
+    stdout_console,
+)
 from ehafdi.cli._progress import ProgressBar
 
 __all__ = ["register"]
@@ -58,8 +65,6 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Residual mean and σ over the steady window, fault vs the same seed without fault."""
         from ehafdi.cli.estimators import print_load_errors
-        from ehafdi.errors import ConfigError
-        from ehafdi.estimators.registry import load_registry
         from ehafdi.reports.residuals import check_plot_path
         from ehafdi.scenario import load_scenario, parse_fault, validate_fault
         from ehafdi.study.residuals import (
@@ -70,21 +75,14 @@ def register(app: typer.Typer) -> None:
         )
 
         sc = load_scenario(scenario)
-        if seed is not None and seed < 0:
-            raise ConfigError(f"--seed {seed}: expected an integer >= 0")
-        if runs < 1:
-            raise ConfigError(f"--runs {runs}: expected a positive number of runs")
+        check_seed_and_runs(seed, runs)
         case = validate_fault(parse_fault(fault), sc)
-        names = None
-        if estimators is not None:
-            names = [n.strip() for n in estimators.split(",") if n.strip()]
-            if not names:
-                raise ConfigError(f"--estimators {estimators!r}: expected names such as E1,E3")
+        names = None if estimators is None else split_names(estimators, "--estimators", "E1,E3")
         if out is not None:
             check_out_path(out)
         if plot is not None:
             check_plot_path(plot)
-        registry = load_registry([str(p) for p in plugins or ()])
+        registry = load_plugins(plugins)
         run_names = names if names is not None else registry.names()
         configs = estimator_configs(registry, run_names, presets=preset or (), sets=set_ or ())
         with ProgressBar(disable=as_json, unit="steps") as progress:
@@ -106,7 +104,7 @@ def register(app: typer.Typer) -> None:
 
             doc["plot"] = str(plot_residual_grid(study, plot))
         if as_json:
-            typer.echo(json.dumps(doc, indent=2))
+            echo_json(doc, indent=2)
         else:
             _print_stats(study, doc)
         # After the results: when the study fails instead, its one error line names these.
@@ -117,7 +115,6 @@ def register(app: typer.Typer) -> None:
 
 
 def _print_stats(study, doc: dict) -> None:
-    from rich.console import Console
     from rich.table import Table
 
     from ehafdi.reports.residuals import stats_rows
@@ -133,10 +130,6 @@ def _print_stats(study, doc: dict) -> None:
         table.add_column(h, justify="left" if h in ("residual", "est.") else "right")
     for row in rows:
         table.add_row(*row)
-    con = Console()
-    if not con.is_terminal:  # piped: do not squeeze nine numeric columns into 80
-        con = Console(width=140)
+    con = stdout_console(width=140)  # piped: do not squeeze nine numeric columns into 80
     con.print(table)
-    for key in ("npz", "plot"):
-        if key in doc:
-            con.print(f"wrote {doc[key]}")
+    print_written(con, doc, ("npz", "plot"))

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 
 import typer
 
+from ehafdi.cli._common import echo_json, load_plugins, stdout_console
 from ehafdi.cli._progress import ProgressBar
 
 __all__ = ["parse_duration", "parse_fault_list", "parse_sweep", "parse_window", "register"]
@@ -136,7 +136,6 @@ def register(app: typer.Typer) -> None:
         from ehafdi.analysis.roc import RATES, Acceptance
         from ehafdi.bank import ResidualBank, make_executor
         from ehafdi.errors import ConfigError
-        from ehafdi.estimators.registry import load_registry
         from ehafdi.scenario import load_scenario
 
         if (hyp is None) == (residual is None):
@@ -149,7 +148,7 @@ def register(app: typer.Typer) -> None:
         faults = [c for f in fault or () for c in parse_fault_list(f, "--fault")] or None
         win = parse_window(window) if window is not None else None
         dl = parse_duration(deadline, "--deadline") if deadline is not None else None
-        registry = load_registry([str(p) for p in plugins or ()])
+        registry = load_plugins(plugins)
         bank = ResidualBank(cache_dir)
         if hyp is not None:
             from ehafdi.study.roc import RocOptions, roc_study
@@ -228,15 +227,6 @@ def _bar(quiet: bool) -> ProgressBar:
     return ProgressBar(disable=quiet, unit="cases", units={"residuals": "runs"})
 
 
-def _console():
-    from rich.console import Console
-
-    con = Console()
-    if not con.is_terminal:  # piped: wide enough for a 13-column table
-        con = Console(width=200)
-    return con
-
-
 def _outputs(study, rate: str, as_json: bool, csv_path: Path | None, plot: Path | None) -> None:
     from ehafdi.reports.roc import build_tables, plot_roc, rich_tables, study_json, summary_lines
 
@@ -247,11 +237,11 @@ def _outputs(study, rate: str, as_json: bool, csv_path: Path | None, plot: Path 
     if plot is not None:
         plot_roc(study, plot, rate)
     if as_json:
-        typer.echo(json.dumps(study_json(study)))
+        echo_json(study_json(study))
         return
     from rich.markup import escape
 
-    con = _console()
+    con = stdout_console(width=200)  # piped: wide enough for a 13-column table
     tables = build_tables(study, rate)
     if len(study.fas) > 1:  # each FAS case side by side with the maximum (Table 6)
         for case in study.fas:
@@ -275,11 +265,11 @@ def _residual_outputs(
     if plot is not None:
         plot_residual_roc(roc, plot, rate)
     if as_json:
-        typer.echo(json.dumps(residual_roc_json(roc)))
+        echo_json(residual_roc_json(roc))
         return
     from rich.table import Table
 
-    con = _console()
+    con = stdout_console(width=200)  # piped: wide enough for a 13-column table
     w = roc.windows
     tab = Table(
         title=(

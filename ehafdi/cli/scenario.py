@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
+
+from ehafdi.cli._common import echo_json
 
 __all__ = ["register"]
 
@@ -29,7 +30,7 @@ def register(app: typer.Typer) -> None:
 
         sc = load_scenario(scenario)
         if as_json:
-            typer.echo(json.dumps({**sc.to_dict(), "fingerprint": sc.fingerprint()}, indent=2))
+            echo_json({**sc.to_dict(), "fingerprint": sc.fingerprint()}, indent=2)
         else:
             typer.echo(scenario_to_toml(sc), nl=False)
 
@@ -43,9 +44,7 @@ def register(app: typer.Typer) -> None:
 
         sc = load_scenario(file)
         if as_json:
-            typer.echo(
-                json.dumps({"file": str(file), "valid": True, "fingerprint": sc.fingerprint()})
-            )
+            echo_json({"file": str(file), "valid": True, "fingerprint": sc.fingerprint()})
         else:
             typer.echo(f"{file}: valid scenario (fingerprint {sc.fingerprint()[:12]})")
 

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 
 import typer
+
+from ehafdi.cli._common import check_seed_and_runs, echo_json, print_written
 
 __all__ = ["register"]
 
@@ -29,18 +30,14 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     ) -> None:
         """Simulate the EHA; print ranges and time in saturation / dead zone."""
-        from ehafdi.errors import ConfigError
         from ehafdi.plant import simulate
         from ehafdi.reports.simulate import plot_simulation, save_npz, summarize
         from ehafdi.scenario import MonteCarloSpec, load_scenario, parse_fault, validate_fault
 
         sc = load_scenario(scenario)
+        check_seed_and_runs(seed, runs)
         if seed is not None:
-            if seed < 0:
-                raise ConfigError(f"--seed {seed}: expected an integer >= 0")
             sc = replace(sc, monte_carlo=MonteCarloSpec(seed=seed, runs=sc.monte_carlo.runs))
-        if runs < 1:
-            raise ConfigError(f"--runs {runs}: expected a positive number of runs")
         case = validate_fault(parse_fault(fault), sc)
         sim = simulate(sc, case, runs)
         summary = summarize(sim)
@@ -49,7 +46,7 @@ def register(app: typer.Typer) -> None:
         if plot is not None:
             summary["plot"] = str(plot_simulation(sim, plot))
         if as_json:
-            typer.echo(json.dumps(summary, indent=2))
+            echo_json(summary, indent=2)
             return
         _print_summary(summary)
 
@@ -78,6 +75,4 @@ def _print_summary(summary: dict) -> None:
     for name, r in summary["time"].items():
         times.add_row(name, f"{r['mean_s']:.4g}", f"{r['max_s']:.4g}", f"{r['mean_percent']:.3g}")
     con.print(times)
-    for key in ("npz", "plot"):
-        if key in summary:
-            con.print(f"wrote {summary[key]}")
+    print_written(con, summary, ("npz", "plot"))
