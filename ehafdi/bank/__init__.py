@@ -2,6 +2,8 @@
 
 from ehafdi.bank.bank import (
     DEFAULT_CHUNK_RUNS,
+    DEFAULT_STORAGE,
+    STORAGES,
     Request,
     ResidualBank,
     effective_case,
@@ -20,6 +22,8 @@ from ehafdi.bank.executors import (
 
 __all__ = [
     "DEFAULT_CHUNK_RUNS",
+    "DEFAULT_STORAGE",
+    "STORAGES",
     "ChunkStore",
     "DaskExecutor",
     "InlineExecutor",

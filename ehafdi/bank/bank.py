@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 import json
+import os
 import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import BrokenExecutor, Executor, Future, as_completed
@@ -36,6 +37,8 @@ from ehafdi.signals import SignalSet
 
 __all__ = [
     "DEFAULT_CHUNK_RUNS",
+    "DEFAULT_STORAGE",
+    "STORAGES",
     "Progress",
     "Request",
     "ResidualBank",
@@ -47,6 +50,9 @@ __all__ = [
 
 DEFAULT_CHUNK_RUNS = 5  # runs per chunk: small enough to balance 2-8 workers on a 20-run D-matrix
 BANK_FORMAT = 1  # bump when the meaning of a stored chunk changes
+STORAGES = ("float64", "float32")
+"""Storage dtypes of a bank's chunks (:class:`ResidualBank` ``storage``, ``$EHAFDI_BANK_STORAGE``)."""
+DEFAULT_STORAGE = "float64"  # exact: results bit-identical to the estimators' output
 
 Progress = Callable[[int, int], None]
 """``progress(runs_done, runs_total)``, called once before work starts and after every chunk."""
@@ -150,13 +156,18 @@ def effective_case(case: FaultCase, estimator: Estimator) -> FaultCase:
 
 
 def entry_key(
-    scenario: Scenario, case: FaultCase, estimator: Estimator, chunk_runs: int
+    scenario: Scenario,
+    case: FaultCase,
+    estimator: Estimator,
+    chunk_runs: int,
+    storage: str = DEFAULT_STORAGE,
 ) -> tuple[str, dict[str, Any]]:
     """The cache key of one estimator's residuals under one case, and its description.
 
     The key hashes the bank format, the package version, the package source hash (development
     installs), the scenario fingerprint, the fault case, the estimator fingerprint (class,
-    config, residual names, module source) and the chunk size.
+    config, residual names, module source), the chunk size and, for a non-default storage,
+    the storage dtype (float32 and float64 entries never mix).
     """
     import ehafdi
 
@@ -170,12 +181,15 @@ def entry_key(
         "estimator": _estimator_fingerprint(estimator),
         "chunk_runs": chunk_runs,
     }
+    if storage != DEFAULT_STORAGE:  # float64 keys stay as they were before the setting existed
+        content["storage"] = storage
     key = _digest(content)
     info = {
         "case": case.label,
         "estimator": estimator.name,
         "residuals": list(estimator.residuals),
         "chunk_runs": chunk_runs,
+        "storage": storage,
         "seed": scenario.monte_carlo.seed,
         "version": ehafdi.__version__,
         "content": _jsonable(content),
@@ -245,13 +259,30 @@ class ResidualBank:
         Cache root; default ``$EHAFDI_CACHE`` or the user cache directory (``platformdirs``).
     chunk_runs
         Runs per chunk (part of every key: banks with different chunk sizes do not share chunks).
+    storage
+        ``"float64"`` (default: residuals stored exactly) or ``"float32"`` (half the disk and
+        read time; every value rounded to the nearest float32, relative error ≤ 2⁻²⁴, and
+        widened back to float64 on read). ``None`` reads ``$EHAFDI_BANK_STORAGE``, else the
+        default. Part of every key. ``tests/bank/test_storage.py`` bounds what float32 changes
+        in the D-matrix statistics and the DH1 ROC rates.
     """
 
     def __init__(
-        self, cache_dir: str | Path | None = None, *, chunk_runs: int = DEFAULT_CHUNK_RUNS
+        self,
+        cache_dir: str | Path | None = None,
+        *,
+        chunk_runs: int = DEFAULT_CHUNK_RUNS,
+        storage: str | None = None,
     ):
         if not isinstance(chunk_runs, int) or chunk_runs < 1:
             raise ConfigError(f"chunk_runs must be a positive integer, got {chunk_runs!r}")
+        where = "storage"
+        if storage is None:
+            where = "EHAFDI_BANK_STORAGE"
+            storage = os.environ.get(where) or DEFAULT_STORAGE
+        if storage not in STORAGES:
+            raise ConfigError(f"{where}: {storage!r}; expected one of {', '.join(STORAGES)}")
+        self.storage = storage
         self.root = resolve_cache_dir(cache_dir)
         self.chunk_runs = chunk_runs
         self.store = ChunkStore(self.root)
@@ -356,7 +387,7 @@ class ResidualBank:
                         f"residual {r!r} is produced by both {seen[r]} and {est.name}"
                     )
                 seen[r] = est.name
-        keys = [entry_key(req.scenario, req.case, e, self.chunk_runs) for e in ests]
+        keys = [entry_key(req.scenario, req.case, e, self.chunk_runs, self.storage) for e in ests]
         return {"req": req, "runs": runs, "ests": ests, "keys": keys}
 
     def _missing(self, plans: list[dict[str, Any]]) -> list[_Task]:
@@ -403,6 +434,8 @@ class ResidualBank:
             nonlocal done
             for (est, key, _), (names, values, dt, t0) in zip(task.estimators, result, strict=True):
                 _check_output(est, names, values, len(task.runs))
+                # stored (and memoised) at the bank's storage dtype: a warm read gives the same
+                values = np.ascontiguousarray(values, dtype=self.storage)
                 # each chunk is written as soon as it exists: a killed build keeps it
                 self.store.write_chunk(key, task.chunk, values, names, dt, t0, task.runs)
                 if self._memo is not None:  # what was just written need not be read back
