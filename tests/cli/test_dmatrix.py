@@ -8,27 +8,14 @@ from __future__ import annotations
 
 import json
 import socket
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ehafdi.cli.app import main
 from ehafdi.scenario import FaultTiming, MonteCarloSpec, Scenario, TimingSpec, scenario_to_toml
 
 E1, E2, E3 = ("Rx1", "Rp1", "K1", "B1"), ("Rx2", "Rp2", "K2", "B2"), ("Rx3", "K3")
-
-
-def run_cli(args, capsys, monkeypatch):
-    monkeypatch.setattr(sys, "argv", ["ehafdi", *args])
-    code = 0
-    try:
-        main()
-    except SystemExit as exc:
-        code = exc.code or 0
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +41,8 @@ def base(short_toml, cache, runs=3):
     return [*args, "--jobs", "1"]
 
 
-def test_dmatrix_json_structure_and_exact_zeros(short_toml, cache, capsys, monkeypatch):
-    code, out, err = run_cli(["dmatrix", *base(short_toml, cache), "--json"], capsys, monkeypatch)
+def test_dmatrix_json_structure_and_exact_zeros(short_toml, cache, cli):
+    code, out, err = cli("dmatrix", *base(short_toml, cache), "--json")
     assert code == 0, err
     doc = json.loads(out)
     assert {"faults", "residuals", "matrix", "effect", "non_isolable"} <= set(doc)
@@ -72,12 +59,10 @@ def test_dmatrix_json_structure_and_exact_zeros(short_toml, cache, capsys, monke
     assert doc["logic"]["groups"] and doc["runs"] == 3
 
 
-def test_warm_cache_recomputes_nothing_and_gives_the_same_numbers(
-    short_toml, cache, capsys, monkeypatch
-):
+def test_warm_cache_recomputes_nothing_and_gives_the_same_numbers(short_toml, cache, cli):
     args = ["dmatrix", *base(short_toml, cache), "--json"]
-    code1, out1, _ = run_cli(args, capsys, monkeypatch)
-    code2, out2, _ = run_cli(args, capsys, monkeypatch)
+    code1, out1, _ = cli(*args)
+    code2, out2, _ = cli(*args)
     assert code1 == code2 == 0
     doc1, doc2 = json.loads(out1), json.loads(out2)
     assert doc2["timings"]["runs_computed"] == 0
@@ -93,14 +78,10 @@ def test_warm_cache_recomputes_nothing_and_gives_the_same_numbers(
     assert st.timings["chunks_computed"] == 0
 
 
-def test_table_effects_csv_and_plot(short_toml, cache, tmp_path, capsys, monkeypatch):
+def test_table_effects_csv_and_plot(short_toml, cache, tmp_path, cli):
     csv_file, png = tmp_path / "dm.csv", tmp_path / "dm.png"
-    code, out, err = run_cli(
-        ["dmatrix", *base(short_toml, cache), "--effects", "--csv", str(csv_file), "--plot",
-         str(png)],
-        capsys,
-        monkeypatch,
-    )  # fmt: skip
+    args = ["--effects", "--csv", str(csv_file), "--plot", str(png)]
+    code, out, err = cli("dmatrix", *base(short_toml, cache), *args)
     assert code == 0, err
     assert "D-matrix" in out and "non-isolable groups" in out and "Effects" in out
     assert "agreement with the paper's Table 2" in out
@@ -109,24 +90,16 @@ def test_table_effects_csv_and_plot(short_toml, cache, tmp_path, capsys, monkeyp
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_residual_selection(short_toml, cache, capsys, monkeypatch):
-    code, out, err = run_cli(
-        ["dmatrix", *base(short_toml, cache), "--residuals", "Rx3,K3", "--json"],
-        capsys,
-        monkeypatch,
-    )
+def test_residual_selection(short_toml, cache, cli):
+    code, out, err = cli("dmatrix", *base(short_toml, cache), "--residuals", "Rx3,K3", "--json")
     assert code == 0, err
     doc = json.loads(out)
     assert doc["residuals"] == ["Rx3", "K3"] and doc["estimators"] == ["E3"]
 
 
-def test_logic_json_and_hyp_skeletons_that_hyp_check_accepts(
-    short_toml, cache, tmp_path, capsys, monkeypatch
-):
+def test_logic_json_and_hyp_skeletons_that_hyp_check_accepts(short_toml, cache, tmp_path, cli):
     d = tmp_path / "hyp"
-    code, out, err = run_cli(
-        ["logic", *base(short_toml, cache), "--json", "--write-hyp", str(d)], capsys, monkeypatch
-    )
+    code, out, err = cli("logic", *base(short_toml, cache), "--json", "--write-hyp", str(d))
     assert code == 0, err
     doc = json.loads(out)
     files = [Path(p) for p in doc["hyp_files"]]
@@ -138,12 +111,12 @@ def test_logic_json_and_hyp_skeletons_that_hyp_check_accepts(
         assert list(hf.targets) == g["faults"]
         hf.compile(doc["residuals"])  # names and sweeps check
         assert len(hf.sweeps) == len(g["literals"])
-    code, out, err = run_cli(["hyp", "check", *map(str, files)], capsys, monkeypatch)
+    code, out, err = cli("hyp", "check", *map(str, files))
     assert code == 0, err + out
     # every derived rule is sound on this D-matrix: true on its own rows, false on the others
     # and on NF's ideal (all-zero) signature
     res = doc["residuals"]
-    code, out, _ = run_cli(["dmatrix", *base(short_toml, cache), "--json"], capsys, monkeypatch)
+    code, out, _ = cli("dmatrix", *base(short_toml, cache), "--json")
     dm = json.loads(out)
     rows = dict(zip(dm["faults"][:-1], dm["matrix"][:-1], strict=True)) | {"NF": [0] * len(res)}
     for g in doc["groups"]:
@@ -153,8 +126,8 @@ def test_logic_json_and_hyp_skeletons_that_hyp_check_accepts(
                 assert holds == (f in g["faults"]), (g["rule"], f)
 
 
-def test_logic_on_the_papers_table2_is_no_longer_than_table3(capsys, monkeypatch):
-    code, out, err = run_cli(["logic", "--paper", "--json"], capsys, monkeypatch)
+def test_logic_on_the_papers_table2_is_no_longer_than_table3(cli):
+    code, out, err = cli("logic", "--paper", "--json")
     assert code == 0, err
     doc = json.loads(out)
     table3 = {"F1": 3, "F2 F4": 2, "F3": 3, "F5": 1}
@@ -162,22 +135,21 @@ def test_logic_on_the_papers_table2_is_no_longer_than_table3(capsys, monkeypatch
     assert set(got) == set(table3)
     assert all(got[k] <= table3[k] for k in table3), got
     assert doc["non_isolable"] == [["F2", "F4"]]
-    code, out, _ = run_cli(["logic", "--paper"], capsys, monkeypatch)
+    code, out, _ = cli("logic", "--paper")
     assert "Rx3·¬Rp1·¬B1" in out and "Table 3" in out  # side by side
 
 
-def test_bank_info_and_clear(tmp_path, short_toml, capsys, monkeypatch):
+def test_bank_info_and_clear(tmp_path, short_toml, cli):
     c = tmp_path / "c"
-    run_cli(["dmatrix", *base(short_toml, c, runs=2), "--residuals", "Rx3"], capsys,
-            monkeypatch)  # fmt: skip
-    code, out, _ = run_cli(["bank", "info", "--cache-dir", str(c), "--json"], capsys, monkeypatch)
+    cli("dmatrix", *base(short_toml, c, runs=2), "--residuals", "Rx3")
+    code, out, _ = cli("bank", "info", "--cache-dir", str(c), "--json")
     info = json.loads(out)
     assert code == 0 and info["entries"] and all(e["estimator"] == "E3" for e in info["entries"])
-    code, out, _ = run_cli(["bank", "info", "--cache-dir", str(c)], capsys, monkeypatch)
+    code, out, _ = cli("bank", "info", "--cache-dir", str(c))
     assert code == 0 and "E3" in out
-    code, out, _ = run_cli(["bank", "clear", "--cache-dir", str(c)], capsys, monkeypatch)
+    code, out, _ = cli("bank", "clear", "--cache-dir", str(c))
     assert code == 0 and "freed" in out
-    code, out, _ = run_cli(["bank", "info", "--cache-dir", str(c), "--json"], capsys, monkeypatch)
+    code, out, _ = cli("bank", "info", "--cache-dir", str(c), "--json")
     assert json.loads(out)["entries"] == []
 
 
@@ -205,42 +177,28 @@ def _closed_port() -> int:
         (["--scheduler", "SCHED"], "cannot reach Dask scheduler"),
     ],
 )
-def test_bad_input_is_one_line_exit_2(extra, needle, short_toml, tmp_path, capsys, monkeypatch):
+def test_bad_input_is_one_line_exit_2(extra, needle, short_toml, tmp_path, cli):
     extra = [f"tcp://127.0.0.1:{_closed_port()}" if a == "SCHED" else a for a in extra]
     c = tmp_path / "cache"
-    code, out, err = run_cli(["dmatrix", *base(short_toml, c), *extra], capsys, monkeypatch)
+    code, out, err = cli("dmatrix", *base(short_toml, c), *extra)
     assert code == 2, (out, err)
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in err, err
     assert not list(c.rglob("*.chunk")) and not list(c.rglob(".tmp-*"))  # nothing half-written
 
 
-def test_not_writable_cache_dir(short_toml, tmp_path, capsys, monkeypatch):
+def test_not_writable_cache_dir(short_toml, tmp_path, cli):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    code, _out, err = run_cli(
-        ["dmatrix", *base(short_toml, blocker / "cache")], capsys, monkeypatch
-    )
+    code, _out, err = cli("dmatrix", *base(short_toml, blocker / "cache"))
     assert code == 2 and "not writable" in err and len(err.strip().splitlines()) == 1
     assert blocker.read_text() == "x"
 
 
-def test_env_cache_dir(short_toml, tmp_path, capsys, monkeypatch):
+def test_env_cache_dir(short_toml, tmp_path, monkeypatch, cli):
     monkeypatch.setenv("EHAFDI_CACHE", str(tmp_path / "env"))
-    code, _out, err = run_cli(
-        [
-            "dmatrix",
-            "--scenario",
-            str(short_toml),
-            "--runs",
-            "2",
-            "--residuals",
-            "K3",
-            "--jobs",
-            "1",
-        ],
-        capsys,
-        monkeypatch,
+    code, _out, err = cli(
+        "dmatrix", "--scenario", str(short_toml), "--runs", "2", "--residuals", "K3", "--jobs", "1"
     )
     assert code == 0, err
     assert list((tmp_path / "env").rglob("*.chunk"))

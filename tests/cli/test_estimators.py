@@ -4,25 +4,9 @@ error line naming the plugin and exit code 2 while the others are still listed."
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 from cli_plugin_fakes import DIFF, RAISES, WRONG_SHAPE, plugin_dir
-
-from ehafdi.cli.app import main
-
-
-def run_cli(monkeypatch, capsys, *args):
-    """Run ``ehafdi *args`` in-process; return (exit code, stdout, stderr)."""
-    monkeypatch.setattr(sys, "argv", ["ehafdi", *args])
-    code = 0
-    try:
-        main()
-    except SystemExit as exc:
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(autouse=True)
@@ -30,8 +14,8 @@ def _no_env_plugins(monkeypatch):
     monkeypatch.delenv("EHAFDI_PLUGINS", raising=False)
 
 
-def test_json_lists_the_builtins_with_their_origin(monkeypatch, capsys):
-    code, out, err = run_cli(monkeypatch, capsys, "estimators", "--json")
+def test_json_lists_the_builtins_with_their_origin(cli):
+    code, out, err = cli("estimators", "--json")
     assert code == 0, err
     doc = json.loads(out)
     by_name = {e["name"]: e for e in doc["estimators"]}
@@ -44,42 +28,34 @@ def test_json_lists_the_builtins_with_their_origin(monkeypatch, capsys):
     assert doc["errors"] == []
 
 
-def test_directory_plugin_listed_with_its_file(tmp_path, monkeypatch, capsys):
+def test_directory_plugin_listed_with_its_file(tmp_path, cli):
     d = plugin_dir(tmp_path / "p", diff=DIFF)
-    code, out, _ = run_cli(monkeypatch, capsys, "estimators", "--plugins", str(d), "--json")
+    code, out, _ = cli("estimators", "--plugins", str(d), "--json")
     assert code == 0
     (dx,) = [e for e in json.loads(out)["estimators"] if e["name"] == "Dx"]
     assert dx["origin"] == str((d / "diff.py").resolve())
     assert dx["consumes"] == ["x_m", "x_c"] and dx["residuals"] == ["Rdx"]
     assert dx["config"] == {"rate": None} and dx["presets"] == ["default"]
-    code, out, _ = run_cli(monkeypatch, capsys, "estimators", "--plugins", str(d))
+    code, out, _ = cli("estimators", "--plugins", str(d))
     assert code == 0 and "Dx" in out and "Rdx" in out and "E1" in out
 
 
-def test_env_var_plugins(tmp_path, monkeypatch, capsys):
+def test_env_var_plugins(tmp_path, monkeypatch, cli):
     monkeypatch.setenv("EHAFDI_PLUGINS", str(plugin_dir(tmp_path / "e", diff=DIFF)))
-    code, out, _ = run_cli(monkeypatch, capsys, "estimators", "--json")
+    code, out, _ = cli("estimators", "--json")
     assert code == 0 and "Dx" in {e["name"] for e in json.loads(out)["estimators"]}
 
 
-def one_error_line(err: str) -> str:
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert len(lines) == 1, err
-    assert "Traceback" not in err
-    assert lines[0].startswith("error: ")
-    return lines[0]
-
-
-def test_missing_plugin_directory(tmp_path, monkeypatch, capsys):
-    code, _out, err = run_cli(monkeypatch, capsys, "estimators", "--plugins", str(tmp_path / "no"))
+def test_missing_plugin_directory(tmp_path, cli, one_error_line):
+    code, _out, err = cli("estimators", "--plugins", str(tmp_path / "no"))
     assert code == 2
     line = one_error_line(err)
     assert "plugin directory" in line and "does not exist" in line
 
 
-def test_plugin_whose_register_raises(tmp_path, monkeypatch, capsys):
+def test_plugin_whose_register_raises(tmp_path, cli, one_error_line):
     d = plugin_dir(tmp_path / "p", diff=DIFF, raises=RAISES)
-    code, out, err = run_cli(monkeypatch, capsys, "estimators", "--plugins", str(d))
+    code, out, err = cli("estimators", "--plugins", str(d))
     assert code == 2
     line = one_error_line(err)
     assert "plugin 'raises'" in line and "RuntimeError: boom in register" in line
@@ -87,32 +63,26 @@ def test_plugin_whose_register_raises(tmp_path, monkeypatch, capsys):
     assert "Dx" in out and "E1" in out  # the others still load and are listed
 
 
-def test_json_reports_load_errors(tmp_path, monkeypatch, capsys):
+def test_json_reports_load_errors(tmp_path, cli):
     d = plugin_dir(tmp_path / "p", raises=RAISES)
-    code, out, _err = run_cli(monkeypatch, capsys, "estimators", "--plugins", str(d), "--json")
+    code, out, _err = cli("estimators", "--plugins", str(d), "--json")
     assert code == 2
     (e,) = json.loads(out)["errors"]
     assert e["plugin"] == "raises" and "boom in register" in e["error"]
 
 
-def test_check_catches_a_plugin_returning_the_wrong_shape(tmp_path, monkeypatch, capsys):
+def test_check_catches_a_plugin_returning_the_wrong_shape(tmp_path, cli, one_error_line):
     d = plugin_dir(tmp_path / "p", wrong=WRONG_SHAPE)
-    code, out, err = run_cli(monkeypatch, capsys, "estimators", "--plugins", str(d), "--check")
+    code, out, err = cli("estimators", "--plugins", str(d), "--check")
     assert code == 2
     line = one_error_line(err)
     assert "estimator Wrong (plugin 'wrong'" in line and "shape (2, 1, 1999)" in line
     assert "FAILED" in out and "ok" in out  # the built-ins pass, the plugin does not
 
 
-def test_a_real_process_prints_one_line_and_exits_2(tmp_path):
+def test_a_real_process_prints_one_line_and_exits_2(tmp_path, cli_process, one_error_line):
     d = plugin_dir(tmp_path / "p", raises=RAISES)
-    code = "from ehafdi.cli.app import main; main()"
-    proc = subprocess.run(
-        [sys.executable, "-c", code, "estimators", "--plugins", str(d)],
-        capture_output=True,
-        text=True,
-        env={"PATH": "/usr/bin:/bin", "COLUMNS": "200"},
-        check=False,
-    )
+    env = {"PATH": "/usr/bin:/bin", "COLUMNS": "200"}
+    proc = cli_process("estimators", "--plugins", str(d), env=env)
     assert proc.returncode == 2, proc.stderr
     assert "plugin 'raises'" in one_error_line(proc.stderr)

@@ -4,31 +4,10 @@ and one-line errors (exit code 2) for unknown estimators and broken plugins."""
 from __future__ import annotations
 
 import json
-import sys
 
 import numpy as np
 import pytest
 from cli_plugin_fakes import DIFF, RAISES, WRONG_SHAPE, plugin_dir
-
-from ehafdi.cli.app import main
-
-
-def run_cli(monkeypatch, capsys, *args):
-    monkeypatch.setattr(sys, "argv", ["ehafdi", *args])
-    code = 0
-    try:
-        main()
-    except SystemExit as exc:
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def one_error_line(err: str) -> str:
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert len(lines) == 1, err
-    assert "Traceback" not in err and lines[0].startswith("error: ")
-    return lines[0]
 
 
 @pytest.fixture
@@ -37,11 +16,11 @@ def plugins(tmp_path, monkeypatch):
     return plugin_dir(tmp_path / "plugins", diff=DIFF)
 
 
-def test_sensor_bias_shift_is_exact_and_files_are_written(plugins, tmp_path, monkeypatch, capsys):
+def test_sensor_bias_shift_is_exact_and_files_are_written(plugins, tmp_path, cli):
     npz, png = tmp_path / "r.npz", tmp_path / "r.png"
     args = ["residuals", "--fault", "F1=0.09", "--estimators", "Dx", "--plugins", str(plugins)]
     args += ["--runs", "2", "--seed", "7", "--json", "--out", str(npz), "--plot", str(png)]
-    code, out, err = run_cli(monkeypatch, capsys, *args)
+    code, out, err = cli(*args)
     assert code == 0, err
     doc = json.loads(out)
     assert doc["fault"] == "F1=+0.09" and doc["seed"] == 7 and doc["runs"] == [0, 1]
@@ -64,63 +43,63 @@ def test_sensor_bias_shift_is_exact_and_files_are_written(plugins, tmp_path, mon
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_no_fault_compares_with_itself(plugins, monkeypatch, capsys):
+def test_no_fault_compares_with_itself(plugins, cli):
     args = ["residuals", "--fault", "NF", "--estimators", "Dx", "--plugins", str(plugins)]
-    code, out, _ = run_cli(monkeypatch, capsys, *args, "--json")
+    code, out, _ = cli(*args, "--json")
     r = json.loads(out)["residuals"]["Rdx"]
     assert code == 0 and r["shift"] == 0.0 and r["identical"] is True
 
 
-def test_table_marks_residuals_identical_to_nf(plugins, monkeypatch, capsys):
+def test_table_marks_residuals_identical_to_nf(plugins, cli):
     args = ["residuals", "--fault", "F3=1", "--estimators", "Dx", "--plugins", str(plugins)]
-    code, out, _ = run_cli(monkeypatch, capsys, *args)
+    code, out, _ = cli(*args)
     assert code == 0
     assert "F3=+1 vs NF" in out and "Rdx" in out and "= NF" in out
 
 
-def test_builtin_e3_is_bit_identical_under_a_current_sensor_fault(monkeypatch, capsys):
+def test_builtin_e3_is_bit_identical_under_a_current_sensor_fault(cli):
     # E3 reads x_m and P_mm only; F3 biases i_cm, which the plant's loop does not use.
     args = ["residuals", "--fault", "F3=1.0", "--estimators", "E3", "--json"]
-    code, out, err = run_cli(monkeypatch, capsys, *args)
+    code, out, err = cli(*args)
     assert code == 0, err
     res = json.loads(out)["residuals"]
     assert list(res) == ["Rx3", "K3"] and all(r["identical"] for r in res.values())
 
 
-def test_unknown_estimator_lists_the_known_ones(monkeypatch, capsys):
-    code, _, err = run_cli(monkeypatch, capsys, "residuals", "--estimators", "E1,E9")
+def test_unknown_estimator_lists_the_known_ones(cli, one_error_line):
+    code, _, err = cli("residuals", "--estimators", "E1,E9")
     assert code == 2
     line = one_error_line(err)
     assert "unknown estimator 'E9'" in line and "known estimators: E1, E2, E3" in line
 
 
-def test_plugin_returning_the_wrong_shape(plugins, monkeypatch, capsys):
+def test_plugin_returning_the_wrong_shape(plugins, cli, one_error_line):
     plugin_dir(plugins, wrong=WRONG_SHAPE)
     args = ["residuals", "--estimators", "Wrong", "--plugins", str(plugins), "--runs", "2"]
-    code, _, err = run_cli(monkeypatch, capsys, *args)
+    code, _, err = cli(*args)
     assert code == 2
     line = one_error_line(err)
     assert "estimator Wrong (plugin" in line and "wrong.py" in line
     assert "shape (2, 1, 11999), expected (2, 1, 12000)" in line
 
 
-def test_plugin_whose_register_raises(plugins, monkeypatch, capsys):
+def test_plugin_whose_register_raises(plugins, cli, one_error_line):
     plugin_dir(plugins, raises=RAISES)
     # asking for what the broken plugin should have provided: one line naming it
     args = ["residuals", "--estimators", "Boom", "--plugins", str(plugins)]
-    code, _, err = run_cli(monkeypatch, capsys, *args)
+    code, _, err = cli(*args)
     assert code == 2
     line = one_error_line(err)
     assert "unknown estimator 'Boom'" in line and "plugin 'raises'" in line
     # the others still work; the broken plugin is reported after the results
     args = ["residuals", "--estimators", "Dx", "--plugins", str(plugins), "--json"]
-    code, out, err = run_cli(monkeypatch, capsys, *args)
+    code, out, err = cli(*args)
     assert code == 0 and "Rdx" in json.loads(out)["residuals"]
     assert err.startswith("warning: plugin 'raises'") and "boom in register" in err
 
 
-def test_missing_plugin_directory(tmp_path, monkeypatch, capsys):
-    code, _, err = run_cli(monkeypatch, capsys, "residuals", "--plugins", str(tmp_path / "x"))
+def test_missing_plugin_directory(tmp_path, cli, one_error_line):
+    code, _, err = cli("residuals", "--plugins", str(tmp_path / "x"))
     assert code == 2 and "does not exist" in one_error_line(err)
 
 
@@ -136,28 +115,28 @@ def test_missing_plugin_directory(tmp_path, monkeypatch, capsys):
         (["--plot", "r.bmp"], ".png, .svg or .pdf"),
     ],
 )
-def test_bad_options(args, match, plugins, tmp_path, monkeypatch, capsys):
+def test_bad_options(args, match, plugins, tmp_path, monkeypatch, cli, one_error_line):
     monkeypatch.chdir(tmp_path)
     base = ["residuals", "--estimators", "Dx", "--plugins", str(plugins)]
-    code, _, err = run_cli(monkeypatch, capsys, *base, *args)
+    code, _, err = cli(*base, *args)
     assert code == 2
     assert match in one_error_line(err)
 
 
-def test_set_changes_a_config_field(plugins, monkeypatch, capsys):
+def test_set_changes_a_config_field(plugins, cli):
     args = ["residuals", "--estimators", "Dx", "--plugins", str(plugins), "--json"]
-    code, out, err = run_cli(monkeypatch, capsys, *args, "--set", "Dx.rate=500")
+    code, out, err = cli(*args, "--set", "Dx.rate=500")
     assert code == 0, err
     doc = json.loads(out)
     assert doc["rate"] == 500.0 and doc["samples"] == 6000  # decimated by 2
     assert doc["residuals"]["Rdx"]["shift"] == pytest.approx(0.09, abs=1e-12)
 
 
-def test_fast_preset_reaches_the_builtins(monkeypatch, capsys):
+def test_fast_preset_reaches_the_builtins(cli):
     args = ["residuals", "--estimators", "E3", "--fault", "F4=100", "--json"]
     shifts = {}
     for extra in ([], ["--preset", "fast"], ["--preset", "E3=fast"]):
-        code, out, err = run_cli(monkeypatch, capsys, *args, *extra)
+        code, out, err = cli(*args, *extra)
         assert code == 0, err
         shifts[" ".join(extra)] = json.loads(out)["residuals"]["K3"]["shift"]
     # issue 3: with the fast-tracking preset F4 +100 moves K3 to about −100 (within ±25 %)
@@ -177,20 +156,20 @@ def test_fast_preset_reaches_the_builtins(monkeypatch, capsys):
         (["--preset", "Dx=turbo"], "--preset Dx=turbo: unknown estimator preset 'turbo'"),
     ],
 )
-def test_bad_config_options(args, match, plugins, monkeypatch, capsys):
+def test_bad_config_options(args, match, plugins, cli, one_error_line):
     base = ["residuals", "--estimators", "Dx", "--plugins", str(plugins)]
-    code, _, err = run_cli(monkeypatch, capsys, *base, *args)
+    code, _, err = cli(*base, *args)
     assert code == 2
     assert match in one_error_line(err)
 
 
-def test_scenario_file_sets_the_window_and_length(plugins, tmp_path, monkeypatch, capsys):
+def test_scenario_file_sets_the_window_and_length(plugins, tmp_path, cli):
     toml = tmp_path / "short.toml"
     toml.write_text(
         "[timing]\nt_end = 4.0\nsteady_start = 3.0\n\n[faults]\nonset = 1.0\nfull = 2.0\n"
     )
     args = ["residuals", "--scenario", str(toml), "--estimators", "Dx", "--plugins", str(plugins)]
-    code, out, err = run_cli(monkeypatch, capsys, *args, "--json")
+    code, out, err = cli(*args, "--json")
     assert code == 0, err
     doc = json.loads(out)
     assert doc["window"] == {"start": 3.0, "end": 4.0} and doc["samples"] == 4000

@@ -192,29 +192,21 @@ def test_acceptance_on_bounds_is_stricter(dh1):
 # --- the command line --------------------------------------------------------------------------
 
 
-def _run_cli(monkeypatch, capsys, *args):
+@pytest.fixture
+def roc_cli(cli, monkeypatch):
+    """``roc_cli(*args)``: ``ehafdi roc *args`` in-process, on a :class:`FakeBank`."""
     import ehafdi.bank
-    from ehafdi.cli.app import main
 
     monkeypatch.setattr(ehafdi.bank, "ResidualBank", lambda cache_dir=None: FakeBank())
-    monkeypatch.setattr("sys.argv", ["ehafdi", "roc", *args])
-    code = 0
-    try:
-        main()
-    except SystemExit as exc:
-        code = exc.code or 0
-    out, err = capsys.readouterr()
-    return code, out, err
+    return lambda *args: cli("roc", *args)
 
 
 SMALL = ["--runs", "12", "--jobs", "1", "--sweep", "Tx3=0:0.2:0.05", "--sweep", "Tp1=1.2,2.1"]
 
 
-def test_cli_tables_json_csv_plot(monkeypatch, capsys, tmp_path):
+def test_cli_tables_json_csv_plot(tmp_path, roc_cli):
     csv_path, png = tmp_path / "roc.csv", tmp_path / "roc.png"
-    code, out, err = _run_cli(
-        monkeypatch,
-        capsys,
+    code, out, err = roc_cli(
         "--hyp",
         f"{HYP}/dh1.hyp",
         *SMALL,
@@ -236,7 +228,7 @@ def test_cli_tables_json_csv_plot(monkeypatch, capsys, tmp_path):
     rows = csv_path.read_text().splitlines()
     assert rows[0].startswith("hypothesis,target,rate,Tx3,Tp1,pd,")
     assert len(rows) == 1 + 2 * 2 * 5 * 2  # targets × rates × grid
-    code, out, err = _run_cli(monkeypatch, capsys, "--hyp", f"{HYP}/dh1.hyp", *SMALL, "--json")
+    code, out, err = roc_cli("--hyp", f"{HYP}/dh1.hyp", *SMALL, "--json")
     assert code == 0, err
     doc = json.loads(out)
     assert doc["axes"] == ["Tx3", "Tp1"] and doc["runs"] == 12
@@ -246,11 +238,9 @@ def test_cli_tables_json_csv_plot(monkeypatch, capsys, tmp_path):
     assert "delay_median" in t["rates"]["run"] and "ceiling" in t
 
 
-def test_cli_single_residual_roc(monkeypatch, capsys, tmp_path):
+def test_cli_single_residual_roc(tmp_path, roc_cli):
     png = tmp_path / "rx3.png"
-    code, out, err = _run_cli(
-        monkeypatch,
-        capsys,
+    code, out, err = roc_cli(
         "--residual",
         "Rx3",
         "--fault",
@@ -290,12 +280,12 @@ BAD = [
 
 
 @pytest.mark.parametrize(("args", "needle"), BAD)
-def test_bad_input_is_one_line_exit_2(monkeypatch, capsys, tmp_path, args, needle):
+def test_bad_input_is_one_line_exit_2(tmp_path, args, needle, roc_cli):
     if "BADHYP" in args:
         bad = tmp_path / "bad.hyp"
         bad.write_text("hypothesis BAD targets F1\n  consec(Rx9 > Tx9, 2)\nsweep Tx9 = 0.1, 0.2\n")
         args = [str(bad) if a == "BADHYP" else a for a in args]
-    code, _, err = _run_cli(monkeypatch, capsys, *args, "--runs", "4", "--jobs", "1")
+    code, _, err = roc_cli(*args, "--runs", "4", "--jobs", "1")
     assert code == 2
     lines = [ln for ln in err.strip().splitlines() if ln.strip()]
     first = lines[0]
@@ -403,10 +393,8 @@ def test_study_dh2_per_run(real_bank):
     assert f4.recommend("run", Acceptance()) is not None  # > 90 % detected at < 10 % FA vs NF
 
 
-def test_cli_fas_all_and_deadline(monkeypatch, capsys):
-    code, out, err = _run_cli(
-        monkeypatch,
-        capsys,
+def test_cli_fas_all_and_deadline(roc_cli):
+    code, out, err = roc_cli(
         "--hyp",
         f"{HYP}/dh1.hyp",
         *SMALL,

@@ -3,24 +3,12 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
-from ehafdi.cli.app import main
 from ehafdi.plant import simulate
 from ehafdi.scenario import FaultCase, load_scenario
-
-
-def run_main(monkeypatch, capsys, *args: str) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["ehafdi", *args])
-    with pytest.raises(SystemExit) as info:
-        main()
-        raise SystemExit(0)
-    out, err = capsys.readouterr()
-    return info.value.code or 0, out, err
 
 
 @pytest.fixture
@@ -30,11 +18,9 @@ def short_file(tmp_path):
     return f
 
 
-def test_json_summary_npz_and_plot(monkeypatch, capsys, tmp_path, short_file):
+def test_json_summary_npz_and_plot(tmp_path, short_file, cli):
     npz, png = tmp_path / "o.npz", tmp_path / "o.png"
-    code, out, err = run_main(
-        monkeypatch,
-        capsys,
+    code, out, err = cli(
         "simulate",
         "--scenario",
         str(short_file),
@@ -71,8 +57,8 @@ def test_json_summary_npz_and_plot(monkeypatch, capsys, tmp_path, short_file):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_rich_summary(monkeypatch, capsys, short_file):
-    code, out, _ = run_main(monkeypatch, capsys, "simulate", "--scenario", str(short_file))
+def test_rich_summary(short_file, cli):
+    code, out, _ = cli("simulate", "--scenario", str(short_file))
     assert code == 0
     for word in ("x_m", "P_m", "i_c", "saturated", "dead zone"):
         assert word in out
@@ -89,28 +75,17 @@ def test_rich_summary(monkeypatch, capsys, short_file):
         (["--seed", "-3"], "--seed -3"),
     ],
 )
-def test_bad_input_is_one_line_exit_2(monkeypatch, capsys, args, piece):
-    code, _out, err = run_main(monkeypatch, capsys, "simulate", *args)
+def test_bad_input_is_one_line_exit_2(args, piece, cli):
+    code, _out, err = cli("simulate", *args)
     assert code == 2
     assert err.startswith("error:") and err.count("\n") == 1
     assert piece in err
 
 
-def test_malformed_scenario_in_a_subprocess(tmp_path):
+def test_malformed_scenario_in_a_subprocess(tmp_path, cli_process):
     f = tmp_path / "bad.toml"
     f.write_text("[timing]\nt_end = 9.0\nintegrator = rk4\n")  # unquoted string
-    p = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            "from ehafdi.cli.app import main; main()",
-            "simulate",
-            "--scenario",
-            str(f),
-        ],
-        capture_output=True,
-        text=True,
-    )
+    p = cli_process("simulate", "--scenario", str(f))
     assert p.returncode == 2
     assert "Traceback" not in p.stderr
     assert "bad.toml:3:" in p.stderr and p.stderr.strip().count("\n") == 0

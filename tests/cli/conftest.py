@@ -1,0 +1,68 @@
+"""Fixtures the CLI tests share: run ``ehafdi`` in-process or in a real process, check error lines."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections.abc import Callable
+
+import pytest
+
+from ehafdi.cli.app import main
+
+# the console script's entry point, for a real process with this interpreter
+ENTRY = "from ehafdi.cli.app import main; main()"
+
+
+@pytest.fixture
+def cli(monkeypatch, capsys) -> Callable[..., tuple[int, str, str]]:
+    """``cli(*args)``: run ``ehafdi *args`` in-process through ``main()``.
+
+    Returns (exit code, stdout, stderr); a run that ends without ``SystemExit`` counts as exit 0.
+    """
+
+    def run(*args: str) -> tuple[int, str, str]:
+        monkeypatch.setattr(sys, "argv", ["ehafdi", *args])
+        code = 0
+        try:
+            main()
+        except SystemExit as exc:
+            code = exc.code or 0
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return run
+
+
+@pytest.fixture
+def cli_process() -> Callable[..., subprocess.CompletedProcess]:
+    """``cli_process(*args, env=None)``: run ``ehafdi *args`` in a real Python process.
+
+    What a user sees: no in-process error handling can hide a traceback here. Returns the
+    completed process (text stdout and stderr); a non-zero exit is not an exception.
+    """
+
+    def run(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, "-c", ENTRY, *args],
+            capture_output=True,
+            text=True,
+            env=env,
+            check=False,
+        )
+
+    return run
+
+
+def _one_error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    assert lines[0].startswith("error: ")
+    return lines[0]
+
+
+@pytest.fixture
+def one_error_line() -> Callable[[str], str]:
+    """``one_error_line(stderr)``: assert stderr is one ``error: ...`` line, no traceback; return it."""
+    return _one_error_line
