@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -134,7 +137,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """P_D and P_FA per sample and per run over a hypothesis's threshold grid (or one residual)."""
         from ehafdi.analysis.roc import RATES, Acceptance
-        from ehafdi.bank import ResidualBank, make_executor
+        from ehafdi.bank import ResidualBank
         from ehafdi.errors import ConfigError
         from ehafdi.scenario import load_scenario
 
@@ -176,20 +179,16 @@ def register(app: typer.Typer) -> None:
                 sample_method=sample_interval,
                 run_method=run_interval,
             )
-            executor = make_executor(jobs, scheduler)
-            try:
-                with _bar(as_json) as progress:
-                    study = roc_study(
-                        hyp,
-                        scenario=sc,
-                        options=options,
-                        registry=registry,
-                        bank=bank,
-                        executor=executor,
-                        progress=progress,
-                    )
-            finally:
-                executor.shutdown()
+            with _executor_and_bar(jobs, scheduler, as_json) as (executor, progress):
+                study = roc_study(
+                    hyp,
+                    scenario=sc,
+                    options=options,
+                    registry=registry,
+                    bank=bank,
+                    executor=executor,
+                    progress=progress,
+                )
             _outputs(study, rate, as_json, csv_path, plot)
             return
 
@@ -199,32 +198,45 @@ def register(app: typer.Typer) -> None:
             raise ConfigError("--residual compares against NF only; drop --fas")
         if sweep:
             raise ConfigError("--residual chooses its own threshold grid; drop --sweep")
-        executor = make_executor(jobs, scheduler)
-        try:
-            with _bar(as_json) as progress:
-                roc = residual_roc(
-                    residual,
-                    faults or [],
-                    scenario=sc,
-                    runs=runs,
-                    window=win,
-                    deadline=dl,
-                    level=level,
-                    registry=registry,
-                    bank=bank,
-                    executor=executor,
-                    progress=progress,
-                )
-        finally:
-            executor.shutdown()
+        with _executor_and_bar(jobs, scheduler, as_json) as (executor, progress):
+            roc = residual_roc(
+                residual,
+                faults or [],
+                scenario=sc,
+                runs=runs,
+                window=win,
+                deadline=dl,
+                level=level,
+                registry=registry,
+                bank=bank,
+                executor=executor,
+                progress=progress,
+            )
         _residual_outputs(roc, rate, as_json, csv_path, plot)
 
     del roc_cmd
 
 
-def _bar(quiet: bool) -> ProgressBar:
-    # the bank counts runs, the sweep stage counts fault cases
-    return ProgressBar(disable=quiet, unit="cases", units={"residuals": "runs"})
+@contextmanager
+def _executor_and_bar(
+    jobs: int | None, scheduler: str | None, quiet: bool
+) -> Iterator[tuple[Any, ProgressBar]]:
+    """The bank's executor (shut down at the end, also on error) and the progress bar."""
+    from ehafdi.bank import make_executor
+
+    executor = make_executor(jobs, scheduler)
+    try:
+        # the bank counts runs, the sweep stage counts fault cases
+        with ProgressBar(disable=quiet, unit="cases", units={"residuals": "runs"}) as bar:
+            yield executor, bar
+    finally:
+        executor.shutdown()
+
+
+def _print_wrote(con: Any, csv_path: Path | None, plot: Path | None) -> None:
+    for path, what in ((csv_path, "csv"), (plot, "plot")):
+        if path is not None:
+            con.print(f"wrote {what} {path}")
 
 
 def _outputs(study, rate: str, as_json: bool, csv_path: Path | None, plot: Path | None) -> None:
@@ -250,9 +262,7 @@ def _outputs(study, rate: str, as_json: bool, csv_path: Path | None, plot: Path 
         con.print(t)
     for line in summary_lines(study):
         con.print(escape(line))
-    for path, what in ((csv_path, "csv"), (plot, "plot")):
-        if path is not None:
-            con.print(f"wrote {what} {path}")
+    _print_wrote(con, csv_path, plot)
 
 
 def _residual_outputs(
@@ -304,6 +314,4 @@ def _residual_outputs(
     con.print(tab)
     cfg = roc.estimator.get("config", {})
     con.print(f"tunings (estimator defaults): {roc.estimator.get('estimator')} {cfg}")
-    for path, what in ((csv_path, "csv"), (plot, "plot")):
-        if path is not None:
-            con.print(f"wrote {what} {path}")
+    _print_wrote(con, csv_path, plot)
