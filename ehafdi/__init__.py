@@ -1,5 +1,14 @@
-"""ehafdi: fault detection and isolation design for an electro-hydraulic actuator."""
+"""ehafdi: fault detection and isolation design for an electro-hydraulic actuator.
 
+The pipeline, one stage per subpackage (data flows one way)::
+
+    scenario ─► plant ─► estimators ─► bank ─► hypotheses ─► analysis ─► reports / cli
+                                                                   └─ study: the whole pipeline
+
+The names below are the public surface; numba, lark and matplotlib load only when first used.
+"""
+
+from ehafdi.bank import ResidualBank, make_executor
 from ehafdi.errors import (
     BankError,
     ConfigError,
@@ -8,8 +17,23 @@ from ehafdi.errors import (
     HypothesisError,
     PluginError,
 )
-from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
+from ehafdi.estimators import Estimator, EstimatorConfig
+from ehafdi.estimators.registry import Registry, load_registry
+from ehafdi.hypotheses import HypFile, Hypothesis, Sweep, compile_hypothesis, load_hyp
+from ehafdi.plant import Simulation, simulate
+from ehafdi.scenario import (
+    FAULTS,
+    NF,
+    FaultCase,
+    Scenario,
+    load_scenario,
+    parse_fault,
+    scenario_to_toml,
+)
 from ehafdi.signals import SignalSet
+from ehafdi.study.dmatrix import run_dmatrix
+from ehafdi.study.residuals import residual_study
+from ehafdi.study.roc import residual_roc, roc_study
 
 __version__ = "0.1.0"
 
@@ -19,11 +43,31 @@ __all__ = [
     "BankError",
     "ConfigError",
     "EhafdiError",
+    "Estimator",
+    "EstimatorConfig",
     "ExecutorError",
     "FaultCase",
+    "HypFile",
+    "Hypothesis",
     "HypothesisError",
     "PluginError",
+    "Registry",
+    "ResidualBank",
     "Scenario",
     "SignalSet",
+    "Simulation",
+    "Sweep",
     "__version__",
+    "compile_hypothesis",
+    "load_hyp",
+    "load_registry",
+    "load_scenario",
+    "make_executor",
+    "parse_fault",
+    "residual_roc",
+    "residual_study",
+    "roc_study",
+    "run_dmatrix",
+    "scenario_to_toml",
+    "simulate",
 ]
