@@ -229,7 +229,9 @@ def _inv_spd(A, out, L):
     """out = A⁻¹ for a small SPD matrix via Cholesky; NaN-filled if A is not positive definite."""
     n = A.shape[0]
     if not _chol(A, L):
-        out[:, :] = np.nan
+        for i in range(n):
+            for j in range(n):
+                out[i, j] = np.nan
         return
     for col in range(n):
         # solve L y = e_col, then Lᵀ z = y
@@ -367,8 +369,14 @@ def dekf_runs(
         Pw = Pw0.copy()
         Psi = np.zeros((n, p))
         Pz = np.zeros((nz, nz))
-        Pz[:n, :n] = P0
-        Pz[n:, n:] = Pw0
+        # element loops, not slice assignments: numba compiles a shape-mismatch error path per
+        # array-to-slice copy (~0.7 s each)
+        for i in range(n):
+            for j in range(n):
+                Pz[i, j] = P0[i, j]
+        for i in range(p):
+            for j in range(p):
+                Pz[n + i, n + j] = Pw0[i, j]
         # the input columns Γ₀, Γ₁ are only propagated when the input is noisy
         Z = np.zeros((n, n + p + 2 if Ru > 0.0 else n + p))
         wrk = rk4_work(n, p)
@@ -390,7 +398,9 @@ def dekf_runs(
         t_zz2 = np.zeros((nz, nz))
         t_zz3 = np.zeros((nz, nz))
         Hz = np.zeros((m, nz))
-        Hz[:, :n] = H
+        for a in range(m):
+            for j in range(n):
+                Hz[a, j] = H[a, j]
         Kz = np.zeros((nz, m))
         nu = np.zeros(m)
         HPb = np.zeros((m, nz))
@@ -440,7 +450,9 @@ def dekf_runs(
                     x[i] = xp[i]
                 if mode == MODE_JOINT:
                     # F_z = [[Φ, G], [0, I]], Q_z = blkdiag(Q, Q_w)
-                    Fz[:, :] = 0.0
+                    for i in range(nz):
+                        for j in range(nz):
+                            Fz[i, j] = 0.0
                     for i in range(n):
                         for j in range(n):
                             Fz[i, j] = Phi[i, j]

@@ -220,9 +220,12 @@ def model_fj(model, x, u, th, prm, f, A, Fth, Fu):
     """
     n = x.shape[0]
     p = th.shape[0]
-    A[:, :] = 0.0
-    Fth[:, :] = 0.0
-    Fu[:] = 0.0
+    for i in range(n):  # element loops: cheaper to compile than slice fills
+        Fu[i] = 0.0
+        for j in range(n):
+            A[i, j] = 0.0
+        for j in range(p):
+            Fth[i, j] = 0.0
     if model == 0:
         for i in range(n):
             Fu[i] = prm[n * n + i]
