@@ -42,9 +42,13 @@ __all__ = [
     "Progress",
     "Request",
     "ResidualBank",
+    "compute_chunk",
+    "compute_chunks",
     "effective_case",
     "entry_key",
+    "plant_case",
     "scenario_fingerprint",
+    "sensor_biased",
     "source_hash",
 ]
 
@@ -238,16 +242,87 @@ def compute_chunk(
         return out
 
 
+def plant_case(case: FaultCase) -> FaultCase:
+    """The case the plant must be simulated under to give ``case``'s measurements.
+
+    NF for a sensor bias (F1–F3 act on an FDI channel only; the plant and the other channels are
+    NF's, see :func:`sensor_biased`), else ``case`` itself.
+    """
+    info = FAULTS.get(case.fault or "")
+    return NF if info is not None and info.kind == "bias" else case
+
+
+def sensor_biased(scenario: Scenario, case: FaultCase, nf: SignalSet) -> SignalSet:
+    """``case``'s measurements (a sensor bias F1–F3) from the NF measurements of the same runs.
+
+    The plant kernel writes a biased channel as ``(signal + noise) + b(t_k)`` with
+    ``b = magnitude · ramp(t_k)`` and ``t_k = k·decim·h``, and NF as ``(signal + noise) + 0.0``;
+    adding the same ``b`` in the same order to NF's value gives the same bits
+    (``tests/bank/test_bank.py`` checks it against :func:`ehafdi.plant.simulate` for F1–F3).
+    """
+    from ehafdi.plant import fault_profile, timing_grid
+
+    info = FAULTS[case.fault]
+    n_out, decim, _ = timing_grid(scenario)
+    t_k = (np.arange(n_out, dtype=np.int64) * decim) * scenario.timing.dt  # the kernel's t_k
+    values = np.array(nf.values)  # a writable copy; NF's own array is shared with its estimators
+    ch = nf.names.index(info.variable)
+    values[..., ch, :] += fault_profile(scenario, case, t_k)
+    return SignalSet(nf.names, values, nf.dt, nf.t0)
+
+
+def compute_chunks(
+    scenario: Scenario,
+    runs: tuple[int, ...],
+    parts: tuple[tuple[FaultCase, tuple[Estimator, ...]], ...],
+) -> list[list[tuple[tuple[str, ...], np.ndarray, float, float]]]:
+    """:func:`compute_chunk` for several cases that share one plant simulation.
+
+    Every case in ``parts`` must have the same :func:`plant_case`: the plant is simulated once
+    and a sensor-bias case gets NF's measurements with its bias added (:func:`sensor_biased`).
+
+    Returns
+    -------
+    list (one per part) of lists (one per estimator) of (names, values, dt, t0)
+    """
+    from ehafdi.plant import simulate
+
+    base = {plant_case(case) for case, _ in parts}
+    if len(base) != 1:
+        raise ValueError(f"cases {[c.label for c, _ in parts]} do not share one plant simulation")
+    with _WORKER_LOCK:
+        sim = simulate(scenario, fault=base.pop(), runs=list(runs))
+        out = []
+        for case, estimators in parts:
+            meas = sim.measurements
+            if plant_case(case) != case:  # a sensor bias on the NF plant
+                meas = sensor_biased(scenario, case, meas)
+            res = [est.run(meas) for est in estimators]
+            out.append(
+                [
+                    (tuple(r.names), np.ascontiguousarray(r.values, dtype=np.float64), r.dt, r.t0)
+                    for r in res
+                ]
+            )
+        return out
+
+
 # --- the bank -------------------------------------------------------------------------------------
 
 
 @dataclass
 class _Task:
+    """One plant simulation of ``runs`` and the (case, estimators) computed on it."""
+
     scenario: Scenario
-    case: FaultCase
     chunk: int
     runs: tuple[int, ...]
-    estimators: list[tuple[Estimator, str, dict[str, Any]]]  # (estimator, key, info)
+    # case → [(estimator, key, info)]; every case has the same plant_case
+    parts: dict[FaultCase, list[tuple[Estimator, str, dict[str, Any]]]]
+
+    @property
+    def case_runs(self) -> int:
+        return len(self.runs) * len(self.parts)
 
 
 class ResidualBank:
@@ -344,7 +419,7 @@ class ResidualBank:
         try:
             plans = [self._plan(req) for req in requests]
             tasks = self._missing(plans)
-            self.last_runs_computed = sum(len(t.runs) for t in tasks)
+            self.last_runs_computed = sum(t.case_runs for t in tasks)
             if tasks:
                 self.store.ensure_writable()
                 own = None
@@ -361,7 +436,7 @@ class ResidualBank:
 
     def missing_runs(self, requests: Sequence[Request]) -> int:
         """How many runs (counted per chunk task) the requests would compute; 0 when all cached."""
-        return sum(len(t.runs) for t in self._missing([self._plan(r) for r in requests]))
+        return sum(t.case_runs for t in self._missing([self._plan(r) for r in requests]))
 
     def info(self) -> dict[str, Any]:
         """What the cache holds (see :meth:`ChunkStore.info`)."""
@@ -400,11 +475,14 @@ class ResidualBank:
                 for c in chunks:
                     if self._read(key, c, est) is not None:
                         continue
-                    tkey = (_digest([scenario_fingerprint(req.scenario), case.label]), c)
+                    # one task per plant simulation: NF and the sensor biases F1–F3 share one
+                    base = plant_case(case)
+                    tkey = (_digest([scenario_fingerprint(req.scenario), base.label]), c)
                     runs = tuple(range(c * self.chunk_runs, (c + 1) * self.chunk_runs))
-                    task = tasks.setdefault(tkey, _Task(req.scenario, case, c, runs, []))
-                    if all(k != key for _, k, _ in task.estimators):
-                        task.estimators.append((est, key, info))
+                    task = tasks.setdefault(tkey, _Task(req.scenario, c, runs, {}))
+                    ests = task.parts.setdefault(case, [])
+                    if all(k != key for _, k, _ in ests):
+                        ests.append((est, key, info))
         return list(tasks.values())
 
     def _read(self, key: str, chunk: int, est: Estimator):
@@ -422,41 +500,45 @@ class ResidualBank:
     def _run(
         self, tasks: list[_Task], executor: Executor | None, progress: Progress | None
     ) -> None:
-        total = sum(len(t.runs) for t in tasks)
+        total = sum(t.case_runs for t in tasks)
         done = 0
         if progress:
             progress(0, total)
         for t in tasks:
-            for _, key, info in t.estimators:
-                self.store.write_entry_info(key, info)
+            for ests in t.parts.values():
+                for _, key, info in ests:
+                    self.store.write_entry_info(key, info)
 
         def finish(task: _Task, result) -> None:
             nonlocal done
-            for (est, key, _), (names, values, dt, t0) in zip(task.estimators, result, strict=True):
-                _check_output(est, names, values, len(task.runs))
-                # stored (and memoised) at the bank's storage dtype: a warm read gives the same
-                values = np.ascontiguousarray(values, dtype=self.storage)
-                # each chunk is written as soon as it exists: a killed build keeps it
-                self.store.write_chunk(key, task.chunk, values, names, dt, t0, task.runs)
-                if self._memo is not None:  # what was just written need not be read back
-                    values.setflags(write=False)
-                    self._memo[(key, task.chunk)] = Chunk(values, tuple(names), dt, t0, task.runs)
-            self.computed_chunks += 1
-            done += len(task.runs)
+            for ests, res in zip(task.parts.values(), result, strict=True):
+                for (est, key, _), (names, values, dt, t0) in zip(ests, res, strict=True):
+                    _check_output(est, names, values, len(task.runs))
+                    # stored (and memoised) at the bank's storage dtype: a warm read gives the same
+                    values = np.ascontiguousarray(values, dtype=self.storage)
+                    # each chunk is written as soon as it exists: a killed build keeps it
+                    self.store.write_chunk(key, task.chunk, values, names, dt, t0, task.runs)
+                    if self._memo is not None:  # what was just written need not be read back
+                        values.setflags(write=False)
+                        chunk = Chunk(values, tuple(names), dt, t0, task.runs)
+                        self._memo[(key, task.chunk)] = chunk
+            self.computed_chunks += len(task.parts)
+            done += task.case_runs
             if progress:
                 progress(done, total)
 
         def args(task: _Task):
-            return (task.scenario, task.case, task.runs, tuple(e for e, _, _ in task.estimators))
+            parts = tuple((c, tuple(e for e, _, _ in ests)) for c, ests in task.parts.items())
+            return (task.scenario, task.runs, parts)
 
         if executor is None or isinstance(executor, InlineExecutor):
             for task in tasks:  # one at a time, so each finished chunk is on disk before the next
-                finish(task, compute_chunk(*args(task)))
+                finish(task, compute_chunks(*args(task)))
             return
         futures: dict[Future, _Task] = {}
         try:
             for task in tasks:
-                futures[executor.submit(compute_chunk, *args(task))] = task
+                futures[executor.submit(compute_chunks, *args(task))] = task
             for fut in as_completed(futures):
                 finish(futures[fut], fut.result())
         except BrokenExecutor as exc:

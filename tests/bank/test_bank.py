@@ -229,3 +229,51 @@ def test_nf_reuse_premise_holds_for_the_registered_estimators(sc):
                 np.testing.assert_array_equal(est.run(nf).values, est.run(f).values)
                 checked.append((code, name))
     assert {("F3", "E1"), ("F3", "E3")} <= set(checked)
+
+
+@pytest.mark.parametrize("default_scenario", [False, True])
+def test_sensor_bias_on_the_nf_plant_is_bit_identical_to_simulating_it(sc, default_scenario):
+    # the bank simulates the plant once for NF and F1-F3 and adds the bias itself
+    # (sensor_biased); every channel must equal the plant's own simulation of the case, bit for
+    # bit, mid-ramp included, on the short test scenario and on the paper's default scenario
+    from ehafdi.bank.bank import plant_case, sensor_biased
+    from ehafdi.scenario import FAULTS, Scenario
+
+    scen = Scenario() if default_scenario else sc
+    runs = [2] if default_scenario else [0, 5]
+    nf = simulate(scen, NF, runs=runs).measurements
+    for code in ("F1", "F2", "F3"):
+        for mag in (FAULTS[code].largest, -FAULTS[code].magnitudes[0]):
+            case = FaultCase(code, mag)
+            assert plant_case(case) == NF
+            want = simulate(scen, case, runs=runs).measurements
+            got = sensor_biased(scen, case, nf)
+            assert got.names == want.names and got.dt == want.dt
+            assert np.array_equal(got.values, want.values), (code, mag)
+            assert not np.array_equal(got.values, nf.values)  # the bias is there
+    assert plant_case(FaultCase("F4", 60.0)) == FaultCase("F4", 60.0)
+
+
+def test_one_plant_simulation_serves_nf_and_the_sensor_biases(tmp_path, sc, monkeypatch):
+    # NF, F1 and F3 of the same chunk are one task (one plant call); the residuals equal the
+    # direct computation of each case
+    import ehafdi.plant as plant
+
+    calls = []
+    real = plant.simulate
+    monkeypatch.setattr(
+        plant, "simulate", lambda *a, **k: calls.append(k["fault"]) or real(*a, **k)
+    )
+    from ehafdi.bank import Request
+
+    ests = [PosResidual(sc), CurrentResidual(sc)]
+    cases = [NF, FaultCase("F1", 0.05), FaultCase("F3", -1.0), FaultCase("F4", 100.0)]
+    bank = ResidualBank(tmp_path, chunk_runs=2)
+    got = bank.residuals_many([Request(sc, c, 4, ests) for c in cases])
+    assert sorted(c.label for c in calls) == sorted(["NF", "NF", "F4=+100", "F4=+100"])
+    assert bank.last_runs_computed == 4 * 4  # case-runs: 4 cases × 4 runs
+    assert bank.computed_chunks == 4 * 2  # (case, chunk) pairs
+    # entries: NF and F4 both estimators, F1 FAKEPOS only, F3 FAKECUR only (the rest is NF's)
+    assert len(list(tmp_path.rglob("*.chunk"))) == 6 * 2
+    for c, s in zip(cases, got, strict=True):
+        np.testing.assert_array_equal(s.values, direct(sc, c, range(4), ests))
