@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ehafdi.estimators.dekf.models import model_fj, model_jac
+from ehafdi.estimators.dekf.models import model_fj
 
 MODE_DUAL, MODE_DUAL_STATIC, MODE_JOINT = 0, 1, 2
 
@@ -384,6 +384,7 @@ def dekf_runs(
         A = np.zeros((n, n))
         Fth = np.zeros((n, p))
         Fu = np.zeros(n)
+        fq = np.zeros(n)
         Qd = np.zeros((n, n))
         Qt = np.zeros((n, n))
         Phi = np.zeros((n, n))
@@ -435,7 +436,8 @@ def dekf_runs(
                         G[i, j] = Z[i, n + j]
                 if (k - 1) % qd_every == 0:
                     # Q_d by van Loan on the Jacobian at the step's start (the posterior)
-                    model_jac(model, x, u[r, k - 1], th, prm, A, Fth, Fu)
+                    # model_fj, not model_jac: one model kernel to compile (f is unused)
+                    model_fj(model, x, u[r, k - 1], th, prm, fq, A, Fth, Fu)
                     vanloan(A, Qc, T, scale, Qd, wvl)
                 # measured-input noise through the discrete map's input derivatives:
                 # Q += σ_u² (Γ₀Γ₀ᵀ + Γ₁Γ₁ᵀ) (Γ₁ = 0 for a zero-order hold)

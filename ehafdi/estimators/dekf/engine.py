@@ -244,8 +244,9 @@ def run_filter(
         raise ConfigError(f"dual EKF: input-noise variance must be ≥ 0, got {Ru}")
     if scale is None:
         A = np.zeros((n, n))
-        models.model_jac(model, x0, float(u[0, 0]) if N else 0.0, theta0, prm, A,
-                         np.zeros((n, p)), np.zeros(n))  # fmt: skip
+        # model_fj (f unused) rather than model_jac: the kernel the filter compiles anyway
+        models.model_fj(model, x0, float(u[0, 0]) if N else 0.0, theta0, prm, np.zeros(n), A,
+                        np.zeros((n, p)), np.zeros(n))  # fmt: skip
         scale = balance_scale(A) if np.any(A) else np.ones(n)
     scale = _f64(scale, "scale", (n,))
     use_truth = truth_x is not None
