@@ -10,6 +10,7 @@
     python bench/bench_roc.py                     # both parts, 400 runs
     python bench/bench_roc.py --runs 100 --skip-cli
     python bench/bench_roc.py --skip-grid --jobs 2
+    python bench/bench_roc.py --skip-grid --jobs 2 --storage float32   # the bank's float32 setting
 
 Residuals for part 1 are synthetic white Gaussian (the sweep's cost does not depend on the values);
 the bank read uses the real bank on the default scenario (built first if missing, not timed).
@@ -80,7 +81,7 @@ def bench_grid(runs: int, loop_points: int, cache: str | None, jobs: int | None)
         sc = Scenario()
         reg = load_registry()
         ests = [c(sc) for c in reg.for_residuals(hyp.residuals)]
-        bank = ResidualBank(cache)
+        bank = ResidualBank(cache)  # storage from $EHAFDI_BANK_STORAGE (set by --storage)
         ex = make_executor(jobs)
         try:
             bank.residuals(sc, FaultCase("F1", 0.09), runs, ests, executor=ex)  # build, untimed
@@ -127,7 +128,12 @@ def main() -> None:
     ap.add_argument("--skip-grid", action="store_true")
     ap.add_argument("--skip-cli", action="store_true")
     ap.add_argument("--skip-read", action="store_true", help="no real-bank read floor")
+    ap.add_argument(
+        "--storage", choices=("float64", "float32"), default=None, help="the bank's storage dtype"
+    )
     args = ap.parse_args()
+    if args.storage:  # read by every ResidualBank, here and in the ehafdi subprocesses
+        os.environ["EHAFDI_BANK_STORAGE"] = args.storage
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"load average {os.getloadavg()[0]:.1f}, python {platform.python_version()}"
@@ -152,7 +158,8 @@ def main() -> None:
     if not args.skip_cli:
         c = bench_cli(args.jobs, None if args.runs == 400 else args.runs)
         print(
-            f"ehafdi roc --hyp hypotheses/dh1.hyp (runs {args.runs}, jobs {args.jobs or 'all'}): "
+            f"ehafdi roc --hyp hypotheses/dh1.hyp (runs {args.runs}, jobs {args.jobs or 'all'}, "
+            f"storage {os.environ.get('EHAFDI_BANK_STORAGE') or 'float64'}): "
             f"cold cache {c['cold_s']:.1f} s, warm {c['warm_s']:.1f} s (cache {c['cache']})"
         )
 

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ehafdi.bank.cache import Chunk, ChunkStore, resolve_cache_dir
+from ehafdi.bank.cache import Chunk, ChunkHeader, ChunkStore, resolve_cache_dir
 from ehafdi.bank.executors import InlineExecutor
 from ehafdi.errors import ConfigError, ExecutorError, PluginError
 from ehafdi.estimators.base import Estimator
@@ -418,7 +418,7 @@ class ResidualBank:
         self._memo = {}
         try:
             plans = [self._plan(req) for req in requests]
-            tasks = self._missing(plans)
+            tasks = self._missing(plans, fill=True)
             self.last_runs_computed = sum(t.case_runs for t in tasks)
             if tasks:
                 self.store.ensure_writable()
@@ -463,17 +463,39 @@ class ResidualBank:
                     )
                 seen[r] = est.name
         keys = [entry_key(req.scenario, req.case, e, self.chunk_runs, self.storage) for e in ests]
-        return {"req": req, "runs": runs, "ests": ests, "keys": keys}
+        rows: dict[int, list[int]] = {}
+        for i, r in enumerate(runs):
+            rows.setdefault(r, []).append(i)
+        cols, col = [], 0
+        for est in ests:
+            cols.append(col)
+            col += len(est.residuals)
+        # "out" (runs, all residuals, samples) float64 is allocated at the first chunk read;
+        # "filled" lists the (key, chunk) already read straight into it
+        return {
+            "req": req,
+            "runs": runs,
+            "ests": ests,
+            "keys": keys,
+            "rows": rows,
+            "cols": cols,
+            "width": col,
+            "out": None,
+            "filled": set(),
+        }
 
-    def _missing(self, plans: list[dict[str, Any]]) -> list[_Task]:
+    def _missing(self, plans: list[dict[str, Any]], *, fill: bool = False) -> list[_Task]:
+        # with fill, every valid chunk on disk is read straight into its plan's output
         tasks: dict[tuple[str, int], _Task] = {}
         for plan in plans:
             req = plan["req"]
             chunks = sorted({r // self.chunk_runs for r in plan["runs"]})
-            for est, (key, info) in zip(plan["ests"], plan["keys"], strict=True):
+            for j, (est, (key, info)) in enumerate(zip(plan["ests"], plan["keys"], strict=True)):
                 case = effective_case(req.case, est)
                 for c in chunks:
-                    if self._read(key, c, est) is not None:
+                    if fill and self._fill(plan, j, key, c):
+                        continue
+                    if not fill and self._read(key, c, est) is not None:
                         continue
                     # one task per plant simulation: NF and the sensor biases F1–F3 share one
                     base = plant_case(case)
@@ -484,6 +506,49 @@ class ResidualBank:
                     if all(k != key for _, k, _ in ests):
                         ests.append((est, key, info))
         return list(tasks.values())
+
+    def _alloc(self, plan: dict[str, Any], n_samples: int, dt: float, t0: float) -> np.ndarray:
+        out = plan["out"]
+        if out is None:
+            out = np.empty((len(plan["runs"]), plan["width"], n_samples), dtype=np.float64)
+            plan["out"], plan["dt"], plan["t0"] = out, dt, t0
+        elif out.shape[2] != n_samples or plan["dt"] != dt or plan["t0"] != t0:
+            raise PluginError(
+                f"the residuals of {', '.join(e.name for e in plan['ests'])} differ in time "
+                f"base ({n_samples} samples, dt {dt:g}; expected {out.shape[2]}, "
+                f"dt {plan['dt']:g})"
+            )
+        return out
+
+    def _fill(self, plan: dict[str, Any], j: int, key: str, c: int) -> bool:
+        """Chunk ``c`` of ``plan``'s estimator ``j`` into ``plan["out"]``; ``False`` if missing."""
+        memo = self._memo
+        if memo is not None and (key, c) in memo:  # read or computed earlier in this call
+            return True
+        est, col = plan["ests"][j], plan["cols"][j]
+        width = len(est.residuals)
+        rows = plan["rows"]
+
+        def sink(head: ChunkHeader) -> list[np.ndarray | None] | None:
+            if head.names != tuple(est.residuals):
+                return None
+            out = self._alloc(plan, head.shape[2], head.dt, head.t0)
+            return [out[rows[r][0], col : col + width] if r in rows else None for r in head.runs]
+
+        ch = self.store.read_chunk(key, c, sink)
+        if ch is None:
+            return False
+        out = plan["out"]
+        for r in ch.runs:  # a run asked for more than once: copy its first row
+            for i in rows.get(r, ())[1:]:
+                out[i, col : col + width] = out[rows[r][0], col : col + width]
+        plan["filled"].add((key, c))
+        got = [rows[r][0] if r in rows else -1 for r in ch.runs]
+        if memo is not None and got[0] >= 0 and got == list(range(got[0], got[0] + len(got))):
+            # a view for another request of this call that needs the same entry (F3 → NF)
+            view = out[got[0] : got[0] + len(got), col : col + width]
+            memo[(key, c)] = Chunk(view, ch.names, ch.dt, ch.t0, ch.runs)
+        return True
 
     def _read(self, key: str, chunk: int, est: Estimator):
         memo = self._memo
@@ -555,19 +620,19 @@ class ResidualBank:
 
     # assembling ---------------------------------------------------------------------------------
     def _assemble(self, plan: dict[str, Any]) -> SignalSet:
-        runs = plan["runs"]
-        cr = self.chunk_runs
-        chunks = sorted({r // cr for r in runs})
-        # each estimator's chunks, in estimator order; the output is allocated once and every
-        # chunk's rows are copied straight into it (no per-estimator stack, no concatenate)
-        per_est: list[dict[int, Chunk]] = []
-        for est, (key, _) in zip(plan["ests"], plan["keys"], strict=True):
-            parts: dict[int, Chunk] = {}
+        # chunks not read straight into the output (computed in this call, or another request's)
+        # are copied into it from the memo
+        runs, rows = plan["runs"], plan["rows"]
+        chunks = sorted({r // self.chunk_runs for r in runs})
+        for est, (key, info), col in zip(plan["ests"], plan["keys"], plan["cols"], strict=True):
+            width = len(est.residuals)
             for c in chunks:
+                if (key, c) in plan["filled"]:
+                    continue
                 ch = self._read(key, c, est)
                 if ch is None:  # removed or corrupted between build and read: build it again
                     self._run(
-                        self._missing([{**plan, "ests": [est], "keys": [(key, _)]}]), None, None
+                        self._missing([{**plan, "ests": [est], "keys": [(key, info)]}]), None, None
                     )
                     ch = self._read(key, c, est)
                     if ch is None:
@@ -575,36 +640,12 @@ class ResidualBank:
                             f"{est.name}: chunk {c} could not be stored and read back from "
                             f"{self.store.entry_dir(key)}"
                         )
-                parts[c] = ch
-            per_est.append(parts)
-        first = per_est[0][chunks[0]]
-        n_samples = first.values.shape[2]
-        for est, parts in zip(plan["ests"], per_est, strict=True):
-            for ch in parts.values():
-                if ch.values.shape[2] != n_samples or ch.dt != first.dt or ch.t0 != first.t0:
-                    raise PluginError(
-                        f"{est.name}: its residuals differ in time base from "
-                        f"{plan['ests'][0].name}'s ({ch.values.shape[2]} samples, dt {ch.dt:g}; "
-                        f"expected {n_samples}, dt {first.dt:g})"
-                    )
-        names = tuple(n for parts in per_est for n in parts[chunks[0]].names)
-        # float64 out whatever the storage: a float32 chunk is widened exactly in this one copy
-        out = np.empty((len(runs), len(names), n_samples), dtype=np.float64)
-        pos = np.asarray(runs)
-        col = 0
-        for parts in per_est:
-            width = len(parts[chunks[0]].names)
-            for c, ch in parts.items():
-                sel = np.flatnonzero(pos // cr == c)
-                local = pos[sel] - c * cr
-                a, b = int(sel[0]), int(sel[-1]) + 1
-                if b - a == sel.size and np.all(np.diff(local) == 1):
-                    # consecutive runs (the usual case): one block copy
-                    out[a:b, col : col + width] = ch.values[local[0] : local[-1] + 1]
-                else:
-                    out[sel, col : col + width] = ch.values[local]
-            col += width
-        return SignalSet(names, out, first.dt, first.t0)
+                out = self._alloc(plan, ch.values.shape[2], ch.dt, ch.t0)
+                for i, r in enumerate(ch.runs):
+                    for row in rows.get(r, ()):
+                        out[row, col : col + width] = ch.values[i]  # float32 widened exactly
+        names = tuple(n for est in plan["ests"] for n in est.residuals)
+        return SignalSet(names, plan["out"], plan["dt"], plan["t0"])
 
 
 def _run_indices(runs: int | range | Sequence[int]) -> list[int]:

@@ -31,6 +31,7 @@ import shutil
 import struct
 import tempfile
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,7 +43,9 @@ from ehafdi.errors import BankError
 __all__ = [
     "FORMAT_DIR",
     "Chunk",
+    "ChunkHeader",
     "ChunkStore",
+    "Sink",
     "default_cache_dir",
     "resolve_cache_dir",
 ]
@@ -159,16 +162,25 @@ class ChunkStore:
         self._atomic_write(path, MAGIC + struct.pack("<I", len(hb)) + hb, payload)
         return path
 
-    def read_chunk(self, key: str, index: int) -> Chunk | None:
+    def read_chunk(self, key: str, index: int, sink: Sink | None = None) -> Chunk | None:
         """The chunk, or ``None`` when it is missing or corrupt (a corrupt file is deleted).
 
-        The payload is read with ``readinto`` into a fresh array of the header's shape and dtype
-        (one copy, from the OS into the result) and its checksum verified before it is returned.
+        Without ``sink`` the payload is read with ``readinto`` into a fresh array of the header's
+        shape and dtype (one copy, from the OS into the result). With ``sink``, ``sink(chunk)``
+        is called with the :class:`ChunkHeader` and returns, per run of the chunk, ``None`` (not wanted) or a writable
+        float64 array ``(signals, samples)`` whose rows are C-contiguous; each (run, signal)
+        row of the payload is then read straight into it (widened when stored as float32),
+        and the returned chunk's ``values`` has zero runs. A sink that returns
+        ``None`` declines the chunk (``None`` is returned, the file kept). Either way the
+        checksum is verified over every payload byte before the chunk is returned; after a
+        ``None`` the sink's arrays may hold part of a corrupt payload.
         """
         path = self.chunk_path(key, index)
         try:
             with open(path, "rb") as f:
-                chunk = _read_verified(f, os.fstat(f.fileno()).st_size)
+                chunk = _read_verified(f, os.fstat(f.fileno()).st_size, sink)
+        except _Declined:
+            return None
         except (FileNotFoundError, NotADirectoryError):
             return None
         except OSError as exc:
@@ -237,7 +249,49 @@ class ChunkStore:
             raise
 
 
-def _read_verified(f: Any, size: int) -> Chunk | None:
+class _Declined(Exception):
+    """A sink did not want the chunk."""
+
+
+Sink = Callable[["ChunkHeader"], "list[np.ndarray | None] | None"]
+"""Where :meth:`ChunkStore.read_chunk` puts a chunk's runs (see there)."""
+
+
+@dataclass(frozen=True)
+class ChunkHeader:
+    """What a chunk file says it holds: payload ``shape`` (runs, signals, samples) and dtype."""
+
+    shape: tuple[int, int, int]
+    dtype: np.dtype
+    names: tuple[str, ...]
+    dt: float
+    t0: float
+    runs: tuple[int, ...]
+
+
+def _read_rows(f: Any, head: ChunkHeader, targets: list[np.ndarray | None]) -> int | None:
+    # the payload row by row ((run, signal) order = file order), into the targets or a scratch
+    # row; the CRC is chained over the rows, so it equals the CRC of the whole payload
+    crc = 0
+    scratch = np.empty(head.shape[2], dtype=head.dtype)
+    raw = memoryview(scratch).cast("B")
+    for r in range(head.shape[0]):
+        tgt = targets[r]
+        for s in range(head.shape[1]):
+            row = tgt[s] if tgt is not None else None
+            if row is not None and row.dtype == head.dtype and row.flags.c_contiguous:
+                buf = memoryview(row).cast("B")  # straight into the caller's array
+            else:
+                buf = raw
+            if f.readinto(buf) != len(buf):
+                return None
+            crc = zlib.crc32(buf, crc)
+            if row is not None and buf is raw:
+                row[...] = scratch  # float32 → float64 (exact), or a strided target
+    return crc
+
+
+def _read_verified(f: Any, size: int, sink: Sink | None = None) -> Chunk | None:
     """Parse and verify a chunk file open at offset 0 (``size`` bytes); ``None`` on any mismatch."""
     n = len(MAGIC)
     lead = f.read(n + 4)
@@ -257,6 +311,15 @@ def _read_verified(f: Any, size: int) -> Chunk | None:
             return None
         if size - start != int(np.prod(shape)) * dtype.itemsize:
             return None
+        head = ChunkHeader(shape, dtype, names, float(header["dt"]), float(header["t0"]), runs)
+        if sink is not None and "crc32" in header:
+            targets = sink(head)
+            if targets is None:
+                raise _Declined
+            crc = _read_rows(f, head, targets)
+            if crc is None or f.read(1) or crc != int(header["crc32"]):
+                return None
+            return Chunk(np.empty((0, *shape[1:]), dtype), names, head.dt, head.t0, runs)
         values = np.empty(shape, dtype=dtype)
         buf = memoryview(values).cast("B")
         if f.readinto(buf) != len(buf) or f.read(1):
@@ -267,6 +330,14 @@ def _read_verified(f: Any, size: int) -> Chunk | None:
         elif hashlib.sha256(buf).hexdigest() != header["sha256"]:  # chunks from before the CRC
             return None
         values.setflags(write=False)
-        return Chunk(values, names, float(header["dt"]), float(header["t0"]), runs)
+        if sink is not None:  # a SHA-256 chunk, verified whole: copied into the sink's arrays
+            targets = sink(head)
+            if targets is None:
+                raise _Declined
+            for r, tgt in enumerate(targets):
+                if tgt is not None:
+                    tgt[...] = values[r]
+            return Chunk(np.empty((0, *shape[1:]), dtype), names, head.dt, head.t0, runs)
+        return Chunk(values, names, head.dt, head.t0, runs)
     except (ValueError, KeyError, TypeError, UnicodeDecodeError):
         return None

@@ -277,3 +277,19 @@ def test_one_plant_simulation_serves_nf_and_the_sensor_biases(tmp_path, sc, monk
     assert len(list(tmp_path.rglob("*.chunk"))) == 6 * 2
     for c, s in zip(cases, got, strict=True):
         np.testing.assert_array_equal(s.values, direct(sc, c, range(4), ests))
+
+
+def test_repeated_and_unordered_runs_read_straight_into_the_output(tmp_path, sc):
+    # the warm path reads each chunk row into its place in the output; a run asked for twice,
+    # runs out of order and a request sharing another's chunks all come back right
+    from ehafdi.bank import Request
+
+    ests = [PosResidual(sc), CurrentResidual(sc)]
+    ResidualBank(tmp_path, chunk_runs=2).residuals(sc, NF, 6, ests)
+    bank = ResidualBank(tmp_path, chunk_runs=2)
+    runs = [5, 3, 3, 0, 4]
+    a, b = bank.residuals_many([Request(sc, NF, runs, ests), Request(sc, NF, 6, ests[:1])])
+    assert bank.computed_chunks == 0
+    np.testing.assert_array_equal(a.values, direct(sc, NF, runs, ests))
+    np.testing.assert_array_equal(b.values, direct(sc, NF, range(6), ests[:1]))
+    assert a.values.flags.c_contiguous and not a.values.flags.writeable

@@ -76,10 +76,13 @@ def test_float32_chunk_corruption_is_detected(tmp_path, sc):
     data = bytearray(f.read_bytes())
     data[-3] ^= 0x01  # one bit of one float32's mantissa: the CRC must see it
     f.write_bytes(bytes(data))
-    assert ChunkStore(tmp_path).read_chunk(f.parent.name, 0) is None and not f.exists()
+    # the bank's warm path (rows read and widened into the output) sees it and rebuilds
     b = ResidualBank(tmp_path, chunk_runs=2, storage="float32")
     np.testing.assert_array_equal(b.residuals(sc, NF, 2, ests).values, ref.values)
     assert b.computed_chunks == 1
+    # and so does a plain read
+    f.write_bytes(bytes(data))
+    assert ChunkStore(tmp_path).read_chunk(f.parent.name, 0) is None and not f.exists()
 
 
 def test_sha256_chunks_from_before_the_crc_are_still_verified(tmp_path):
@@ -103,6 +106,10 @@ def test_sha256_chunks_from_before_the_crc_are_still_verified(tmp_path):
     ch = store.read_chunk("k" * 64, 2)
     assert ch is not None and ch.runs == (4, 5) and ch.names == ("a", "b", "c")
     np.testing.assert_array_equal(ch.values, values)
+    # and through a sink (the bank's warm path): rows land in the caller's array
+    out = np.full((2, 3, 5), np.nan)
+    assert store.read_chunk("k" * 64, 2, lambda head: [out[1], out[0]]) is not None
+    np.testing.assert_array_equal(out, values[::-1])
     bad = bytearray(path.read_bytes())
     bad[-1] ^= 0x80
     path.write_bytes(bytes(bad))
