@@ -12,13 +12,15 @@ An entry key is the SHA-256 of everything that determines its numbers (see
 
 The header carries the array's shape, dtype, signal names, time base, run indices and the CRC-32
 of the payload (chunks written before the CRC carry a SHA-256, still verified). A file whose
-magic, header, length or checksum does not match is *corrupt*: it is deleted and recomputed, never
-used. The CRC detects every burst error up to 32 bits and any other corruption with probability
-1 − 2⁻³² (it guards against disk and write faults, not against an adversary), at about twice
-SHA-256's speed on this project's machine (1.3 vs 0.57 GB/s, see ``docs/performance.md``). The
-payload is read straight into a preallocated array (:meth:`ChunkStore.read_chunk`), not copied. Every write goes to a temporary file in the same directory
-and is moved into place with :func:`os.replace` (atomic on POSIX and Windows), so a killed build
-leaves finished chunks whole and no partial chunk under a chunk's name.
+magic, header, length or checksum does not match is *corrupt*: it is deleted and recomputed,
+never used. The CRC detects every burst error up to 32 bits and any other corruption with
+probability 1 − 2⁻³² (it guards against disk and write faults, not against an adversary), at
+about twice SHA-256's speed on this project's machine (1.3 vs 0.57 GB/s, see
+``docs/performance.md``). The payload is read row by row straight into the caller's array
+(:meth:`ChunkStore.read_chunk` with a sink), not copied. Every write goes to a temporary file in
+the same directory and is moved into place with :func:`os.replace` (atomic on POSIX and
+Windows), so a killed build leaves finished chunks whole and no partial chunk under a chunk's
+name.
 """
 
 from __future__ import annotations
@@ -165,15 +167,15 @@ class ChunkStore:
     def read_chunk(self, key: str, index: int, sink: Sink | None = None) -> Chunk | None:
         """The chunk, or ``None`` when it is missing or corrupt (a corrupt file is deleted).
 
-        Without ``sink`` the payload is read with ``readinto`` into a fresh array of the header's
-        shape and dtype (one copy, from the OS into the result). With ``sink``, ``sink(chunk)``
-        is called with the :class:`ChunkHeader` and returns, per run of the chunk, ``None`` (not wanted) or a writable
-        float64 array ``(signals, samples)`` whose rows are C-contiguous; each (run, signal)
-        row of the payload is then read straight into it (widened when stored as float32),
-        and the returned chunk's ``values`` has zero runs. A sink that returns
-        ``None`` declines the chunk (``None`` is returned, the file kept). Either way the
-        checksum is verified over every payload byte before the chunk is returned; after a
-        ``None`` the sink's arrays may hold part of a corrupt payload.
+        Without ``sink`` the payload is read with ``readinto`` into a fresh array of the
+        header's shape and dtype (one copy, from the OS into the result). With ``sink``,
+        ``sink(header)`` gets the :class:`ChunkHeader` and returns, per run of the chunk,
+        ``None`` (not wanted) or a writable float64 array ``(signals, samples)`` with
+        C-contiguous rows; each (run, signal) row of the payload is then read straight into it
+        (widened when stored as float32) and the returned chunk's ``values`` has zero runs. A
+        sink that returns ``None`` declines the chunk (``None`` is returned, the file kept).
+        Either way the checksum is verified over every payload byte before the chunk is
+        returned; after a ``None`` the sink's arrays may hold part of a corrupt payload.
         """
         path = self.chunk_path(key, index)
         try:
