@@ -31,6 +31,32 @@ def _matmul(A, B, out):
             out[i, j] = acc
 
 
+# Shared loops as small functions: each call site is one statement for numba to type and lower
+# (compile time), with the same summation order as the loop it replaces (same bits).
+@njit(cache=True)
+def _abt(A, B, out):
+    """out = A @ Bᵀ over out's shape (the sum runs over A's columns)."""
+    k = A.shape[1]
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            acc = 0.0
+            for q in range(k):
+                acc += A[i, q] * B[j, q]
+            out[i, j] = acc
+
+
+@njit(cache=True)
+def _atb(A, B, out):
+    """out = Aᵀ @ B over out's shape (the sum runs over A's rows)."""
+    k = A.shape[0]
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            acc = 0.0
+            for q in range(k):
+                acc += A[q, i] * B[q, j]
+            out[i, j] = acc
+
+
 @njit(cache=True)
 def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
     """One filter period of classical RK4 with ``nsub`` substeps, and its exact tangent-linear map.
@@ -193,12 +219,7 @@ def vanloan(A, Qc, T, scale, Qd, w):
                 e1[i, j] = t2[i, j]
                 e3[i, j] = t3[i, j]
     # Qd' = e2 e1ᵀ (scaled), then Qd = S Qd' S, symmetrised
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for q in range(n):
-                acc += e2[i, q] * e1[j, q]
-            t1[i, j] = acc
+    _abt(e2, e1, t1)
     for i in range(n):
         for j in range(n):
             Qd[i, j] = 0.5 * (t1[i, j] + t1[j, i]) * scale[i] * scale[j]
@@ -463,12 +484,7 @@ def dekf_runs(
                     for j in range(p):
                         Fz[n + j, n + j] = 1.0
                     _matmul(Fz, Pz, t_zz)
-                    for i in range(nz):
-                        for j in range(nz):
-                            acc = 0.0
-                            for q in range(nz):
-                                acc += t_zz[i, q] * Fz[j, q]
-                            t_zz2[i, j] = acc
+                    _abt(t_zz, Fz, t_zz2)
                     for i in range(nz):
                         for j in range(nz):
                             if i < n and j < n:
@@ -484,12 +500,7 @@ def dekf_runs(
                         for j in range(p):
                             Pw[i, j] += Qw[i, j]
                     _matmul(Phi, P, t_nn)
-                    for i in range(n):
-                        for j in range(n):
-                            acc = 0.0
-                            for q in range(n):
-                                acc += t_nn[i, q] * Phi[j, q]
-                            t_nn2[i, j] = acc
+                    _abt(t_nn, Phi, t_nn2)
                     for i in range(n):
                         for j in range(n):
                             P[i, j] = 0.5 * (t_nn2[i, j] + t_nn2[j, i]) + Qt[i, j]
@@ -511,13 +522,10 @@ def dekf_runs(
                 nu[a] = acc
                 innov[r, k, a] = acc
             # HP = H P⁻ (m × n, or m × (n + p) for the joint filter); S = HP Hᵀ + R, P⁻Hᵀ = (HP)ᵀ
-            ncol = nz if mode == MODE_JOINT else n
-            for a in range(m):
-                for j in range(ncol):
-                    acc = 0.0
-                    for q in range(n):
-                        acc += H[a, q] * (Pz[q, j] if mode == MODE_JOINT else P[q, j])
-                    HPb[a, j] = acc
+            if mode == MODE_JOINT:
+                _matmul(H, Pz, HPb)  # (m, n + p): the sum runs over H's n columns
+            else:
+                _matmul(H, P, HPb)  # HPb[:, :n]
             for a in range(m):
                 for b in range(m):
                     acc = R[a, b]
@@ -531,12 +539,7 @@ def dekf_runs(
                     acc += nu[a] * Si[a, b] * nu[b]
             nis[r, k] = acc
             if mode == MODE_JOINT:
-                for i in range(nz):
-                    for a in range(m):
-                        acc = 0.0
-                        for b in range(m):
-                            acc += HPb[b, i] * Si[b, a]
-                        Kz[i, a] = acc
+                _atb(HPb, Si, Kz)  # K = P⁻Hᵀ S⁻¹ = (HP)ᵀ S⁻¹
                 for i in range(nz):
                     acc = 0.0
                     for a in range(m):
@@ -548,19 +551,12 @@ def dekf_runs(
                 _joseph(Pz, Kz, Hz, R, t_zz, t_zz2, t_zz3)
             else:
                 # parameter filter's linearisation C = H Ψ⁻ (recurrent) or H G (static)
-                for a in range(m):
-                    for j in range(p):
-                        acc = 0.0
-                        for q in range(n):
-                            acc += H[a, q] * (Psi[q, j] if mode == MODE_DUAL else Gs[q, j])
-                        C[a, j] = acc
+                if mode == MODE_DUAL:
+                    _matmul(H, Psi, C)
+                else:
+                    _matmul(H, Gs, C)
                 # state update, Joseph form
-                for i in range(n):
-                    for a in range(m):
-                        acc = 0.0
-                        for b in range(m):
-                            acc += HPb[b, i] * Si[b, a]
-                        Kx[i, a] = acc
+                _atb(HPb, Si, Kx)  # K = P⁻Hᵀ S⁻¹ = (HP)ᵀ S⁻¹
                 for i in range(n):
                     acc = 0.0
                     for a in range(m):
