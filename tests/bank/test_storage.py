@@ -133,7 +133,7 @@ def test_sha256_chunks_from_before_the_crc_are_still_verified(tmp_path):
 
 
 def _close(a, b, scale, rtol, what):
-    a, b = np.asarray(a, float), np.asarray(b, float)
+    a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
     assert np.array_equal(np.isnan(a), np.isnan(b)), what
     d = np.nanmax(np.abs(a - b)) if a.size else 0.0
     assert d <= rtol * scale, f"{what}: max |Δ| {d:g} > {rtol:g}·{scale:g}"
