@@ -9,7 +9,15 @@ estimator's residuals are a separate cache entry, keyed by :func:`entry_key`.
 Sensor faults (F1–F3) bias one FDI channel and leave the plant and the other channels
 bit-identical (the plant contract: run streams do not depend on the fault case). An estimator
 that does not consume the biased channel therefore gives exactly its NF residuals, and the bank
-reuses the NF entry for it (:func:`effective_case`) instead of running it again.
+reuses the NF entry for it (:func:`effective_case`) instead of running it again. For the same
+reason NF and every sensor-bias case of a chunk share one plant simulation (:func:`plant_case`,
+:func:`sensor_biased`, :func:`compute_chunks`): the bias is added to NF's channel as the plant
+kernel adds it, bit for bit.
+
+A warm chunk is read row by row straight into the request's output array and its CRC-32
+verified (:meth:`ChunkStore.read_chunk` with a sink); residuals are stored as float64 by
+default, or as float32 with ``storage="float32"`` / ``$EHAFDI_BANK_STORAGE`` (half the disk;
+see ``tests/bank/test_storage.py`` for what it changes).
 """
 
 from __future__ import annotations
@@ -362,7 +370,7 @@ class ResidualBank:
         self.chunk_runs = chunk_runs
         self.store = ChunkStore(self.root)
         self.computed_chunks = 0  # chunks computed (not read) by this bank object, for tests/bench
-        self.last_runs_computed = 0  # runs computed by the last residuals / residuals_many call
+        self.last_runs_computed = 0  # case-runs computed by the last residuals(_many) call
         self._memo: dict[tuple[str, int], Chunk] | None = None
 
     # public API ---------------------------------------------------------------------------------
@@ -412,7 +420,8 @@ class ResidualBank:
 
         ``executor_factory`` (used when ``executor`` is ``None``) is called only if some chunk
         is missing, and the executor it returns is shut down afterwards: a fully cached request
-        starts no worker processes. :attr:`last_runs_computed` tells how many runs were computed.
+        starts no worker processes. :attr:`last_runs_computed` tells how many case-runs
+        (a run of one fault case) were computed.
         """
         # chunks read or computed during this call, so each is read from disk at most once
         self._memo = {}
@@ -435,7 +444,7 @@ class ResidualBank:
             self._memo = None
 
     def missing_runs(self, requests: Sequence[Request]) -> int:
-        """How many runs (counted per chunk task) the requests would compute; 0 when all cached."""
+        """How many case-runs (whole chunks) the requests would compute; 0 when all cached."""
         return sum(t.case_runs for t in self._missing([self._plan(r) for r in requests]))
 
     def info(self) -> dict[str, Any]:
