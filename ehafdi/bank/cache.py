@@ -217,6 +217,7 @@ class ChunkStore:
                         "estimator": meta.get("estimator"),
                         "residuals": meta.get("residuals"),
                         "chunk_runs": meta.get("chunk_runs"),
+                        "storage": meta.get("storage", "float64"),  # float64 before the setting
                     }
                 )
         return {"path": str(self.root), "entries": entries, "bytes": total}

@@ -62,6 +62,7 @@ def test_storage_is_part_of_the_key_and_set_by_env(tmp_path, sc, monkeypatch):
     b.residuals(sc, NF, 2, ests)
     assert b.computed_chunks == 1  # not served from the float64 entry
     assert len(list(tmp_path.rglob("*.chunk"))) == 2
+    assert sorted(e["storage"] for e in b.info()["entries"]) == ["float32", "float64"]
     monkeypatch.setenv("EHAFDI_BANK_STORAGE", "float16")
     with pytest.raises(ConfigError, match="EHAFDI_BANK_STORAGE: 'float16'; expected one of"):
         ResidualBank(tmp_path)
