@@ -1,15 +1,20 @@
 """Benchmark of the hypothesis evaluators (issue 4), in one process, as ratios.
 
 1. DH1 (``hypotheses/dh1.hyp``) evaluated on R runs × N samples, against the floor of reading its
-   three inputs once (``numpy.sum`` over each input array). Target: ≤ 5× the floor.
+   three inputs once (``numpy.sum`` over each input array). Target: ≤ 5× the floor. Evaluation
+   runs blocks of runs on ``--threads`` threads (default: the CPU count); the floor is timed with
+   the same number of threads (each thread sums its share of the runs of every input), and the
+   ratio compares the two at the same thread count. The single-thread pair is printed too.
 2. A DH1 sweep over a 50 × 20 (Tx3, Tp1) grid with ``Hypothesis.sweep`` (alarm counts, defined
    counts, first alarms in the window), against a loop calling ``Hypothesis.evaluate`` once per
    grid point and reducing the same three statistics. The loop is timed on ``--loop-points`` grid
    points and scaled to the whole grid (its cost per point does not depend on the point).
    Target: ≥ 100×.
 
-Times are the smallest CPU time (``time.process_time``) of ``--repeats`` calls, so other processes on
-a shared machine disturb them less than wall time would; every timed path is single-threaded.
+Part 1 prints, for every timing, the smallest wall time (``time.perf_counter``) and, separately, the
+smallest CPU time of this process (``time.process_time``, summed over its threads) of ``--repeats``
+calls; the ratios use wall time. Part 2 is single-threaded and uses the smallest CPU time, which
+other processes on a shared machine disturb less than wall time.
 Synthetic residuals with the nominal noise of the paper's residuals (Rx3 σ 0.05 V, Rp1 σ 2 ksc,
 B1 σ 150), seeded. Run: ``python bench/bench_hyp.py`` (defaults: 400 runs × 12 000 samples, the
 window [8 s, 12 s) at 1 kHz).
@@ -21,6 +26,7 @@ import argparse
 import os
 import platform
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +40,7 @@ CLOCK = time.process_time  # CPU time of this process: robust on a machine share
 
 
 def best_of(fn, repeats: int) -> float:
-    """Smallest CPU time of ``repeats`` calls (everything measured here is single-threaded)."""
+    """Smallest CPU time of ``repeats`` calls (for single-threaded paths)."""
     times = []
     for _ in range(repeats):
         t0 = CLOCK()
@@ -43,12 +49,38 @@ def best_of(fn, repeats: int) -> float:
     return min(times)
 
 
+def best_wall_cpu(fn, repeats: int) -> tuple[float, float]:
+    """(smallest wall time, smallest CPU time summed over threads) of ``repeats`` calls."""
+    wall, cpu = [], []
+    for _ in range(repeats):
+        w0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        wall.append(time.perf_counter() - w0)
+        cpu.append(time.process_time() - c0)
+    return min(wall), min(cpu)
+
+
+def read_floor(data: dict, threads: int, pool: ThreadPoolExecutor | None):
+    """A function reading every input once: ``numpy.sum`` over each, split by runs over threads."""
+    arrays = list(data.values())
+    if threads == 1:
+        return lambda: [v.sum() for v in arrays]
+    parts = [p for v in arrays for p in np.array_split(v, threads, axis=0)]
+
+    def read() -> None:
+        for f in [pool.submit(np.sum, p) for p in parts]:
+            f.result()
+
+    return read
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=400)
     ap.add_argument("--samples", type=int, default=12_000)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--loop-points", type=int, default=10)
+    ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
     args = ap.parse_args()
 
     rng = np.random.default_rng(2024)
@@ -66,12 +98,21 @@ def main() -> None:
     hyp.sweep(small, grid, window=slice(50, 100))
     win = slice(8000, 12000) if args.samples >= 12_000 else slice(args.samples // 2, None)
 
-    # 1. evaluation vs reading the inputs once
-    t_read = best_of(lambda: [v.sum() for v in data.values()], args.repeats)
-    t_eval = best_of(lambda: hyp.evaluate(data, th), args.repeats)
+    # 1. evaluation vs reading the inputs once, at 1 thread and at --threads threads
     only_mean = compile_hypothesis("mean(Rp1, 30) > 0")
     only_mean.evaluate(small, {})
-    t_mean = best_of(lambda: only_mean.evaluate(data, {}), args.repeats)
+    part1 = {}
+    pool = ThreadPoolExecutor(max_workers=args.threads) if args.threads > 1 else None
+    for nt in sorted({1, args.threads}):
+        part1[nt] = (
+            best_wall_cpu(read_floor(data, nt, pool), args.repeats),
+            best_wall_cpu(lambda nt=nt: hyp.evaluate(data, th, threads=nt), args.repeats),
+            best_wall_cpu(lambda nt=nt: only_mean.evaluate(data, {}, threads=nt), args.repeats),
+        )
+    if pool is not None:
+        pool.shutdown()
+    # the result does not depend on the thread count
+    assert np.array_equal(hyp.evaluate(data, th, threads=1), hyp.evaluate(data, th))
 
     # 2. sweep vs evaluate per grid point
     t_sweep = best_of(lambda: hyp.sweep(data, grid, window=win), args.repeats)
@@ -99,15 +140,18 @@ def main() -> None:
         f"{os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
     )
     print(f"DH1 on {args.runs} runs x {args.samples} samples ({mb:.0f} MB of inputs)")
-    print(f"  read inputs once (sum)      {t_read * 1e3:9.1f} ms")
-    print(
-        f"  evaluate                    {t_eval * 1e3:9.1f} ms   = {t_eval / t_read:5.2f} x the read"
-        "   (target <= 5)"
-    )
-    print(
-        f"    of which mean(Rp1, 30)    {t_mean * 1e3:9.1f} ms   = {t_mean / t_read:5.2f} x the read"
-        "   (30 additions per sample, oldest first)"
-    )
+    print("                                    wall         CPU   wall / read wall")
+    for nt, ((rw, rc), (ew, ec), (mw, mc)) in part1.items():
+        print(f" {nt} thread(s):")
+        print(f"  read inputs once (sum)      {rw * 1e3:7.1f} ms {rc * 1e3:8.1f} ms")
+        print(
+            f"  evaluate                    {ew * 1e3:7.1f} ms {ec * 1e3:8.1f} ms   {ew / rw:5.2f} x"
+            "   (target <= 5)"
+        )
+        print(
+            f"    of which mean(Rp1, 30)    {mw * 1e3:7.1f} ms {mc * 1e3:8.1f} ms   {mw / rw:5.2f} x"
+            "   (30 additions per sample, oldest first)"
+        )
     print(f"DH1 sweep, 50 x 20 grid (Tx3, Tp1), window {win.start}..{win.stop or args.samples}")
     print(f"  sweep (one pass)            {t_sweep:9.3f} s")
     print(f"  evaluate per grid point     {t_loop:9.1f} s    (timed on {len(pick)} points, scaled)")

@@ -13,6 +13,7 @@ warm-up, so past it every node is defined. A decision's ``data`` is False wherev
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Mapping
 from typing import Any
 
@@ -27,6 +28,8 @@ __all__ = ["Hypothesis", "compile_hypothesis", "prepare_signals"]
 
 _EVAL_CHUNK = 1 << 17  # samples per evaluation chunk (runs × samples): ~1 MB float arrays
 _CMP = {">": np.greater, ">=": np.greater_equal, "<": np.less, "<=": np.less_equal}
+_OPCODE = {">": 0, ">=": 1, "<": 2, "<=": 3}  # the op argument of _kernels.compare_scalar
+_FLIP = {">": "<", ">=": "<=", "<": ">", "<=": ">="}  # c OP x  <=>  x FLIP[OP] c
 _ARITH = {"+": np.add, "-": np.subtract, "*": np.multiply, "/": np.divide}
 
 
@@ -203,6 +206,9 @@ class Batch:
             (a, ua), (b, ub) = self.value(node.left), self.value(node.right)
             return _ARITH[node.op](a, b), _merge(ua, ub)
         if isinstance(node, ast.Compare):
+            fused = self._compare_scalar(node)
+            if fused is not None:
+                return fused
             (a, ua), (b, ub) = self.value(node.left), self.value(node.right)
             und = _merge(ua, ub)
             return self.mask(_CMP[node.op](a, b), und), und
@@ -214,6 +220,34 @@ class Batch:
         if isinstance(node, ast.Call):
             return self._call(node)
         raise TypeError(f"not a checked AST node: {node!r}")  # a bug, not a user error
+
+    def _compare_scalar(self, node: ast.Compare) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """``[abs](signal) OP scalar`` (either side) in one kernel pass, or None if not that form.
+
+        Saves the abs and comparison temporaries of the common ``abs(B1) < 200``; the kernel's
+        IEEE comparisons equal numpy's bit for bit. Array thresholds (sweeps) take the ufuncs.
+        """
+        op, side, other = node.op, node.left, node.right
+        if not isinstance(other, (ast.Number, ast.Threshold)):
+            op, side, other = _FLIP[op], node.right, node.left
+            if not isinstance(other, (ast.Number, ast.Threshold)):
+                return None
+        c = self.value(other)[0]
+        if np.ndim(c) != 0:
+            return None
+        absolute = isinstance(side, ast.Call) and side.func == "abs"
+        data, und = self.value(side.args[0] if absolute else side)
+        if not (
+            isinstance(data, np.ndarray)
+            and data.dtype == np.float64
+            and data.ndim >= 1
+            and data.shape[-1] == self.n
+        ):
+            return None
+        x = np.ascontiguousarray(data).reshape(-1, self.n)
+        out = np.empty(x.shape, dtype=np.bool_)
+        _kernels().compare_scalar(x, float(c), _OPCODE[op], absolute, out)
+        return self.mask(out.reshape(data.shape), und), und
 
     def _kleene(self, node: ast.And | ast.Or) -> tuple[np.ndarray, np.ndarray | None]:
         (a, ua), (b, ub) = self.value(node.left), self.value(node.right)
@@ -268,6 +302,15 @@ class Batch:
             res[..., : n - 1] = True
             return self.mask(out, res), res
         raise TypeError(f"no batch kernel for {node.func}")  # a bug: the table and this disagree
+
+
+def _check_threads(threads: Any) -> int:
+    """The thread count of a batch evaluation: ``None`` → the CPU count, else an int >= 1."""
+    if threads is None:
+        return os.cpu_count() or 1
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise HypothesisError(f"threads must be a whole number >= 1, got {threads!r}")
+    return int(threads)
 
 
 # --- the compiled hypothesis ----------------------------------------------------------------
@@ -367,7 +410,12 @@ class Hypothesis:
 
     # --- the public evaluators -----------------------------------------------------------------
     def evaluate(
-        self, signals: Any, thresholds: Mapping[str, float], rate: float | None = None
+        self,
+        signals: Any,
+        thresholds: Mapping[str, float],
+        rate: float | None = None,
+        *,
+        threads: int | None = None,
     ) -> np.ndarray:
         """The decision at every sample.
 
@@ -380,17 +428,25 @@ class Hypothesis:
             Threshold name → value, for every name in :attr:`thresholds`.
         rate
             Samples per second (needed only for duration windows).
+        threads
+            Threads evaluating blocks of runs (default: the CPU count); the result does not
+            depend on it, bit for bit.
 
         Returns
         -------
         numpy.ndarray of bool, shape (..., n_samples)
             True where the hypothesis holds; undefined (warm-up) samples are False.
         """
-        holds, _ = self._run(signals, thresholds, rate, defined=False)
+        holds, _ = self._run(signals, thresholds, rate, defined=False, threads=threads)
         return holds
 
     def evaluate3(
-        self, signals: Any, thresholds: Mapping[str, float], rate: float | None = None
+        self,
+        signals: Any,
+        thresholds: Mapping[str, float],
+        rate: float | None = None,
+        *,
+        threads: int | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Like :meth:`evaluate`, also returning where the decision is defined.
 
@@ -398,26 +454,41 @@ class Hypothesis:
         -------
         holds, defined : numpy.ndarray of bool, shape (..., n_samples)
         """
-        holds, defined = self._run(signals, thresholds, rate, defined=True)
+        holds, defined = self._run(signals, thresholds, rate, defined=True, threads=threads)
         return holds, defined
 
-    def _run(self, signals, thresholds, rate, defined: bool):
+    def _run(self, signals, thresholds, rate, defined: bool, threads: int | None = None):
         values = self.check_thresholds(thresholds)
+        threads = _check_threads(threads)
         arrays, n, lead, rate = prepare_signals(signals, self.residuals, rate)
         windows = self.resolve_windows(rate)
         rows = math.prod(lead)
         flat = {k: np.broadcast_to(v, (*lead, n)).reshape(rows, n) for k, v in arrays.items()}
         holds = np.empty((rows, n), dtype=bool)
         dfn = np.ones((rows, n), dtype=bool) if defined else None
-        # a few runs at a time: every intermediate array of one chunk stays in cache
-        step = max(1, _EVAL_CHUNK // n)
-        for r0 in range(0, rows, step):
-            r1 = min(rows, r0 + step)
+
+        def block(r0: int, r1: int) -> None:
             batch = Batch({k: v[r0:r1] for k, v in flat.items()}, values, windows, n)
             data, und = batch.value(self.tree)
             holds[r0:r1] = data
             if dfn is not None and und is not None:
                 dfn[r0:r1, : und.shape[-1]] = ~und
+
+        # a few runs at a time: every intermediate array of one block stays in cache
+        step = max(1, _EVAL_CHUNK // n)
+        blocks = [(r0, min(rows, r0 + step)) for r0 in range(0, rows, step)]
+        workers = min(threads, len(blocks))
+        if workers <= 1:
+            for r0, r1 in blocks:
+                block(r0, r1)
+        else:
+            # runs are independent and each block writes only its own rows, so the bits do not
+            # depend on the thread count; numpy ufuncs and the nogil kernels release the GIL
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                for fut in [pool.submit(block, r0, r1) for r0, r1 in blocks]:
+                    fut.result()
         return holds.reshape((*lead, n)), None if dfn is None else dfn.reshape((*lead, n))
 
     def stream(self, thresholds: Mapping[str, float], rate: float | None = None):
