@@ -225,3 +225,68 @@ def test_consec_and_count_both_kernel_paths(n):
         assert holds[r].tolist() == [v is True for v in ref]
         assert defined[r].tolist() == [v is not None for v in ref]
     assert holds.any()
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 7, 8, 9, 30, 33, 600])
+def test_window_mean_kernel_sums_oldest_first_for_every_unroll_remainder(n):
+    # the kernel adds four window offsets per pass plus a remainder: each output must equal the
+    # plain loop ((0 + x[k-n+1]) + ...) / n bit for bit; values spanning 1e16 make order visible
+    from ehafdi.hypotheses import _kernels
+
+    rng = np.random.default_rng(n)
+    x = rng.normal(0.0, 1.0, (2, 1300)) * np.where(rng.random((2, 1300)) < 0.1, 1e16, 1.0)
+    x[0, 10:20] = -0.0
+    out = np.empty_like(x)
+    _kernels.window_mean(x, n, out)
+    for r in range(2):
+        ref = [0.0] * min(n - 1, x.shape[1])
+        for k in range(n - 1, x.shape[1]):
+            s = 0.0
+            for v in x[r, k - n + 1 : k + 1]:
+                s += float(v)
+            ref.append(s / n)
+        assert out[r].view(np.int64).tolist() == np.array(ref).view(np.int64).tolist()
+
+
+def test_thread_count_does_not_change_a_bit():
+    # blocks of runs go to threads; each block writes only its rows, so every count gives the same
+    rng = np.random.default_rng(7)
+    sig = {
+        "Rx3": rng.normal(0.05, 0.05, (37, 5000)),
+        "Rp1": rng.normal(0.0, 2.0, (37, 5000)),
+        "B1": rng.normal(0.0, 150.0, (37, 5000)),
+    }
+    h = compile_hypothesis(DH1, RES)
+    th = {"Tx3": 0.06, "Tp1": 1.8}
+    h1, d1 = h.evaluate3(sig, th, threads=1)
+    assert h1.any() and not h1.all()
+    for t in (2, 3, 64, None):
+        ht, dt = h.evaluate3(sig, th, threads=t)
+        assert np.array_equal(ht, h1) and np.array_equal(dt, d1)
+        assert np.array_equal(h.evaluate(sig, th, threads=t), h1)
+    ref = naive.hyp_naive_values(h.tree, {k: v[36] for k, v in sig.items()}, th)
+    assert h1[36].tolist() == [v is True for v in ref]
+
+
+@pytest.mark.parametrize("threads", [0, -1, 1.5, True, "2"])
+def test_bad_thread_counts_are_hypothesis_errors(threads):
+    h = compile_hypothesis("Rx1 > 0", RES)
+    with pytest.raises(HypothesisError, match="threads must be a whole number >= 1"):
+        h.evaluate({"Rx1": np.zeros(3)}, {}, threads=threads)
+
+
+@pytest.mark.parametrize("op", [">", ">=", "<", "<="])
+@pytest.mark.parametrize(
+    "form", ["abs(Rx1) {op} T", "T {op} abs(Rx1)", "Rx1 {op} 0.5", "0.5 {op} Rx1"]
+)
+def test_fused_scalar_comparison_equals_naive(op, form):
+    # [abs](signal) OP scalar runs in one kernel pass; ties, -0.0, nan and inf must compare as IEEE
+    x = np.array([0.5, -0.5, 0.0, -0.0, np.nan, np.inf, -np.inf, 0.4999999999999999, -0.6, 1.0])
+    h = compile_hypothesis(form.format(op=op), RES)
+    th = {t: 0.5 for t in h.thresholds}
+    ref = naive.hyp_naive_values(h.tree, {"Rx1": x}, th)
+    assert h.evaluate({"Rx1": np.stack([x, x[::-1]])}, th)[0].tolist() == [v is True for v in ref]
+    ref_rev = naive.hyp_naive_values(h.tree, {"Rx1": x[::-1].copy()}, th)
+    assert h.evaluate({"Rx1": np.stack([x, x[::-1]])}, th)[1].tolist() == [
+        v is True for v in ref_rev
+    ]
