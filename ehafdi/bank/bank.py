@@ -72,12 +72,18 @@ Progress = Callable[[int, int], None]
 
 @dataclass(frozen=True)
 class Request:
-    """One batch the bank should deliver: ``runs`` of ``case`` under ``scenario``."""
+    """One batch the bank should deliver: ``runs`` of ``case`` under ``scenario``.
+
+    ``residuals`` (optional) names the residuals wanted, a subset of the estimators'; they come
+    back in estimator order, and on a warm bank only their rows are read from disk (an
+    estimator none of whose residuals is wanted is dropped). ``None``: all of them.
+    """
 
     scenario: Scenario
     case: FaultCase
     runs: int | range | Sequence[int]
     estimators: Sequence[Estimator]
+    residuals: Sequence[str] | None = None
 
 
 # --- keys -----------------------------------------------------------------------------------------
@@ -471,14 +477,28 @@ class ResidualBank:
                         f"residual {r!r} is produced by both {seen[r]} and {est.name}"
                     )
                 seen[r] = est.name
+        if req.residuals is not None:
+            wanted = list(req.residuals)
+            unknown = [r for r in wanted if r not in seen]
+            if unknown or not wanted:
+                raise ConfigError(
+                    f"residuals {unknown or wanted}: the request's estimators produce {list(seen)}"
+                )
+            ests = [e for e in ests if any(r in wanted for r in e.residuals)]
         keys = [entry_key(req.scenario, req.case, e, self.chunk_runs, self.storage) for e in ests]
         rows: dict[int, list[int]] = {}
         for i, r in enumerate(runs):
             rows.setdefault(r, []).append(i)
-        cols, col = [], 0
+        cols, sels, col = [], [], 0
         for est in ests:
+            sel = [
+                i
+                for i, r in enumerate(est.residuals)
+                if req.residuals is None or r in req.residuals
+            ]
             cols.append(col)
-            col += len(est.residuals)
+            sels.append(sel)
+            col += len(sel)
         # "out" (runs, all residuals, samples) float64 is allocated at the first chunk read;
         # "filled" lists the (key, chunk) already read straight into it
         return {
@@ -488,6 +508,7 @@ class ResidualBank:
             "keys": keys,
             "rows": rows,
             "cols": cols,
+            "sels": sels,  # per estimator, the indices of its wanted residuals
             "width": col,
             "out": None,
             "filled": set(),
@@ -534,15 +555,30 @@ class ResidualBank:
         memo = self._memo
         if memo is not None and (key, c) in memo:  # read or computed earlier in this call
             return True
-        est, col = plan["ests"][j], plan["cols"][j]
-        width = len(est.residuals)
+        est, col, sel = plan["ests"][j], plan["cols"][j], plan["sels"][j]
+        width = len(sel)
+        full = width == len(est.residuals)
         rows = plan["rows"]
 
-        def sink(head: ChunkHeader) -> list[np.ndarray | None] | None:
+        def sink(head: ChunkHeader) -> list[Any] | None:
             if head.names != tuple(est.residuals):
                 return None
             out = self._alloc(plan, head.shape[2], head.dt, head.t0)
-            return [out[rows[r][0], col : col + width] if r in rows else None for r in head.runs]
+            if full:
+                return [
+                    out[rows[r][0], col : col + width] if r in rows else None for r in head.runs
+                ]
+            # per run, a row of the output for each wanted residual, None for the others
+            where = {s: k for k, s in enumerate(sel)}
+            return [
+                [
+                    out[rows[r][0], col + where[s]] if s in where else None
+                    for s in range(len(head.names))
+                ]
+                if r in rows
+                else None
+                for r in head.runs
+            ]
 
         ch = self.store.read_chunk(key, c, sink)
         if ch is None:
@@ -553,7 +589,8 @@ class ResidualBank:
                 out[i, col : col + width] = out[rows[r][0], col : col + width]
         plan["filled"].add((key, c))
         got = [rows[r][0] if r in rows else -1 for r in ch.runs]
-        if memo is not None and got[0] >= 0 and got == list(range(got[0], got[0] + len(got))):
+        consecutive = got[0] >= 0 and got == list(range(got[0], got[0] + len(got)))
+        if memo is not None and full and consecutive:
             # a view for another request of this call that needs the same entry (F3 → NF)
             view = out[got[0] : got[0] + len(got), col : col + width]
             memo[(key, c)] = Chunk(view, ch.names, ch.dt, ch.t0, ch.runs)
@@ -633,8 +670,10 @@ class ResidualBank:
         # are copied into it from the memo
         runs, rows = plan["runs"], plan["rows"]
         chunks = sorted({r // self.chunk_runs for r in runs})
-        for est, (key, info), col in zip(plan["ests"], plan["keys"], plan["cols"], strict=True):
-            width = len(est.residuals)
+        for est, (key, info), col, sel in zip(
+            plan["ests"], plan["keys"], plan["cols"], plan["sels"], strict=True
+        ):
+            width = len(sel)
             for c in chunks:
                 if (key, c) in plan["filled"]:
                     continue
@@ -652,8 +691,13 @@ class ResidualBank:
                 out = self._alloc(plan, ch.values.shape[2], ch.dt, ch.t0)
                 for i, r in enumerate(ch.runs):
                     for row in rows.get(r, ()):
-                        out[row, col : col + width] = ch.values[i]  # float32 widened exactly
-        names = tuple(n for est in plan["ests"] for n in est.residuals)
+                        # float32 widened exactly
+                        out[row, col : col + width] = ch.values[i][sel]
+        names = tuple(
+            est.residuals[k]
+            for est, sel in zip(plan["ests"], plan["sels"], strict=True)
+            for k in sel
+        )
         return SignalSet(names, plan["out"], plan["dt"], plan["t0"])
 
 

@@ -10,10 +10,12 @@ An entry key is the SHA-256 of everything that determines its numbers (see
 
     b"EHAFDI-CHUNK-1\\n" | uint32 header length | JSON header | payload (C-order array bytes)
 
-The header carries the array's shape, dtype, signal names, time base, run indices and the CRC-32
-of the payload (chunks written before the CRC carry a SHA-256, still verified). A file whose
-magic, header, length or checksum does not match is *corrupt*: it is deleted and recomputed,
-never used. The CRC detects every burst error up to 32 bits and any other corruption with
+The header carries the array's shape, dtype, signal names, time base, run indices and one CRC-32
+per (run, signal) row of the payload (older chunks carry one CRC-32 or one SHA-256 of the whole
+payload, still verified). A file whose magic, header or length does not match, or a row whose
+checksum does not, is *corrupt*: it is deleted and recomputed, never used. A reader that wants
+only some residuals reads and verifies only their rows (the others are skipped unread; they are
+verified when a request wants them). The CRC detects every burst error up to 32 bits and any other corruption with
 probability 1 − 2⁻³² (it guards against disk and write faults, not against an adversary), at
 about twice SHA-256's speed on this project's machine (1.3 vs 0.57 GB/s, see
 ``docs/performance.md``). The payload is read row by row straight into the caller's array
@@ -149,6 +151,9 @@ class ChunkStore:
                 f"{len(runs)} runs × {len(names)} signals"
             )
         payload = memoryview(arr).cast("B")  # the array's bytes, not a copy
+        # one CRC per (run, signal) row, in file order: a reader that wants some rows reads and
+        # verifies only those
+        rows = arr.reshape(arr.shape[0] * arr.shape[1], arr.shape[2])
         header = {
             "shape": list(arr.shape),
             "dtype": arr.dtype.str,
@@ -156,7 +161,7 @@ class ChunkStore:
             "dt": float(dt),
             "t0": float(t0),
             "runs": [int(r) for r in runs],
-            "crc32": zlib.crc32(payload),
+            "crc32_rows": [zlib.crc32(memoryview(row).cast("B")) for row in rows],
         }
         hb = json.dumps(header, sort_keys=True).encode()
         path = self.chunk_path(key, index)
@@ -270,28 +275,44 @@ class ChunkHeader:
     dt: float
     t0: float
     runs: tuple[int, ...]
+    crc32: int | None = None  # of the whole payload (chunks without per-row CRCs)
 
 
-def _read_rows(f: Any, head: ChunkHeader, targets: list[np.ndarray | None]) -> int | None:
-    # the payload row by row ((run, signal) order = file order), into the targets or a scratch
-    # row; the CRC is chained over the rows, so it equals the CRC of the whole payload
+def _read_rows(f: Any, head: ChunkHeader, targets: list[Any], row_crcs: list[int] | None) -> bool:
+    """Read the payload row by row ((run, signal) = file order) into the targets; verify.
+
+    With ``row_crcs`` (one CRC per row) a row nobody wants is skipped unread and unverified
+    (it is not used; a request that wants it verifies it then) and every row read is checked
+    against its own CRC. Without (chunks with one ``crc32`` of the whole payload) every row is
+    read and the CRC chained over them, which equals the CRC of the whole payload.
+    """
     crc = 0
     scratch = np.empty(head.shape[2], dtype=head.dtype)
     raw = memoryview(scratch).cast("B")
+    n_sig = head.shape[1]
+    if row_crcs is not None and len(row_crcs) != head.shape[0] * n_sig:
+        return False
     for r in range(head.shape[0]):
         tgt = targets[r]
-        for s in range(head.shape[1]):
+        for s in range(n_sig):
             row = tgt[s] if tgt is not None else None
+            if row is None and row_crcs is not None:
+                f.seek(len(raw), os.SEEK_CUR)
+                continue
             if row is not None and row.dtype == head.dtype and row.flags.c_contiguous:
                 buf = memoryview(row).cast("B")  # straight into the caller's array
             else:
                 buf = raw
             if f.readinto(buf) != len(buf):
-                return None
-            crc = zlib.crc32(buf, crc)
+                return False
+            if row_crcs is not None:
+                if zlib.crc32(buf) != int(row_crcs[r * n_sig + s]):
+                    return False
+            else:
+                crc = zlib.crc32(buf, crc)
             if row is not None and buf is raw:
                 row[...] = scratch  # float32 → float64 (exact), or a strided target
-    return crc
+    return row_crcs is not None or crc == head.crc32
 
 
 def _read_verified(f: Any, size: int, sink: Sink | None = None) -> Chunk | None:
@@ -314,21 +335,35 @@ def _read_verified(f: Any, size: int, sink: Sink | None = None) -> Chunk | None:
             return None
         if size - start != int(np.prod(shape)) * dtype.itemsize:
             return None
-        head = ChunkHeader(shape, dtype, names, float(header["dt"]), float(header["t0"]), runs)
-        if sink is not None and "crc32" in header:
+        whole = int(header["crc32"]) if "crc32" in header else None
+        head = ChunkHeader(
+            shape, dtype, names, float(header["dt"]), float(header["t0"]), runs, whole
+        )
+        row_crcs = header.get("crc32_rows")
+        if row_crcs is not None and (
+            not isinstance(row_crcs, list) or len(row_crcs) != shape[0] * shape[1]
+        ):
+            return None
+        if sink is not None and (row_crcs is not None or whole is not None):
             targets = sink(head)
             if targets is None:
                 raise _Declined
-            crc = _read_rows(f, head, targets)
-            if crc is None or f.read(1) or crc != int(header["crc32"]):
+            if not _read_rows(f, head, targets, row_crcs) or f.read(1):
                 return None
             return Chunk(np.empty((0, *shape[1:]), dtype), names, head.dt, head.t0, runs)
         values = np.empty(shape, dtype=dtype)
         buf = memoryview(values).cast("B")
         if f.readinto(buf) != len(buf) or f.read(1):
             return None  # the file changed under us: shorter or longer than its header says
-        if "crc32" in header:
-            if zlib.crc32(buf) != int(header["crc32"]):
+        if row_crcs is not None:
+            flat = values.reshape(shape[0] * shape[1], shape[2])
+            if any(
+                zlib.crc32(memoryview(row).cast("B")) != int(c)
+                for row, c in zip(flat, row_crcs, strict=True)
+            ):
+                return None
+        elif whole is not None:
+            if zlib.crc32(buf) != whole:
                 return None
         elif hashlib.sha256(buf).hexdigest() != header["sha256"]:  # chunks from before the CRC
             return None

@@ -195,3 +195,33 @@ def test_float32_keeps_dmatrix_and_dh1_roc_within_tolerance(tmp_path, monkeypatc
                 f"samples net; {cells} of {ra.sample.estimate.size} grid cells differ), per-run "
                 f"max |Δ| {dr:.3f}"
             )
+
+
+def test_a_subset_of_residuals_reads_and_verifies_only_its_rows(tmp_path, sc):
+    from ehafdi.bank import Request
+
+    ests = [PosResidual(sc), CurrentResidual(sc)]
+    full = ResidualBank(tmp_path, chunk_runs=2).residuals(sc, NF, 4, ests)
+    bank = ResidualBank(tmp_path, chunk_runs=2)
+    (got,) = bank.residuals_many([Request(sc, NF, [3, 0, 1], ests, residuals=["Rc", "Ra"])])
+    assert got.names == ("Ra", "Rc") and bank.computed_chunks == 0  # estimator order
+    np.testing.assert_array_equal(got.values, full.values[[3, 0, 1]][:, [0, 2]])
+    # corrupt the last row of FAKEPOS's first chunk (run 1, Rb): a request for Ra does not read
+    # it, so it still comes from disk; a request for Rb detects it and rebuilds the chunk
+    f = sorted(
+        p
+        for p in tmp_path.rglob("*.chunk")
+        if "FAKEPOS" in p.parent.joinpath("entry.json").read_text()
+    )[0]
+    data = bytearray(f.read_bytes())
+    data[-5] ^= 0xFF
+    f.write_bytes(bytes(data))
+    b = ResidualBank(tmp_path, chunk_runs=2)
+    (ra,) = b.residuals_many([Request(sc, NF, 2, ests, residuals=["Ra"])])
+    np.testing.assert_array_equal(ra.values, full.values[:2, :1])
+    assert b.computed_chunks == 0 and f.exists()
+    (rb,) = b.residuals_many([Request(sc, NF, 2, ests, residuals=["Rb"])])
+    np.testing.assert_array_equal(rb.values, full.values[:2, 1:2])
+    assert b.computed_chunks == 1
+    with pytest.raises(ConfigError, match="residuals \\['Rz'\\]"):
+        b.residuals_many([Request(sc, NF, 2, ests, residuals=["Rz"])])
