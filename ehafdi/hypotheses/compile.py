@@ -26,7 +26,7 @@ from ehafdi.hypotheses.parser import parse
 
 __all__ = ["Hypothesis", "compile_hypothesis", "prepare_signals"]
 
-_EVAL_CHUNK = 1 << 17  # samples per evaluation chunk (runs × samples): ~1 MB float arrays
+_EVAL_CHUNK = 1 << 18  # samples per block of runs: ~2 MB float arrays (L2/L3), ~0.15 ms Python each
 _CMP = {">": np.greater, ">=": np.greater_equal, "<": np.less, "<=": np.less_equal}
 _OPCODE = {">": 0, ">=": 1, "<": 2, "<=": 3}  # the op argument of _kernels.compare_scalar
 _FLIP = {">": "<", ">=": "<=", "<": ">", "<=": ">="}  # c OP x  <=>  x FLIP[OP] c

@@ -248,8 +248,11 @@ def test_window_mean_kernel_sums_oldest_first_for_every_unroll_remainder(n):
         assert out[r].view(np.int64).tolist() == np.array(ref).view(np.int64).tolist()
 
 
-def test_thread_count_does_not_change_a_bit():
+def test_thread_count_does_not_change_a_bit(monkeypatch):
     # blocks of runs go to threads; each block writes only its rows, so every count gives the same
+    import ehafdi.hypotheses.compile as compile_mod
+
+    monkeypatch.setattr(compile_mod, "_EVAL_CHUNK", 4 * 5000)  # 4 runs a block: 10 blocks
     rng = np.random.default_rng(7)
     sig = {
         "Rx3": rng.normal(0.05, 0.05, (37, 5000)),
