@@ -152,6 +152,7 @@ class Batch:
         self.windows = windows
         self.n = n_samples
         self.memo: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+        self._outer = True  # no value() call in progress (a Batch is used by one thread)
 
     def full(self, data: np.ndarray) -> np.ndarray:
         """``data`` broadcast to have the samples axis."""
@@ -187,7 +188,14 @@ class Batch:
         key = id(node)
         hit = self.memo.get(key)
         if hit is None:
-            with np.errstate(all="ignore"):  # IEEE semantics: x/0 is ±inf or nan, never an error
+            if self._outer:  # one errstate for the whole tree, entered by the outermost call
+                self._outer = False
+                try:
+                    with np.errstate(all="ignore"):  # IEEE semantics: x/0 is ±inf or nan
+                        hit = self._value(node)
+                finally:
+                    self._outer = True
+            else:
                 hit = self._value(node)
             self.memo[key] = hit
         return hit
