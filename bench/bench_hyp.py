@@ -13,7 +13,7 @@
 
 Part 1 prints, for every timing, the smallest wall time (``time.perf_counter``) and, separately, the
 smallest CPU time of this process (``time.process_time``, summed over its threads) of ``--repeats``
-calls; the ratios use wall time. Part 2 is single-threaded and uses the smallest CPU time, which
+calls, the floor and the evaluations called in turn within each repeat; the ratios use wall time. Part 2 is single-threaded and uses the smallest CPU time, which
 other processes on a shared machine disturb less than wall time.
 Synthetic residuals with the nominal noise of the paper's residuals (Rx3 σ 0.05 V, Rp1 σ 2 ksc,
 B1 σ 150), seeded. Run: ``python bench/bench_hyp.py`` (defaults: 400 runs × 12 000 samples, the
@@ -49,15 +49,19 @@ def best_of(fn, repeats: int) -> float:
     return min(times)
 
 
-def best_wall_cpu(fn, repeats: int) -> tuple[float, float]:
-    """(smallest wall time, smallest CPU time summed over threads) of ``repeats`` calls."""
-    wall, cpu = [], []
+def best_wall_cpu(fns, repeats: int) -> list[tuple[float, float]]:
+    """Per function, (smallest wall time, smallest CPU time summed over threads) of ``repeats``
+    calls; the functions are called in turn within each repeat, so that load from other processes
+    falls alike on the floor and on what is compared with it."""
+    wall = [[] for _ in fns]
+    cpu = [[] for _ in fns]
     for _ in range(repeats):
-        w0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        wall.append(time.perf_counter() - w0)
-        cpu.append(time.process_time() - c0)
-    return min(wall), min(cpu)
+        for i, fn in enumerate(fns):
+            w0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            wall[i].append(time.perf_counter() - w0)
+            cpu[i].append(time.process_time() - c0)
+    return [(min(w), min(c)) for w, c in zip(wall, cpu, strict=True)]
 
 
 def read_floor(data: dict, threads: int, pool: ThreadPoolExecutor | None):
@@ -78,7 +82,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=400)
     ap.add_argument("--samples", type=int, default=12_000)
-    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--repeats", type=int, default=11)
     ap.add_argument("--loop-points", type=int, default=10)
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
     args = ap.parse_args()
@@ -104,11 +108,12 @@ def main() -> None:
     part1 = {}
     pool = ThreadPoolExecutor(max_workers=args.threads) if args.threads > 1 else None
     for nt in sorted({1, args.threads}):
-        part1[nt] = (
-            best_wall_cpu(read_floor(data, nt, pool), args.repeats),
-            best_wall_cpu(lambda nt=nt: hyp.evaluate(data, th, threads=nt), args.repeats),
-            best_wall_cpu(lambda nt=nt: only_mean.evaluate(data, {}, threads=nt), args.repeats),
-        )
+        fns = [
+            read_floor(data, nt, pool),
+            lambda nt=nt: hyp.evaluate(data, th, threads=nt),
+            lambda nt=nt: only_mean.evaluate(data, {}, threads=nt),
+        ]
+        part1[nt] = best_wall_cpu(fns, args.repeats)
     if pool is not None:
         pool.shutdown()
     # the result does not depend on the thread count
