@@ -17,6 +17,11 @@ machine); batched figures are wall time per run.
     python bench/bench_estimators.py --batch 64 --threads 2
     python bench/bench_estimators.py --tradeoff --runs 20      # the tuning trade-off table
     python bench/bench_estimators.py --consistency --runs 50   # NIS / NEES summary
+    python bench/bench_estimators.py --compile      # cold numba compile time per estimator
+
+``--compile`` runs each estimator's first call (a 20-sample, 3-run batch) in a fresh process with
+an empty ``NUMBA_CACHE_DIR``, then again in a second fresh process on the cache the first wrote,
+and prints the child's CPU time of that call (compilation included).
 
 ``--tradeoff`` and ``--consistency`` print the figures of docs/estimators.md (not timings).
 """
@@ -189,6 +194,52 @@ def consistency_report(runs: int) -> None:
         print(f"  {name}: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items()))
 
 
+_COMPILE_CHILD = """
+import json, sys, time
+import numpy as np
+from ehafdi.estimators.dekf import E1, E2, E3
+from ehafdi.scenario import Scenario
+from ehafdi.signals import SignalSet
+sc = Scenario()
+vals = np.zeros((3, 4, 20))
+vals[:, 2] = 10.0  # P_mm near the nominal pressure (values do not matter for compilation)
+m = SignalSet(("x_c", "x_m", "P_mm", "i_cm"), vals, 1e-3, 0.0)
+out = {}
+for name in sys.argv[1:]:
+    cls = {"E1": E1, "E2": E2, "E3": E3}[name]
+    t = time.process_time()
+    cls(sc).run(m)
+    out[name] = time.process_time() - t
+print(json.dumps(out))
+"""
+
+
+def compile_report() -> None:
+    """First-call CPU time of each estimator with an empty numba cache, then with the cache warm."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    def child(cache: str, names: list[str]) -> dict[str, float]:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        cmd = [sys.executable, "-c", _COMPILE_CHILD, *names]
+        out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    print("first call of each estimator in a fresh process (CPU s, compilation included)")
+    print(f"  {'':<28s} {'empty numba cache':>18s} {'second process':>15s}")
+    for names in (["E1"], ["E2"], ["E3"], ["E3", "E2", "E1"]):
+        with tempfile.TemporaryDirectory() as cache:
+            cold = child(cache, names)
+            warm = child(cache, names)
+        for n in names:
+            label = n if len(names) == 1 else f"{n} (after {', '.join(names[: names.index(n)])})"
+            if len(names) > 1 and n == names[0]:
+                label = f"{n} (first of E3, E2, E1)"
+            print(f"  {label:<28s} {cold[n]:18.1f} {warm[n]:15.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=300, help="filterpy steps to time")
@@ -197,7 +248,11 @@ def main() -> None:
     ap.add_argument("--tradeoff", action="store_true", help="print the tuning trade-off table")
     ap.add_argument("--consistency", action="store_true", help="print the NIS/NEES summary")
     ap.add_argument("--runs", type=int, default=20, help="runs for --tradeoff / --consistency")
+    ap.add_argument("--compile", action="store_true", help="cold numba compile time per estimator")
     args = ap.parse_args()
+    if args.compile:
+        compile_report()
+        return
     if args.tradeoff or args.consistency:
         if args.tradeoff:
             tradeoff(args.runs)
