@@ -87,9 +87,25 @@ def bench_grid(runs: int, loop_points: int, cache: str | None, jobs: int | None)
             bank.residuals(sc, FaultCase("F1", 0.09), runs, ests, executor=ex)  # build, untimed
         finally:
             ex.shutdown()
+        from ehafdi.bank import Request
+
+        case = FaultCase("F1", 0.09)
+        bank.residuals(sc, case, runs, ests)  # once untimed: the files into the page cache
         t0 = time.perf_counter()
-        sig = bank.residuals(sc, FaultCase("F1", 0.09), runs, ests)
+        sig = bank.residuals(sc, case, runs, ests)
         out["read_s"] = time.perf_counter() - t0
+        # all residuals against only the hypothesis's (per-row CRCs: the other rows are skipped
+        # unread), alternated 3 times each; the minimum of each is reported
+        t_all, t_sub = [], []
+        for _ in range(3):
+            for sub, ts in ((None, t_all), (list(hyp.residuals), t_sub)):
+                t0 = time.perf_counter()
+                got = bank.residuals_many([Request(sc, case, runs, ests, residuals=sub)])
+                ts.append(time.perf_counter() - t0)
+                del got
+        out["read_all_min_s"], out["read_subset_s"] = min(t_all), min(t_sub)
+        out["subset"] = list(hyp.residuals)
+        out["all"] = list(sig.names)
         data = {k: sig[k] for k in hyp.residuals}
         t0 = time.perf_counter()
         hyp.sweep(data, grid, window=win, rate=sig.rate)
@@ -154,6 +170,11 @@ def main() -> None:
                 f"read {g['runs']} runs of E1+E3 residuals once from the warm bank: "
                 f"{g['read_s']:.3f} s; sweep on them {g['sweep_real_s']:.3f} s = "
                 f"{g['sweep_over_read']:.2f}× the read"
+            )
+            print(
+                f"read only {' '.join(g['subset'])} of {' '.join(g['all'])}: "
+                f"{g['read_subset_s']:.3f} s, all six {g['read_all_min_s']:.3f} s (min of 3 each, "
+                f"alternated)"
             )
     if not args.skip_cli:
         c = bench_cli(args.jobs, None if args.runs == 400 else args.runs)
