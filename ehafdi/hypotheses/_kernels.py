@@ -208,3 +208,25 @@ def compare_scalar(x, c, op, absolute, out):
             else:
                 for k in range(m):
                     orow[k] = xr[k] <= c
+
+
+@nb.njit(cache=True, nogil=True)
+def window_mean_where(x, n, need, out):
+    """:func:`window_mean` at the samples where ``need`` holds (0 elsewhere), for sparse needs.
+
+    Each needed sample is summed by a scalar loop, oldest first from 0.0, which is the same
+    sequence of additions as :func:`window_mean`, so the values agree bit for bit.
+    """
+    rows, m = x.shape
+    for r in range(rows):
+        xr = x[r]
+        nr = need[r]
+        orow = out[r]
+        for k in range(m):
+            if k < n - 1 or not nr[k]:
+                orow[k] = 0.0
+                continue
+            s = 0.0
+            for i in range(k - n + 1, k + 1):
+                s += xr[i]
+            orow[k] = s / n

@@ -118,6 +118,14 @@ def _merge(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
     return _ext(a, w) | _ext(b, w)
 
 
+def _sparse(need: np.ndarray | None, shape: tuple[int, ...]) -> bool:
+    """A need mask of ``shape`` holding at under 1/8 of the samples (the per-sample scalar sum
+    costs a few times the vectorised one, so denser needs take the full kernel)."""
+    if need is None or need.shape != shape or need.dtype != np.bool_:
+        return False
+    return np.count_nonzero(need) * 8 < need.size
+
+
 def _sliding_any(x: np.ndarray, n: int, pad_value: bool) -> np.ndarray:
     """any(x[..., k-n+1..k]) for every k, positions before 0 counting as ``pad_value``."""
     pad = np.full((*x.shape[:-1], n - 1), pad_value, dtype=bool)
@@ -146,8 +154,11 @@ class Batch:
         thresholds: Mapping[str, Any],
         windows: Mapping[int, int],
         n_samples: int,
+        lazy: bool = False,
     ) -> None:
         self.signals = signals
+        self.lazy = lazy
+        self._needs: list[np.ndarray] = []  # keeps every need mask alive (memo keys use its id)
         self.thresholds = thresholds
         self.windows = windows
         self.n = n_samples
@@ -184,52 +195,61 @@ class Batch:
         # samples before 0 count as undefined: that is the "window not full" rule
         return _sliding_any(_ext(und, w), n, True)
 
-    def value(self, node: ast.Node) -> tuple[np.ndarray, np.ndarray | None]:
-        key = id(node)
+    def value(
+        self, node: ast.Node, need: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(data, und)`` of ``node``; with a ``need`` mask (lazy batches only), ``data`` is
+        exact where ``need`` holds and arbitrary elsewhere (``und`` is always exact)."""
+        key = (id(node), id(need))
         hit = self.memo.get(key)
         if hit is None:
             if self._outer:  # one errstate for the whole tree, entered by the outermost call
                 self._outer = False
                 try:
                     with np.errstate(all="ignore"):  # IEEE semantics: x/0 is ±inf or nan
-                        hit = self._value(node)
+                        hit = self._value(node, need)
                 finally:
                     self._outer = True
             else:
-                hit = self._value(node)
+                hit = self._value(node, need)
             self.memo[key] = hit
         return hit
 
-    def _value(self, node: ast.Node) -> tuple[np.ndarray, np.ndarray | None]:
+    def _value(
+        self, node: ast.Node, need: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         if isinstance(node, ast.Residual):
             return self.signals[node.name], None
         if isinstance(node, ast.Number):
             return np.float64(node.value), None
         if isinstance(node, ast.Threshold):
             return np.asarray(self.thresholds[node.name], dtype=np.float64), None
+        # elementwise nodes need their operands where they are needed themselves
         if isinstance(node, ast.Neg):
-            data, und = self.value(node.operand)
+            data, und = self.value(node.operand, need)
             return np.negative(data), und
         if isinstance(node, ast.Arith):
-            (a, ua), (b, ub) = self.value(node.left), self.value(node.right)
+            (a, ua), (b, ub) = self.value(node.left, need), self.value(node.right, need)
             return _ARITH[node.op](a, b), _merge(ua, ub)
         if isinstance(node, ast.Compare):
-            fused = self._compare_scalar(node)
+            fused = self._compare_scalar(node, need)
             if fused is not None:
                 return fused
-            (a, ua), (b, ub) = self.value(node.left), self.value(node.right)
+            (a, ua), (b, ub) = self.value(node.left, need), self.value(node.right, need)
             und = _merge(ua, ub)
             return self.mask(_CMP[node.op](a, b), und), und
         if isinstance(node, ast.Not):
-            data, und = self.value(node.operand)
+            data, und = self.value(node.operand, need)
             return self.mask(np.logical_not(data), und), und
         if isinstance(node, (ast.And, ast.Or)):
-            return self._kleene(node)
+            return self._kleene(node, need)
         if isinstance(node, ast.Call):
-            return self._call(node)
+            return self._call(node, need)
         raise TypeError(f"not a checked AST node: {node!r}")  # a bug, not a user error
 
-    def _compare_scalar(self, node: ast.Compare) -> tuple[np.ndarray, np.ndarray | None] | None:
+    def _compare_scalar(
+        self, node: ast.Compare, need: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None] | None:
         """``[abs](signal) OP scalar`` (either side) in one kernel pass, or None if not that form.
 
         Saves the abs and comparison temporaries of the common ``abs(B1) < 200``; the kernel's
@@ -244,7 +264,7 @@ class Batch:
         if np.ndim(c) != 0:
             return None
         absolute = isinstance(side, ast.Call) and side.func == "abs"
-        data, und = self.value(side.args[0] if absolute else side)
+        data, und = self.value(side.args[0] if absolute else side, need)
         if not (
             isinstance(data, np.ndarray)
             and data.dtype == np.float64
@@ -257,9 +277,12 @@ class Batch:
         _kernels().compare_scalar(x, float(c), _OPCODE[op], absolute, out)
         return self.mask(out.reshape(data.shape), und), und
 
-    def _kleene(self, node: ast.And | ast.Or) -> tuple[np.ndarray, np.ndarray | None]:
-        (a, ua), (b, ub) = self.value(node.left), self.value(node.right)
+    def _kleene(
+        self, node: ast.And | ast.Or, need: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         is_and = isinstance(node, ast.And)
+        a, ua = self.value(node.left, need)
+        b, ub = self.value(node.right, self._need_right(a, ua, is_and, need))
         # with data False wherever undefined, the two-valued and/or already give Kleene's true
         data = np.logical_and(a, b) if is_and else np.logical_or(a, b)
         if ua is None and ub is None:
@@ -274,17 +297,46 @@ class Batch:
             und = (ua | ub) & ~(ha | hb)
         return data, und
 
-    def _call(self, node: ast.Call) -> tuple[np.ndarray, np.ndarray | None]:
+    def _need_right(
+        self, a: np.ndarray, ua: np.ndarray | None, is_and: bool, need: np.ndarray | None
+    ) -> np.ndarray | None:
+        """Where the right operand of a Kleene and/or decides anything (lazy batches only).
+
+        ``false & x`` is false and ``true | x`` is true whatever x is, defined or not, so the right
+        operand is needed only where the left one is true or undefined (and), or not true (or).
+        ``a`` is False wherever undefined. None means everywhere.
+        """
+        if not self.lazy or not isinstance(a, np.ndarray) or a.ndim == 0:
+            return need
+        if is_and:
+            right = a.copy()
+            if ua is not None:
+                right[..., : ua.shape[-1]] |= ua
+        else:
+            right = ~a
+        if need is not None:
+            if np.shape(need) != right.shape:
+                return need
+            right &= need
+        self._needs.append(right)
+        return right
+
+    def _call(
+        self, node: ast.Call, need: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         k = _kernels()
         if node.func == "abs":
-            data, und = self.value(node.args[0])
+            data, und = self.value(node.args[0], need)
             return np.abs(data), und
         n = self.windows[id(node.args[1])]
-        data, und = self.value(node.args[0])
+        data, und = self.value(node.args[0])  # a window needs all its input samples
         if node.func in ("mean", "min", "max"):
             x, shape = self.rows(data, np.float64)
             out = np.empty_like(x)
-            if node.func == "mean":
+            if node.func == "mean" and _sparse(need, x.shape):
+                # a few needed samples: n scalar additions each, the same order as window_mean
+                k.window_mean_where(x, n, need, out)
+            elif node.func == "mean":
                 k.window_mean(x, n, out)
             else:
                 k.window_extreme(x, n, node.func == "max", out)
@@ -476,7 +528,8 @@ class Hypothesis:
         dfn = np.ones((rows, n), dtype=bool) if defined else None
 
         def block(r0: int, r1: int) -> None:
-            batch = Batch({k: v[r0:r1] for k, v in flat.items()}, values, windows, n)
+            # lazy: the right operand of and/or is computed only where it decides the result
+            batch = Batch({k: v[r0:r1] for k, v in flat.items()}, values, windows, n, lazy=True)
             data, und = batch.value(self.tree)
             holds[r0:r1] = data
             if dfn is not None and und is not None:

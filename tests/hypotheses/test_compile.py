@@ -293,3 +293,53 @@ def test_fused_scalar_comparison_equals_naive(op, form):
     assert h.evaluate({"Rx1": np.stack([x, x[::-1]])}, th)[1].tolist() == [
         v is True for v in ref_rev
     ]
+
+
+@pytest.mark.parametrize(
+    ("text", "sparse"),
+    [
+        ("consec(Rx1 > 1.5, 2) & abs(mean(Rp1, 30)) < 1.8 & abs(B1) < 1", True),
+        ("Rx1 < 1.5 | mean(Rp1, 7) > 0.3", True),
+        ("(Rx1 > 1.8 | Rx2 > 2.0) & mean(Rp1 - Rx1, 5) > 0", True),
+        ("(Rx1 > 1.2 | Rx2 > 1.6) & mean(Rp1 - Rx1, 5) > 0", False),  # 16 %: the full kernel
+        ("~(Rx1 > -1.5) | (mean(Rp1, 4) > 0 & mean(Rp1, 30) < 0.5)", False),
+        ("Rx1 > -1.5 | (mean(Rp1, 4) > 0 & mean(Rp1, 30) < 0.5)", True),
+        ("mean(Rx1, 3) > 1.5 & mean(Rp1, 30) > 0", True),
+        ("Rx1 > 1.5 & mean(Rp1, 30) > 0 | Rx2 > 1.5 & mean(Rp1, 30) < 0", True),
+        ("Rx1 > -9 & mean(Rp1, 30) > 0", False),
+    ],
+)
+def test_lazy_and_or_equal_naive(text, sparse, monkeypatch):
+    # the batch evaluator computes a mean right of &/| only where the left operand leaves the
+    # result open (sparse: a per-sample sum in the same order); decisions and definedness must
+    # equal the naive interpreter's, including at NaNs and in the warm-up
+    from ehafdi.hypotheses import _kernels
+
+    calls = []
+    kernel = _kernels.window_mean_where
+    monkeypatch.setattr(_kernels, "window_mean_where", lambda *a: calls.append(1) or kernel(*a))
+    rng = np.random.default_rng(len(text))
+    sig = {k: rng.normal(0.0, 1.0, (3, 400)) for k in ("Rx1", "Rx2", "Rp1", "B1")}
+    sig["Rp1"][1, 50:53] = np.nan
+    sig["Rp1"][2, 100] = -0.0
+    h = compile_hypothesis(text, RES)
+    holds, defined = h.evaluate3(sig, {})
+    assert np.array_equal(h.evaluate(sig, {}), holds)
+    for r in range(3):
+        ref = naive.hyp_naive_values(h.tree, {k: v[r] for k, v in sig.items()}, {})
+        assert holds[r].tolist() == [v is True for v in ref], r
+        assert defined[r].tolist() == [v is not None for v in ref], r
+    assert bool(calls) == sparse  # which kernel ran (under 1/8 of the samples needed: sparse)
+
+
+def test_sparse_mean_kernel_equals_the_full_one():
+    from ehafdi.hypotheses import _kernels
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(0.0, 1.0, (2, 900)) * np.where(rng.random((2, 900)) < 0.1, 1e16, 1.0)
+    need = rng.random((2, 900)) < 0.3
+    for n in (1, 2, 5, 30):
+        full, part = np.empty_like(x), np.empty_like(x)
+        _kernels.window_mean(x, n, full)
+        _kernels.window_mean_where(x, n, need, part)
+        assert np.array_equal(full[need].view(np.int64), part[need].view(np.int64))
