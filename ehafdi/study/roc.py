@@ -414,7 +414,9 @@ def roc_study(
     from ehafdi.bank import Request
 
     all_cases = list(cases) + [c for c in fas if c not in cases]
-    requests = [Request(scenario, c, runs, estimators) for c in all_cases]
+    # only the rows the hypothesis reads are read from the bank (and verified)
+    wanted = list(compiled.residuals)
+    requests = [Request(scenario, c, runs, estimators, residuals=wanted) for c in all_cases]
     bank_progress = None
     if progress is not None:
         bank_progress = lambda done, total: progress("residuals", done, total)  # noqa: E731
@@ -642,7 +644,7 @@ def residual_roc(
     if progress is not None:
         bank_progress = lambda done, total: progress("residuals", done, total)  # noqa: E731
     sets = bank.residuals_many(
-        [Request(scenario, c, runs, [est]) for c in cases],
+        [Request(scenario, c, runs, [est], residuals=[residual]) for c in cases],
         executor=executor,
         progress=bank_progress,
     )
