@@ -5,6 +5,9 @@
    runs blocks of runs on ``--threads`` threads (default: the CPU count); the floor is timed with
    the same number of threads (each thread sums its share of the runs of every input), and the
    ratio compares the two at the same thread count. The single-thread pair is printed too.
+   The batch evaluator computes the right operand of ``&`` only where the left one is true or
+   undefined, so DH1's mean is summed only where ``consec(Rx3 > Tx3, 2)`` holds; the bench also
+   times Tx3 = -1e9, where it holds everywhere (no short-cut: the worst case).
 2. A DH1 sweep over a 50 × 20 (Tx3, Tp1) grid with ``Hypothesis.sweep`` (alarm counts, defined
    counts, first alarms in the window), against a loop calling ``Hypothesis.evaluate`` once per
    grid point and reducing the same three statistics. The loop is timed on ``--loop-points`` grid
@@ -103,6 +106,9 @@ def main() -> None:
     win = slice(8000, 12000) if args.samples >= 12_000 else slice(args.samples // 2, None)
 
     # 1. evaluation vs reading the inputs once, at 1 thread and at --threads threads
+    # Tx3 far below the noise: consec holds everywhere, so the mean is needed at every sample
+    th_dense = {"Tx3": -1e9, "Tp1": 1.8}
+    left = compile_hypothesis("consec(Rx3 > Tx3, 2)").evaluate(data, {"Tx3": th["Tx3"]})
     only_mean = compile_hypothesis("mean(Rp1, 30) > 0")
     only_mean.evaluate(small, {})
     part1 = {}
@@ -111,6 +117,7 @@ def main() -> None:
         fns = [
             read_floor(data, nt, pool),
             lambda nt=nt: hyp.evaluate(data, th, threads=nt),
+            lambda nt=nt: hyp.evaluate(data, th_dense, threads=nt),
             lambda nt=nt: only_mean.evaluate(data, {}, threads=nt),
         ]
         part1[nt] = best_wall_cpu(fns, args.repeats)
@@ -146,12 +153,16 @@ def main() -> None:
     )
     print(f"DH1 on {args.runs} runs x {args.samples} samples ({mb:.0f} MB of inputs)")
     print("                                    wall         CPU   wall / read wall")
-    for nt, ((rw, rc), (ew, ec), (mw, mc)) in part1.items():
+    for nt, ((rw, rc), (ew, ec), (dw, dc), (mw, mc)) in part1.items():
         print(f" {nt} thread(s):")
         print(f"  read inputs once (sum)      {rw * 1e3:7.1f} ms {rc * 1e3:8.1f} ms")
         print(
             f"  evaluate                    {ew * 1e3:7.1f} ms {ec * 1e3:8.1f} ms   {ew / rw:5.2f} x"
-            "   (target <= 5)"
+            f"   (target <= 5; consec holds at {left.mean():.1%} of samples)"
+        )
+        print(
+            f"  evaluate, Tx3 = -1e9        {dw * 1e3:7.1f} ms {dc * 1e3:8.1f} ms   {dw / rw:5.2f} x"
+            "   (consec always holds: the mean at every sample)"
         )
         print(
             f"    of which mean(Rp1, 30)    {mw * 1e3:7.1f} ms {mc * 1e3:8.1f} ms   {mw / rw:5.2f} x"
