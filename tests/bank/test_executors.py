@@ -60,7 +60,7 @@ def test_dask_local_cluster_matches_local(tmp_path, monkeypatch):
     here = str(Path(__file__).parent)
     monkeypatch.setenv("PYTHONPATH", here + ":" + ":".join(p for p in sys.path if p))
     with distributed.LocalCluster(
-        n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None
+        n_workers=2, processes=True, threads_per_worker=1, dashboard_address=":0"
     ) as cluster:
         ex = make_executor(scheduler=cluster.scheduler_address)
         try:
