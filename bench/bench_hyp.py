@@ -11,13 +11,15 @@
 2. A DH1 sweep over a 50 × 20 (Tx3, Tp1) grid with ``Hypothesis.sweep`` (alarm counts, defined
    counts, first alarms in the window), against a loop calling ``Hypothesis.evaluate`` once per
    grid point and reducing the same three statistics. The loop is timed on ``--loop-points`` grid
-   points and scaled to the whole grid (its cost per point does not depend on the point).
+   points spread evenly over the grid and scaled to the whole grid (its cost per point depends on
+   Tx3 a little, through the short-cut ``&``).
    Target: ≥ 100×.
 
 Part 1 prints, for every timing, the smallest wall time (``time.perf_counter``) and, separately, the
 smallest CPU time of this process (``time.process_time``, summed over its threads) of ``--repeats``
-calls, the floor and the evaluations called in turn within each repeat; the ratios use wall time. Part 2 is single-threaded and uses the smallest CPU time, which
-other processes on a shared machine disturb less than wall time.
+calls, the floor and the evaluations called in turn within each repeat; the ratios use wall time.
+Part 2 is single-threaded (the loop calls ``evaluate3(..., threads=1)``) and uses the smallest CPU
+time, which other processes on a shared machine disturb less than wall time.
 Synthetic residuals with the nominal noise of the paper's residuals (Rx3 σ 0.05 V, Rp1 σ 2 ksc,
 B1 σ 150), seeded. Run: ``python bench/bench_hyp.py`` (defaults: 400 runs × 12 000 samples, the
 window [8 s, 12 s) at 1 kHz).
@@ -133,7 +135,9 @@ def main() -> None:
 
     def loop() -> None:
         for i, j in pick:
-            holds, defined = hyp.evaluate3(data, {"Tx3": grid["Tx3"][i], "Tp1": grid["Tp1"][j]})
+            holds, defined = hyp.evaluate3(
+                data, {"Tx3": grid["Tx3"][i], "Tp1": grid["Tp1"][j]}, threads=1
+            )
             h = holds[:, win]
             h.sum(axis=1), defined[:, win].sum(axis=1)
             np.where(h.any(axis=1), h.argmax(axis=1), -1)
