@@ -230,3 +230,27 @@ def window_mean_where(x, n, need, out):
             for i in range(k - n + 1, k + 1):
                 s += xr[i]
             orow[k] = s / n
+
+
+@nb.njit(cache=True, nogil=True)
+def grid_cuts(grid, s, right, nan_cut, out):
+    """out[i] = #{j: grid[j] < s[i]} (``right``: <=), NaN → nan_cut; grid ascending (1-D).
+
+    For an ascending grid this is ``numpy.searchsorted(grid, s, side)`` (its float ``<`` is IEEE
+    ``<`` for non-NaN values), counted linearly: vectorised over a sweep's few dozen grid values
+    and no branch per sample, instead of a binary search per sample.
+    """
+    g = grid.size
+    for i in range(s.size):
+        v = s[i]
+        if v != v:
+            out[i] = nan_cut
+            continue
+        c = 0
+        if right:
+            for j in range(g):
+                c += grid[j] <= v
+        else:
+            for j in range(g):
+                c += grid[j] < v
+        out[i] = c

@@ -45,6 +45,9 @@ _CHUNK_SAMPLES = 1 << 20  # samples (rows × n) per chunk: bounds the working me
 _PREFIX_CELLS = 20_000_000  # grid points × rows × warm-up samples per direct warm-up chunk
 
 
+_LINEAR_CUTS = 256  # grids up to this size: cuts by a linear count (grid_cuts), else searchsorted
+
+
 @dataclass(frozen=True)
 class Sweep:
     """The result of :meth:`Hypothesis.sweep`.
@@ -267,14 +270,22 @@ class _Cuts:
             s = np.asarray(self.const(other), dtype=np.float64)
             # "t op S" at grid index j is "g[j] op S": g[j] < S for j < searchsorted(g, S, left)
             if op in ("<", "<="):
-                c = np.searchsorted(self.grid, s, side="left" if op == "<" else "right")
+                right = op == "<="
                 prefix, nan_cut = True, 0
             else:  # g[j] > S for j >= searchsorted(g, S, right); >= uses left
-                c = np.searchsorted(self.grid, s, side="right" if op == ">" else "left")
-                prefix, nan_cut = False, self.G
-            c = c.astype(np.int32)
+                right = op == ">"
+                prefix, nan_cut = False, self.G  # NaN compares false against every threshold
+            if len(self.grid) <= _LINEAR_CUTS:  # a linear count beats a binary search per sample
+                from ehafdi.hypotheses import _kernels
+
+                flat = np.ascontiguousarray(s).reshape(-1)
+                c = np.empty(flat.shape, dtype=np.int32)
+                grid = np.ascontiguousarray(self.grid, dtype=np.float64)
+                _kernels.grid_cuts(grid, flat, right, nan_cut, c)
+                return ("cut", c.reshape(s.shape), prefix)
+            c = np.searchsorted(self.grid, s, side="right" if right else "left").astype(np.int32)
             nan = np.isnan(s)
-            if nan.any():  # NaN compares false against every threshold
+            if nan.any():
                 c[nan] = nan_cut
             return ("cut", c, prefix)
         # side is count(b, n): "count op K" with K constant

@@ -171,3 +171,19 @@ def test_bad_grids(grid, fixed, message):
     sig = {k: np.zeros((2, 40)) for k in ("Rx3", "Rp1", "B1")}
     with pytest.raises(HypothesisError, match=message):
         h.sweep(sig, grid, fixed=fixed)
+
+
+def test_grid_cuts_kernel_equals_searchsorted():
+    # the linear-count cut kernel must equal numpy.searchsorted on an ascending grid, ties on both
+    # sides, -0.0 against 0.0, ±inf; NaN takes the caller's cut
+    from ehafdi.hypotheses import _kernels
+
+    grid = np.array([-1.0, -0.0, 0.0, 0.0, 0.25, 0.5, 0.5, 1.0])
+    rng = np.random.default_rng(5)
+    s = np.concatenate([grid, [0.0, -0.0, np.inf, -np.inf, np.nan, 2.0], rng.normal(0.0, 0.7, 300)])
+    for right in (False, True):
+        out = np.empty(s.size, dtype=np.int32)
+        _kernels.grid_cuts(grid, s, right, 99, out)
+        ref = np.searchsorted(grid, s, side="right" if right else "left")
+        ref[np.isnan(s)] = 99
+        assert out.tolist() == ref.tolist()
