@@ -83,6 +83,34 @@ def read_floor(data: dict, threads: int, pool: ThreadPoolExecutor | None):
     return read
 
 
+COLD = """
+import time, numpy as np
+from ehafdi.hypotheses import load_hyp, compile_hypothesis
+t0 = time.process_time()
+h = load_hyp({dh1!r}).compile()
+d = {{k: np.random.default_rng(0).normal(size=(3, 200)) for k in ("Rx3", "Rp1", "B1")}}
+h.evaluate(d, {{"Tx3": 0.06, "Tp1": 1.8}})
+t1 = time.process_time()
+h.sweep(d, {{"Tx3": np.linspace(0, 0.1, 5), "Tp1": np.linspace(0.3, 4, 4)}}, window=slice(100, 200))
+compile_hypothesis("count(Rx3 > 0, 3) >= 2 | min(Rp1, 4) > 0 | max(B1, 5) < 0").evaluate(d, {{}})
+print(f"  first DH1 evaluate {{t1 - t0:.2f}} s CPU, then a sweep and the other kernels "
+      f"{{time.process_time() - t1:.2f}} s CPU")
+"""
+
+
+def cold_compile() -> None:
+    """Cold numba compile of the hypothesis kernels, in a fresh process with an empty cache."""
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        code = COLD.format(dh1=str(ROOT / "hypotheses" / "dh1.hyp"))
+        print("cold numba compile (empty NUMBA_CACHE_DIR):")
+        subprocess.run([sys.executable, "-c", code], env=env, check=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=400)
@@ -90,7 +118,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=11)
     ap.add_argument("--loop-points", type=int, default=10)
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--cold", action="store_true", help="only time a cold numba compile")
     args = ap.parse_args()
+    if args.cold:
+        cold_compile()
+        return
 
     rng = np.random.default_rng(2024)
     shape = (args.runs, args.samples)
