@@ -199,10 +199,10 @@ def test_layering_and_lazy_imports():
     # and importing it pulls in neither numba nor lark (so `ehafdi --help` stays fast)
     import subprocess
 
+    # (the top-level ``ehafdi/__init__.py`` re-exports the bank and the estimators, so importing
+    # any ehafdi module loads them: the layering is checked on the sources below instead)
     code = (
         "import sys, ehafdi.hypotheses, ehafdi.cli.hyp\n"
-        "bad = [m for m in sys.modules if m.startswith(('ehafdi.estimators', 'ehafdi.bank'))]\n"
-        "assert not bad, bad\n"
         "assert 'numba' not in sys.modules and 'lark' not in sys.modules\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
