@@ -198,8 +198,8 @@ class Batch:
     def value(
         self, node: ast.Node, need: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """``(data, und)`` of ``node``; with a ``need`` mask (lazy batches only), ``data`` is
-        exact where ``need`` holds and arbitrary elsewhere (``und`` is always exact)."""
+        """``(data, und)`` of ``node``; with a ``need`` mask (lazy batches only), both are exact
+        where ``need`` holds and may be arbitrary elsewhere, where the parent and/or ignores them."""
         key = (id(node), id(need))
         hit = self.memo.get(key)
         if hit is None:
