@@ -307,6 +307,9 @@ def test_fused_scalar_comparison_equals_naive(op, form):
         ("mean(Rx1, 3) > 1.5 & mean(Rp1, 30) > 0", True),
         ("Rx1 > 1.5 & mean(Rp1, 30) > 0 | Rx2 > 1.5 & mean(Rp1, 30) < 0", True),
         ("Rx1 > -9 & mean(Rp1, 30) > 0", False),
+        ("Rx1 > 1.5 & (mean(Rp1, 30) > 0 & mean(Rx2, 3) < 0.5)", True),  # nested, warm-ups
+        ("mean(Rx1, 40) > 0.3 | (mean(Rp1, 5) > 0 & consec(Rx2 > 0, 3))", False),
+        ("~(Rx2 > 1.5 & mean(Rp1, 45) > 0) & mean(Rx1, 2) < 9", True),
     ],
 )
 def test_lazy_and_or_equal_naive(text, sparse, monkeypatch):
