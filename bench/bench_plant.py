@@ -123,38 +123,59 @@ def main() -> None:
         f"with {numba.get_num_threads()} threads, {platform.python_implementation()} "
         f"{platform.python_version()}"
     )
-    print(f"simulation: {args.t_end:g} s of the default scenario, ehafdi RK4 at 10 µs")
+    print(f"simulation: {args.t_end:g} s of the default scenario (run 0, sensor noise off)")
 
-    simulate(sc, runs=1)  # compile / load the cache outside the timings
-    t_one = best_of(args.repeat, lambda: simulate(sc, runs=[0]))
-    t_batch = best_of(args.repeat, lambda: simulate(sc, runs=args.batch))
+    # The paper's default (RK4 at 10 µs) first; then ehafdi settings whose error is still far below
+    # LSODA's at its default tolerances (matched accuracy: ehafdi at least as accurate as the peer).
+    variants = [
+        ("RK4 10 µs", sc),
+        ("Euler 10 µs", replace(sc, timing=replace(sc.timing, integrator="euler"))),
+        ("RK4 100 µs", replace(sc, timing=replace(sc.timing, dt=1e-4))),
+    ]
+    for _, v in variants:
+        simulate(v, runs=1)  # compile / load the cache outside the timings
     t_lsoda = best_of(args.repeat, lambda: scipy_run(sc, 0, "LSODA"))
+    timed = []
+    for name, v in variants:
+        t_one = best_of(args.repeat, lambda v=v: simulate(v, runs=[0]))
+        t_batch = best_of(args.repeat, lambda v=v: simulate(v, runs=args.batch))
+        timed.append((name, t_one, t_batch))
 
     us = 1e6 / ms
     print()
     print("wall = best of the repeats; cpu = process CPU time of that repeat, all threads")
     print("vs LSODA: wall-time ratio; per core: CPU-time ratio (what one free core would give)")
-    head = f"{'':28s}{'wall [s]':>10s}{'cpu [s]':>10s}{'µs / sim ms':>14s}{'vs LSODA':>10s}"
+    head = f"{'':36s}{'wall [s]':>10s}{'cpu [s]':>10s}{'µs / sim ms':>14s}{'vs LSODA':>10s}"
     print(head + f"{'per core':>10s}")
-    rows = [
-        ("scipy LSODA, 1 run", t_lsoda[0], t_lsoda[1]),
-        ("ehafdi, 1 run", t_one[0], t_one[1]),
-        (f"ehafdi, batch {args.batch} (per run)", t_batch[0] / args.batch, t_batch[1] / args.batch),
-    ]
+    rows = [("scipy LSODA, 1 run", t_lsoda[0], t_lsoda[1])]
+    for name, t_one, t_batch in timed:
+        rows.append((f"ehafdi {name}, 1 run", t_one[0], t_one[1]))
+        rows.append(
+            (
+                f"ehafdi {name}, batch {args.batch} (per run)",
+                t_batch[0] / args.batch,
+                t_batch[1] / args.batch,
+            )
+        )
     for name, wall, cpu in rows:
         print(
-            f"{name:28s}{wall:10.4f}{cpu:10.4f}{wall * us:14.3f}{t_lsoda[0] / wall:10.1f}"
+            f"{name:36s}{wall:10.4f}{cpu:10.4f}{wall * us:14.3f}{t_lsoda[0] / wall:10.1f}"
             f"{t_lsoda[1] / cpu:10.1f}"
         )
 
-    ref_sc = replace(sc, timing=TimingSpec(t_end=args.ref_t_end, steady_start=args.ref_t_end / 2))
+    timing = TimingSpec(t_end=args.ref_t_end, steady_start=args.ref_t_end / 2)
+    ref_sc = replace(sc, timing=timing)
     tight = scipy_run(ref_sc, 0, "Radau", rtol=1e-10, atol=1e-10)
     n = tight.shape[0]
-    lsoda = scipy_run(ref_sc, 0, "LSODA")
-    ours = simulate(ref_sc, runs=[0]).states.values[0, :6, :].T
+    results = [("scipy LSODA (defaults)", scipy_run(ref_sc, 0, "LSODA"))]
+    for name, v in variants:
+        v_ref = replace(
+            v, timing=replace(v.timing, t_end=timing.t_end, steady_start=timing.steady_start)
+        )
+        results.append((f"ehafdi {name}", simulate(v_ref, runs=[0]).states.values[0, :6, :].T))
     print()
     print(f"max error against Radau rtol=atol=1e-10 over {args.ref_t_end:g} s ({n} samples):")
-    for name, arr in (("scipy LSODA (defaults)", lsoda), ("ehafdi RK4 10 µs", ours)):
+    for name, arr in results:
         dx = np.max(np.abs(arr[:, 0] - tight[:, 0]))
         dp = np.max(np.abs(arr[:, 2] - tight[:, 2]))
         print(f"  {name:24s} |Δx| = {dx:.2e} cm   |ΔP_m| = {dp:.2e} ksc")
