@@ -7,24 +7,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from plant_helpers import DEFAULT, QUIET, bits, short
 
 from ehafdi.errors import ConfigError
 from ehafdi.plant import simulate
-from ehafdi.scenario import FaultCase, Scenario
-from ehafdi.scenario.spec import ReferenceSpec, SensorSpec, TimingSpec
-
-DEFAULT = Scenario()
-QUIET = SensorSpec(sigma_x_m=0.0, sigma_P_mm=0.0, sigma_i_cm=0.0)
-
-
-def short(t_end: float, **timing) -> Scenario:
-    """The default scenario cut to ``t_end`` seconds (steady window at t_end/2)."""
-    return replace(DEFAULT, timing=TimingSpec(t_end=t_end, steady_start=t_end / 2, **timing))
-
-
-def bits(a: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(a).view(np.uint64)
-
+from ehafdi.scenario import FaultCase
+from ehafdi.scenario.spec import ReferenceSpec
 
 # ---- faults -------------------------------------------------------------------------------
 

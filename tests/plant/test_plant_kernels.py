@@ -9,24 +9,12 @@ from dataclasses import replace
 import naive  # tests/naive.py, on pytest's pythonpath (pyproject.toml)
 import numpy as np
 import pytest
+from plant_helpers import DEFAULT, QUIET, short
 from scipy.integrate import solve_ivp
 
 from ehafdi.plant import equilibrium, reference_draws, simulate
 from ehafdi.scenario import Scenario
-from ehafdi.scenario.spec import ReferenceSpec, SensorSpec, TimingSpec
-
-DEFAULT = Scenario()
-QUIET = SensorSpec(sigma_x_m=0.0, sigma_P_mm=0.0, sigma_i_cm=0.0)
-
-
-def short(t_end: float, **timing) -> Scenario:
-    """The default scenario cut to ``t_end`` seconds (steady window at t_end/2)."""
-    return replace(DEFAULT, timing=TimingSpec(t_end=t_end, steady_start=t_end / 2, **timing))
-
-
-def bits(a: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(a).view(np.uint64)
-
+from ehafdi.scenario.spec import ReferenceSpec
 
 # ---- equilibrium --------------------------------------------------------------------------
 

@@ -8,24 +8,12 @@ from dataclasses import replace
 
 import naive  # tests/naive.py, on pytest's pythonpath (pyproject.toml)
 import numpy as np
+from plant_helpers import DEFAULT, QUIET, bits, short
 from scipy.stats import chi2
 
 from ehafdi.plant import reference_draws, reference_signal, simulate
-from ehafdi.scenario import FaultCase, Scenario
-from ehafdi.scenario.spec import ProcessNoise, SensorSpec, TimingSpec
-
-DEFAULT = Scenario()
-QUIET = SensorSpec(sigma_x_m=0.0, sigma_P_mm=0.0, sigma_i_cm=0.0)
-
-
-def short(t_end: float, **timing) -> Scenario:
-    """The default scenario cut to ``t_end`` seconds (steady window at t_end/2)."""
-    return replace(DEFAULT, timing=TimingSpec(t_end=t_end, steady_start=t_end / 2, **timing))
-
-
-def bits(a: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(a).view(np.uint64)
-
+from ehafdi.scenario import FaultCase
+from ehafdi.scenario.spec import ProcessNoise, SensorSpec
 
 # ---- reproducibility ----------------------------------------------------------------------
 
