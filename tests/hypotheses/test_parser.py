@@ -16,9 +16,8 @@ RES = ("Rx1", "Rp1", "K1", "B1", "Rx2", "Rp2", "K2", "B2", "Rx3", "K3")
 
 
 def test_grammar_builds_strict():
-    pytest.importorskip(
-        "interegular", reason="lark's strict mode needs interegular (lark[interegular])"
-    )
+    # lark's strict mode needs interegular, a declared test dependency (pyproject.toml): a missing
+    # one must fail here, not skip the check
     parser = build_parser(strict=True)  # raises on any shift/reduce conflict or regex collision
     assert parser.parse("Rx3 > T") is not None
 
