@@ -306,19 +306,25 @@ def compute_chunks(
         raise ValueError(f"cases {[c.label for c, _ in parts]} do not share one plant simulation")
     with _WORKER_LOCK:
         sim = simulate(scenario, fault=base.pop(), runs=list(runs))
-        out = []
-        for case, estimators in parts:
-            meas = sim.measurements
-            if plant_case(case) != case:  # a sensor bias on the NF plant
-                meas = sensor_biased(scenario, case, meas)
-            res = [est.run(meas) for est in estimators]
-            out.append(
-                [
-                    (tuple(r.names), np.ascontiguousarray(r.values, dtype=np.float64), r.dt, r.t0)
-                    for r in res
-                ]
-            )
-        return out
+        meas = [
+            sim.measurements if plant_case(case) == case  # else a sensor bias on the NF plant
+            else sensor_biased(scenario, case, sim.measurements)
+            for case, _ in parts
+        ]  # fmt: skip
+        # each estimator once over all the cases that need it (Estimator.run_many: the cases
+        # agree up to the fault's onset, and an estimator may filter that prefix only once)
+        res: dict[tuple[int, int], SignalSet] = {}
+        for est in {id(e): e for _, ests in parts for e in ests}.values():
+            need = [i for i, (_, ests) in enumerate(parts) if any(e is est for e in ests)]
+            for i, r in zip(need, est.run_many([meas[i] for i in need]), strict=True):
+                res[i, id(est)] = r
+        return [
+            [
+                (tuple(r.names), np.ascontiguousarray(r.values, dtype=np.float64), r.dt, r.t0)
+                for r in (res[i, id(e)] for e in ests)
+            ]
+            for i, (_, ests) in enumerate(parts)
+        ]
 
 
 # --- the bank -------------------------------------------------------------------------------------

@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -145,6 +146,26 @@ class Estimator(ABC):
             estimator's time base (``dt = 1/rate``, the measurements' ``t0``,
             ``n_out = ceil(n_samples / q)`` with ``q`` the decimation factor).
         """
+
+    def run_many(self, measurements: Sequence[SignalSet]) -> list[SignalSet]:
+        """Residuals for several batches of measurements, e.g. the fault cases of one simulation.
+
+        Equal to ``[self.run(m) for m in measurements]`` (that is the default); an estimator may
+        override it to share work between batches that agree on a prefix (fault cases simulated
+        with common random numbers are identical up to the fault's onset). The residual bank
+        calls this once per estimator for all the cases of a plant simulation.
+
+        Parameters
+        ----------
+        measurements
+            Batched ``SignalSet`` objects of the same shape ``(n_runs, n_signals, n_samples)``.
+
+        Returns
+        -------
+        list of SignalSet
+            One per input, as :meth:`run` returns it.
+        """
+        return [self.run(m) for m in measurements]
 
     # Helpers for subclasses -----------------------------------------------------------------
     def inputs(self, measurements: SignalSet) -> SignalSet:

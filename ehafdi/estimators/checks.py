@@ -114,8 +114,8 @@ def check_estimator(
     ``run`` (names, shape, time base, float dtype: :func:`validate_output`); no NaN or inf on
     nominal data; the input is not mutated; the result is deterministic (a fresh instance and a
     second call on the same instance give the same bits); the residuals do not depend on signals
-    outside ``consumes``; and batching does not change numbers (each run alone gives the same bits
-    as in the batch).
+    outside ``consumes``; ``run_many`` gives the bits of ``run`` on each batch; and batching does not
+    change numbers (each run alone gives the same bits as in the batch).
 
     Parameters
     ----------
@@ -202,6 +202,29 @@ def check_estimator(
                 f"{who}: residuals change when signals it does not declare in consumes "
                 f"({', '.join(names)}) change; declare every signal run() reads"
             )
+    if measurements.batched:
+        # run_many must equal run on each batch; a second batch that departs from the first
+        # halfway (as a fault case departs from NF at its onset) exercises any prefix sharing
+        late = np.array(measurements.values, dtype=np.float64, copy=True)
+        consumed = [measurements.names.index(n) for n in cls.consumes]
+        late[..., consumed, late.shape[-1] // 2 :] += 1e-3
+        late_set = SignalSet(measurements.names, late, measurements.dt, measurements.t0)
+        want = [out, validate_output(est, late_set, _run(est, late_set, who), origin=origin)]
+        try:
+            many = est.run_many([measurements, late_set])
+        except EhafdiError:
+            raise
+        except Exception as exc:
+            raise PluginError(f"{who}: run_many() raised {type(exc).__name__}: {exc}") from exc
+        if len(many) != 2:
+            raise PluginError(f"{who}: run_many() of 2 batches returned {len(many)} results")
+        for label, w, got in zip(("first", "second"), want, many, strict=True):
+            got = validate_output(est, measurements, got, origin=origin)
+            if not np.array_equal(w.values, got.values):
+                raise PluginError(
+                    f"{who}: run_many() differs from run() on the {label} of two batches "
+                    f"(by up to {np.nanmax(np.abs(w.values - got.values)):g})"
+                )
     if measurements.batched and measurements.n_runs > 1:
         for r in (0, measurements.n_runs - 1):
             one = SignalSet(

@@ -7,7 +7,7 @@ import pytest
 from scipy.stats import chi2
 
 from ehafdi.errors import ConfigError
-from ehafdi.estimators.dekf import E3, engine, models
+from ehafdi.estimators.dekf import E1, E2, E3, engine, models
 from ehafdi.plant import simulate
 from ehafdi.scenario import FaultCase, Scenario
 from tests import naive
@@ -167,6 +167,30 @@ def test_batching_and_threads_do_not_change_a_bit(f4_sim):
     for r in range(3):
         assert np.array_equal(batched.innov[r], single[r].innov[0])
         assert np.array_equal(batched.theta[r], single[r].theta[0])
+
+
+@pytest.mark.parametrize("mode", ["dual", "static", "joint"])
+@pytest.mark.parametrize("cls", [E1, E2])
+def test_a_resumed_filter_gives_the_bits_of_an_uninterrupted_one(f4_sim, cls, mode):
+    """Filter 0..K−1 and save the state, resume at K: every output equals one run over 0..N−1.
+
+    E1 has a noise-free interpolated input, E2 a noisy held one (Γ columns in Q); K = 6001 is not
+    a multiple of ``qd_every`` = 10, so the resumed step reuses the saved van Loan Q_d, and the F4
+    data depart from NF at 6 s (the prefix the bank shares across fault cases).
+    """
+    est = cls(SC, cls.Config(mode=mode))
+    y, u, dec = est._inputs(f4_sim.measurements)
+    truth = np.moveaxis(f4_sim.states.values[:, : est.n_states, ::dec], 1, 2)
+    kw = dict(est._arrays(f4_sim.measurements.dt * dec), store_x=True)
+    full = engine.run_filter(**kw, y=y, u=u, truth_x=truth)
+    K = 6001
+    pre = engine.run_filter(**kw, y=y[:, :K], u=u[:, :K], truth_x=truth[:, :K], save_state=True)
+    res = engine.run_filter(**kw, y=y, u=u, truth_x=truth, resume=pre)
+    for field in ("innov", "nis", "theta", "sigma_theta", "x", "x_sigma", "nees", "nees_par"):
+        a, b = getattr(full, field), getattr(res, field)
+        assert a.shape == b.shape and a.tobytes() == b.tobytes(), field
+    with pytest.raises(ConfigError, match="resume needs a saved state"):
+        engine.run_filter(**kw, y=y, u=u, resume=full)
 
 
 def test_engine_rejects_bad_arrays():

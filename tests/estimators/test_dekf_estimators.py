@@ -115,6 +115,46 @@ def test_f3_moves_only_estimator_2(sims):
         assert max(abs(d[:, ramp].mean()), abs(d[:, STEADY].mean())) > 0.3 * sd, name
 
 
+def _touched(case):
+    """The measurement channels a case changes."""
+    return {"F1": ["x_m"], "F2": ["P_mm"], "F3": ["i_cm"]}.get(case, ["x_m", "P_mm", "i_cm"])
+
+
+@pytest.mark.parametrize("cls", [E1, E2, E3])
+def test_run_many_shares_the_pre_onset_prefix_and_keeps_every_bit(cls, sims, monkeypatch):
+    """All six cases at once: one filter run up to the first sample where any case departs from
+    NF (the fault onset, 6 s), then each case resumed; each result equals ``run`` bit for bit."""
+    from ehafdi.estimators.dekf import engine
+
+    order = list(sims)
+    est = cls(SC)
+    want = [_run(cls, "default", sims, c) for c in order]
+    lengths = []
+    real = engine.run_filter
+
+    def spy(**kw):
+        lengths.append((kw["y"].shape[1], kw.get("resume") is not None))
+        return real(**kw)
+
+    monkeypatch.setattr(engine, "run_filter", spy)
+    got = est.run_many([sims[c].measurements for c in order])
+    for c, w, g in zip(order, want, got, strict=True):
+        assert w.values.tobytes() == g.values.tobytes(), c
+    # the shared prefix ends where the first case's consumed signals first differ from NF's in
+    # any bit: at the onset (6 s, sample 6000: t_k = 600000·1e-5 rounds just past 6 s, so a tiny
+    # F3 ramp shows in i_cm) or the sample after it
+    nf = sims["NF"].measurements.select(cls.consumes).values.view(np.uint64)
+    first = min(
+        int(np.flatnonzero(np.any(sims[c].measurements.select(cls.consumes).values.view(np.uint64)
+                                  != nf, axis=(0, 1)))[0])
+        for c in order[1:]
+        if set(cls.consumes) & set(_touched(c))
+    )  # fmt: skip
+    assert first in (6000, 6001)
+    assert lengths[0] == (first, False)
+    assert all(n == 12000 and resumed for n, resumed in lengths[1:])
+
+
 def test_signs_of_the_f4_signature(sims):
     """F4 raises the seal load: the pressure innovations go up, K goes negative, Rx3 < 0 (x > 0)."""
     r1, r3 = _run(E1, "default", sims, "F4"), _run(E3, "default", sims, "F4")

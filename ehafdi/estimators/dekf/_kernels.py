@@ -329,6 +329,27 @@ def _joseph(P, K, H, R, tmpA, tmpB, W):
             P[j, i] = v
 
 
+@njit(cache=True)
+def _pack(v, store, x, th, P, Pw, Psi, Pz, Qd):
+    """Copy the filter state into ``v`` (``store``) or out of it: x, θ, P, P^w, Ψ, P_z, Q_d."""
+    o = 0
+    for arr in (x, th):
+        for i in range(arr.shape[0]):
+            if store:
+                v[o] = arr[i]
+            else:
+                arr[i] = v[o]
+            o += 1
+    for arr in (P, Pw, Psi, Pz, Qd):
+        for i in range(arr.shape[0]):
+            for j in range(arr.shape[1]):
+                if store:
+                    v[o] = arr[i, j]
+                else:
+                    arr[i, j] = v[o]
+                o += 1
+
+
 @njit(cache=True, nogil=True)
 def dekf_runs(
     first,
@@ -364,6 +385,10 @@ def dekf_runs(
     xsd,
     nees,
     nees_par,
+    k0,
+    state_in,
+    save_at,
+    state_out,
 ):
     """Run the dual (or joint) EKF over runs ``first, first + stride, …`` of a batch.
 
@@ -377,6 +402,12 @@ def dekf_runs(
     (runs, N, m) prior innovations, ``nis`` (runs, N), ``theta``/``sig_th`` (runs, N, p) posterior
     parameters and their σ, ``xpost``/``xsd`` (runs, N or 1, n) posterior states and σ, ``nees``/``nees_par`` (runs, N) against
     ``truth_x`` (runs, N, n) and ``truth_th`` (runs, N, p) when ``use_truth``.
+
+    Checkpoints: with ``k0 > 0`` each run starts at sample ``k0`` from ``state_in[r]`` (the filter
+    as it was after sample ``k0 − 1``) and the outputs before ``k0`` are left untouched; with
+    ``0 ≤ save_at ≤ N`` the filter after sample ``save_at − 1`` is written to ``state_out[r]``.
+    Both hold the ``engine.state_size(n, p)`` numbers packed by :func:`_pack` (x, θ, P, P^w, Ψ, P_z, Q_d:
+    everything the next step reads), so a resumed run gives the bits of an uninterrupted one.
     """
     for r in range(first, y.shape[0], stride):
         N, m = y.shape[1], y.shape[2]
@@ -446,7 +477,11 @@ def dekf_runs(
         e = np.zeros(n)
         eth = np.zeros(p)
         Ptot = np.zeros((n, n))
-        for k in range(N):
+        if k0 > 0:
+            _pack(state_in[r], False, x, th, P, Pw, Psi, Pz, Qd)
+        for k in range(k0, N):
+            if k == save_at:
+                _pack(state_out[r], True, x, th, P, Pw, Psi, Pz, Qd)
             if k > 0:
                 # --- time update: mean by RK4 substeps, [Φ | G | Γ] by its tangent-linear map
                 rk4_tl(model, x, u[r, k - 1], u[r, k], linear_input, th, prm, T, nsub, xp, Z, wrk)
@@ -636,3 +671,5 @@ def dekf_runs(
                         nees_par[r, k] = _quad_inv(t_pp, eth, Lp, tmpp)
                     else:
                         nees_par[r, k] = _quad_inv(Pw, eth, Lp, tmpp)
+        if save_at == N:
+            _pack(state_out[r], True, x, th, P, Pw, Psi, Pz, Qd)

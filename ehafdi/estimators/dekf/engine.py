@@ -14,7 +14,14 @@ import numpy as np
 
 from ehafdi.errors import ConfigError
 
-__all__ = ["FilterResult", "balance_scale", "discrete_step", "run_filter", "van_loan"]
+__all__ = [
+    "FilterResult",
+    "balance_scale",
+    "discrete_step",
+    "run_filter",
+    "state_size",
+    "van_loan",
+]
 
 MODES = {"dual": 0, "static": 1, "joint": 2}
 
@@ -37,6 +44,9 @@ class FilterResult:
     nees, nees_par
         State NEES (dual: with ``Ψ P^w Ψᵀ`` added to ``P``) and parameter NEES against the truth,
         shape ``(runs, N)``, or ``None`` without a truth.
+    state
+        The filter after the last sample, packed, shape ``(runs, S)``, when ``save_state`` was
+        asked: what ``run_filter(resume=...)`` continues from.
     """
 
     innov: np.ndarray
@@ -47,6 +57,7 @@ class FilterResult:
     x_sigma: np.ndarray | None
     nees: np.ndarray | None
     nees_par: np.ndarray | None
+    state: np.ndarray | None = None
 
 
 def _f64(a, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -145,6 +156,11 @@ def discrete_step(
     return xo, Z
 
 
+def state_size(n: int, p: int) -> int:
+    """Length of a packed filter state (x, θ, P, P^w, Ψ, P_z, Q_d) for n states, p parameters."""
+    return n + p + n * n + p * p + n * p + (n + p) ** 2 + n * n
+
+
 def run_filter(
     *,
     model: int,
@@ -170,6 +186,8 @@ def run_filter(
     truth_theta: np.ndarray | None = None,
     store_x: bool = False,
     threads: int | None = None,
+    save_state: bool = False,
+    resume: FilterResult | None = None,
 ) -> FilterResult:
     """Run the dual (or joint) EKF on a batch of runs.
 
@@ -211,6 +229,13 @@ def run_filter(
         Keep the posterior states.
     threads
         Threads for the run loop (default: numba's setting, ``numba.get_num_threads()``).
+    save_state
+        Keep the filter's state after the last sample (``FilterResult.state``).
+    resume
+        The result of a run of the same filter (same arguments, ``save_state=True``) on the first
+        ``K`` samples of ``y`` and ``u``: its outputs are copied and the filter continues from its
+        state at sample ``K``, giving the bits of a run over all of ``y`` (cases of one simulation
+        that agree up to a fault's onset share their prefix this way).
 
     Returns
     -------
@@ -268,10 +293,35 @@ def run_filter(
     xsd = np.zeros((n_runs, N if store_x else 1, n))
     nees = np.full((n_runs, N if use_truth else 1), np.nan)
     nees_par = np.full((n_runs, N if use_truth else 1), np.nan)
+    S = state_size(n, p)
+    k0 = 0
+    state_in = np.zeros((1, S))
+    if resume is not None:
+        k0 = resume.innov.shape[1]
+        if resume.state is None or resume.state.shape != (n_runs, S) or k0 > N:
+            raise ConfigError(
+                f"dual EKF: resume needs a saved state of shape {(n_runs, S)} from at most {N} "
+                f"samples, got {None if resume.state is None else resume.state.shape} after {k0}"
+            )
+        state_in = resume.state
+        pairs = [(innov, resume.innov), (nis, resume.nis), (theta, resume.theta),
+                 (sig, resume.sigma_theta)]  # fmt: skip
+        if store_x:
+            if resume.x is None:
+                raise ConfigError("dual EKF: store_x with a resume that did not store states")
+            pairs += [(xpost, resume.x), (xsd, resume.x_sigma)]
+        if use_truth:
+            if resume.nees is None:
+                raise ConfigError("dual EKF: a truth with a resume that had none")
+            pairs += [(nees, resume.nees), (nees_par, resume.nees_par)]
+        for dst, src in pairs:
+            dst[:, :k0] = src
+    state_out = np.zeros((n_runs if save_state else 1, S))
     args = (
         int(model), prm, H, R, Qc, float(Ru), x0, P0, theta0, Pw0, Qw, y, u, float(T),
         int(substeps), bool(linear_input), MODES[mode], int(qd_every), scale, truth_x,
         truth_theta, use_truth, bool(store_x), innov, nis, theta, sig, xpost, xsd, nees, nees_par,
+        k0, state_in, N if save_state else -1, state_out,
     )  # fmt: skip
     import numba
 
@@ -296,4 +346,5 @@ def run_filter(
         x_sigma=xsd if store_x else None,
         nees=nees if use_truth else None,
         nees_par=nees_par if use_truth else None,
+        state=state_out if save_state else None,
     )

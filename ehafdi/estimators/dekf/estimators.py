@@ -18,6 +18,7 @@ numba is imported only when a filter runs.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -250,7 +251,45 @@ class DualEKFEstimator(Estimator):
 
     def run(self, measurements: SignalSet) -> SignalSet:
         """Residuals ``(runs, len(residuals), N)`` on the filter's time base (see the module doc)."""
-        res = self.filter(measurements)
+        return self._residuals(self.filter(measurements), measurements)
+
+    def run_many(self, measurements: Sequence[SignalSet]) -> list[SignalSet]:
+        """:meth:`run` on each batch, filtering the samples they all share only once.
+
+        The filter's inputs (measurements and input signal, at the filter rate) are compared bit
+        for bit; up to the first sample where any batch differs from the first, one filter run
+        serves all of them, and each batch continues from its saved state
+        (``engine.run_filter(resume=...)``), so every result has the bits of :meth:`run`.
+        """
+        from ehafdi.estimators.dekf import engine
+
+        ms = list(measurements)
+        if len(ms) < 2 or not all(m.batched for m in ms):
+            return [self.run(m) for m in ms]
+        ins = [self._inputs(m) for m in ms]
+        y0, u0, dec = ins[0]
+        if any(y.shape != y0.shape for y, _, _ in ins):
+            return [self.run(m) for m in ms]
+        K = y0.shape[1]
+        for y, u, _ in ins[1:]:
+            # bit patterns, not values: −0.0 and 0.0 (or two NaNs) must not count as equal
+            diff = np.any(y.view(np.uint64) != y0.view(np.uint64), axis=(0, 2))
+            diff |= np.any(u.view(np.uint64) != u0.view(np.uint64), axis=0)
+            hit = np.flatnonzero(diff[:K])
+            if hit.size:
+                K = int(hit[0])
+        if K < 1:
+            return [self.run(m) for m in ms]
+        arrays = self._arrays(ms[0].dt * dec)
+        pre = engine.run_filter(**arrays, y=y0[:, :K], u=u0[:, :K], save_state=True)
+        out = []
+        for (y, u, _), m in zip(ins, ms, strict=True):
+            res = pre if K == y.shape[1] else engine.run_filter(**arrays, y=y, u=u, resume=pre)
+            out.append(self._residuals(res, m))
+        return out
+
+    def _residuals(self, res, measurements: SignalSet) -> SignalSet:
+        """The residual SignalSet of a :class:`~.engine.FilterResult` (innovations, K, B)."""
         dec = self._decimation(measurements)
         p = self.scenario.plant
         rows = [res.innov[:, :, i] for i in range(res.innov.shape[2])]
