@@ -60,7 +60,9 @@ __all__ = [
     "source_hash",
 ]
 
-DEFAULT_CHUNK_RUNS = 5  # runs per chunk: small enough to balance 2-8 workers on a 20-run D-matrix
+# runs per chunk: a 20-run D-matrix case is two chunks (balances 2 workers), and 10 runs fill most
+# of one 16-lane plant block (a partial block still takes the vector path)
+DEFAULT_CHUNK_RUNS = 10
 BANK_FORMAT = 1  # bump when the meaning of a stored chunk changes
 STORAGES = ("float64", "float32")
 """Storage dtypes of a bank's chunks (:class:`ResidualBank` ``storage``, ``$EHAFDI_BANK_STORAGE``)."""
