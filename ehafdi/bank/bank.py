@@ -29,7 +29,7 @@ import os
 import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import BrokenExecutor, Executor, Future, as_completed
-from dataclasses import asdict, dataclass, is_dataclass
+from dataclasses import asdict, dataclass, is_dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -327,6 +327,32 @@ def compute_chunks(
             ]
             for i, (_, ests) in enumerate(parts)
         ]
+
+
+def warm_up(scenario: Scenario, estimators: tuple[Estimator, ...], part: str) -> None:
+    """Compile ``part`` ("plant" or "estimators") in this worker, or load it from numba's cache.
+
+    A few samples on short copies of the real inputs, so the kernels get the signatures the real
+    chunks use. Sent to two workers before the chunks (:meth:`ResidualBank._run`): on a cold
+    numba cache each worker compiles one half, and every worker then loads the other half from
+    the cache instead of compiling everything at once (the plant takes about 7 s of CPU to
+    compile, the dual-EKF engine about 12 s). Best effort: a failure here is left for the real
+    chunk to report.
+    """
+    from ehafdi.plant import MEASUREMENTS, simulate
+
+    with _WORKER_LOCK:
+        try:
+            if part == "plant":
+                short = replace(scenario.timing, t_end=0.02, steady_start=0.01)
+                simulate(replace(scenario, timing=short), NF, runs=2)
+            else:
+                dt = 1.0 / scenario.timing.output_rate
+                meas = SignalSet(MEASUREMENTS, np.zeros((2, len(MEASUREMENTS), 20)), dt, 0.0)
+                for est in estimators:
+                    est.run_many([meas, meas])
+        except Exception:  # the real computation reports it
+            pass
 
 
 # --- the bank -------------------------------------------------------------------------------------
@@ -656,6 +682,14 @@ class ResidualBank:
             return
         futures: dict[Future, _Task] = {}
         try:
+            if len(tasks) > 1:
+                # compile the plant in one worker and the estimators in another, then start
+                ests = tuple({id(e): e for t in tasks for es in t.parts.values()
+                              for e, _, _ in es}.values())  # fmt: skip
+                warm = [executor.submit(warm_up, tasks[0].scenario, ests, part)
+                        for part in ("plant", "estimators")]  # fmt: skip
+                for fut in warm:
+                    fut.result()
             for task in tasks:
                 futures[executor.submit(compute_chunks, *args(task))] = task
             for fut in as_completed(futures):
