@@ -25,7 +25,9 @@ residual array on the estimator's time base) do the bookkeeping so that ``run`` 
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
+import sys
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -167,6 +169,14 @@ class Estimator(ABC):
         """
         return [self.run(m) for m in measurements]
 
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        # Pickled as "rebuild from (class, scenario, config fields)" so that a worker process can
+        # unpickle an estimator from a directory plugin: its module has a generated name that
+        # only exists where the plugin was loaded, and _rebuild imports it from its file first.
+        cls, cfg = type(self), type(self.config)
+        fields = {f.name: getattr(self.config, f.name) for f in dataclasses.fields(self.config)}
+        return _rebuild, (_where(cls), _where(cfg), self.scenario, fields)
+
     # Helpers for subclasses -----------------------------------------------------------------
     def inputs(self, measurements: SignalSet) -> SignalSet:
         """The consumed signals at the estimator rate, batched.
@@ -236,3 +246,41 @@ def _jsonable(obj: Any) -> Any:
     if isinstance(obj, np.generic):
         return obj.item()
     return obj
+
+
+_PLUGIN_PREFIX = "ehafdi_plugin_"  # registry._import_file's module names: prefix, 10 hex, "_", stem
+
+
+def _where(cls: type) -> tuple[str, str, str | None]:
+    """(module, qualname, file of the top-level module when it is a directory plugin)."""
+    top = cls.__module__.split(".")[0]
+    path = None
+    if top.startswith(_PLUGIN_PREFIX):
+        path = getattr(sys.modules.get(top), "__file__", None)
+    return cls.__module__, cls.__qualname__, path
+
+
+def _resolve(where: tuple[str, str, str | None]) -> Any:
+    module, qualname, path = where
+    top = module.split(".")[0]
+    if top not in sys.modules and path is not None:
+        from pathlib import Path
+
+        from ehafdi.estimators.registry import _import_file
+
+        _import_file(top[len(_PLUGIN_PREFIX) + 11 :], Path(path))
+    obj: Any = importlib.import_module(module)
+    for part in qualname.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _rebuild(
+    cls_where: tuple[str, str, str | None],
+    cfg_where: tuple[str, str, str | None],
+    scenario: Scenario,
+    fields: dict[str, Any],
+) -> Estimator:
+    """Unpickle an :class:`Estimator` (see ``Estimator.__reduce__``)."""
+    cls = _resolve(cls_where)
+    return cls(scenario, _resolve(cfg_where)(**fields))

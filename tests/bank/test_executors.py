@@ -72,3 +72,53 @@ def test_dask_local_cluster_matches_local(tmp_path, monkeypatch):
             ex.shutdown()
     assert bank.computed_chunks == 3 + 3  # FAKEPOS under F3 is its NF entry; FAKECUR is F3's
     np.testing.assert_array_equal(local.values, remote.values)
+
+
+PLUGIN = '''
+from dataclasses import dataclass
+
+from ehafdi.estimators import Estimator, EstimatorConfig
+
+
+@dataclass(frozen=True)
+class GainConfig(EstimatorConfig):
+    gain: float = 1.0
+
+
+class Gain(Estimator):
+    name = "G1"
+    consumes = ("x_c", "x_m")
+    residuals = ("Rg1",)
+    Config = GainConfig
+
+    def run(self, measurements):
+        u = self.inputs(measurements)
+        e = u["x_m"] - self.config.gain * self.scenario.plant.K_pfb * u["x_c"]
+        return self.output(e[:, None, :], u)
+
+
+def register(registry):
+    registry.add(Gain)
+'''
+
+
+def test_directory_plugin_estimators_reach_spawned_workers(tmp_path):
+    """A directory plugin's module has a generated name that a spawned worker cannot import:
+    the estimator pickles as (class file, scenario, config fields) and the worker loads the file."""
+    from ehafdi.estimators import load_registry
+
+    (tmp_path / "plug").mkdir()
+    (tmp_path / "plug" / "gain.py").write_text(PLUGIN)
+    reg = load_registry([tmp_path / "plug"])
+    cls = reg.get("G1")
+    assert cls.__module__.startswith("ehafdi_plugin_")
+    sc = short_scenario()
+    est = cls(sc, cls.Config(gain=0.5))  # a non-default config must survive the trip
+    case = FaultCase("F1", 0.05)
+    inline = ResidualBank(tmp_path / "a", chunk_runs=2).residuals(sc, case, 4, [est])
+    ex = make_executor(jobs=2)
+    try:
+        pooled = ResidualBank(tmp_path / "b", chunk_runs=2).residuals(sc, case, 4, [est], executor=ex)
+    finally:
+        ex.shutdown()
+    assert inline.values.tobytes() == pooled.values.tobytes()
