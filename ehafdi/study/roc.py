@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import re
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -267,6 +268,34 @@ def _consec_n(expression: str, residual: str, threshold: str) -> int | None:
     return None
 
 
+def _compile_sweep_meanwhile(
+    compiled: Any, grid: Mapping[str, Any], scenario: Scenario, bank: Any, requests: list,
+    executor: Any,
+) -> threading.Thread | None:  # fmt: skip
+    """Compile the sweep's kernels in a thread of this process while worker processes build the
+    bank (on a cold numba cache about 1.5 s, otherwise spent after the bank). ``None`` when the
+    bank is computed in this process or has nothing to compute."""
+    from ehafdi.bank import InlineExecutor
+
+    if executor is None or isinstance(executor, InlineExecutor) or not bank.missing_runs(requests):
+        return None
+    rate = scenario.timing.output_rate
+
+    def run() -> None:
+        n = compiled.warmup(rate) + 8
+        # the layout the real sweep gets: rows of a (runs, residuals, samples) array, sliced
+        base = np.zeros((2, len(compiled.residuals), n + 1))
+        data = {name: base[:, i, :][:, 1:] for i, name in enumerate(compiled.residuals)}
+        try:
+            compiled.sweep(data, grid, window=slice(n - 4, n), rate=rate)
+        except Exception:  # only a head start: the real sweep reports any error
+            pass
+
+    thread = threading.Thread(target=run, name="ehafdi-sweep-compile", daemon=True)
+    thread.start()
+    return thread
+
+
 def _window_slices(
     sig: SignalSet, window: tuple[float, float], onset: float, deadline: float
 ) -> tuple[slice, slice, int]:
@@ -421,7 +450,10 @@ def roc_study(
     if progress is not None:
         bank_progress = lambda done, total: progress("residuals", done, total)  # noqa: E731
     t0 = time.perf_counter()
+    warm = _compile_sweep_meanwhile(compiled, grid, scenario, bank, requests, executor)
     sets = bank.residuals_many(requests, executor=executor, progress=bank_progress)
+    if warm is not None:
+        warm.join()
     t_res = time.perf_counter() - t0
 
     # --- sweeps (one pass per case and window) ---------------------------------------------
