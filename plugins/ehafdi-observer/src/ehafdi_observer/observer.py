@@ -17,8 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-import scipy.signal
 
 from ehafdi.errors import ConfigError
 from ehafdi.estimators import Estimator, EstimatorConfig
@@ -88,6 +86,8 @@ def observer_design(scenario: Scenario, config: ObserverConfig, rate: float) -> 
     Bc = np.array([[0.0], [c3]])
     # Exact zero-order-hold discretisation (P_mm held over each period): one expm of the
     # augmented matrix [[A, B], [0, 0]]·T gives A_d and B_d together.
+    import scipy.linalg  # here, not at import: loading the registry stays fast
+
     M = np.zeros((3, 3))
     M[:2, :2], M[:2, 2:] = Ac, Bc
     E = scipy.linalg.expm(M * T)
@@ -156,6 +156,8 @@ def innovations(d: ObserverDesign, y: np.ndarray, u: np.ndarray) -> np.ndarray:
     state: each deviation signal goes through one second-order IIR filter along the time axis
     (scipy.signal.lfilter), vectorised over runs.
     """
+    import scipy.signal  # here, not at import (half a second): loading the registry stays fast
+
     Abar = d.A - np.outer(d.L, d.C)  # closed-loop observer matrix
     x_eq = y[:, :1] / d.C[0]
     # Equilibrium input for that position: (I − A)·x_eq = B·u_eq with v = 0.
