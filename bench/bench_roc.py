@@ -5,7 +5,8 @@
    sample of grid points, extrapolated per point and stated so) and (b) the time to read the
    residuals once from a warm residual bank (the floor any evaluation pays).
 2. End to end: ``ehafdi roc --hyp hypotheses/dh1.hyp`` with its defaults, from a cold cache (a fresh
-   directory) and again warm, as subprocesses.
+   bank directory and a fresh ``NUMBA_CACHE_DIR``: compilation included) and then three times
+   warm, as subprocesses.
 
     python bench/bench_roc.py                     # both parts, 400 runs
     python bench/bench_roc.py --runs 100 --skip-cli
@@ -114,22 +115,35 @@ def bench_grid(runs: int, loop_points: int, cache: str | None, jobs: int | None)
     return out
 
 
-def bench_cli(jobs: int | None, runs: int | None) -> dict:
+def bench_cli(jobs: int | None, runs: int | None, warm_repeats: int = 3) -> dict:
+    """Cold: an empty bank directory and an empty numba cache (every kernel compiled); then
+    ``warm_repeats`` warm calls on both caches. Wall time and the child's CPU time."""
+    import resource
+
     cache = tempfile.mkdtemp(prefix="ehafdi-bench-roc-")
+    env = dict(os.environ, NUMBA_CACHE_DIR=tempfile.mkdtemp(prefix="ehafdi-bench-numba-"))
     cmd = [str(Path(sys.executable).with_name("ehafdi")), "roc", "--hyp", "hypotheses/dh1.hyp"]
     cmd += ["--cache-dir", cache, "--json"]
     if jobs is not None:
         cmd += ["--jobs", str(jobs)]
     if runs is not None:
         cmd += ["--runs", str(runs)]
-    times = {}
-    for label in ("cold", "warm"):
+    times: dict = {"warm_s": [], "cache": cache}
+    for label in ["cold"] + ["warm"] * warm_repeats:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
-        res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=False)
-        times[label + "_s"] = time.perf_counter() - t0
+        res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=False, env=env)
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
         if res.returncode != 0:
             raise SystemExit(f"ehafdi roc failed ({label}): {res.stderr.strip()}")
-    times["cache"] = cache
+        if label == "cold":
+            times["cold_s"] = wall
+            times["cold_cpu_s"] = (after.ru_utime + after.ru_stime) - (
+                before.ru_utime + before.ru_stime
+            )
+        else:
+            times["warm_s"].append(wall)
     return times
 
 
@@ -181,7 +195,10 @@ def main() -> None:
         print(
             f"ehafdi roc --hyp hypotheses/dh1.hyp (runs {args.runs}, jobs {args.jobs or 'all'}, "
             f"storage {os.environ.get('EHAFDI_BANK_STORAGE') or 'float64'}): "
-            f"cold cache {c['cold_s']:.1f} s, warm {c['warm_s']:.1f} s (cache {c['cache']})"
+            f"cold (empty bank and numba caches) {c['cold_s']:.1f} s wall, "
+            f"{c['cold_cpu_s']:.1f} s CPU; warm "
+            + ", ".join(f"{w:.2f}" for w in c["warm_s"])
+            + f" s (cache {c['cache']}); load average now {os.getloadavg()[0]:.1f}"
         )
 
 
