@@ -50,7 +50,6 @@ __all__ = [
     "Progress",
     "Request",
     "ResidualBank",
-    "compute_chunk",
     "compute_chunks",
     "effective_case",
     "entry_key",
@@ -224,40 +223,6 @@ _WORKER_LOCK = (
 )  # one chunk at a time per process (numba's workqueue is not reentrant)
 
 
-def compute_chunk(
-    scenario: Scenario,
-    case: FaultCase,
-    runs: tuple[int, ...],
-    estimators: tuple[Estimator, ...],
-) -> list[tuple[tuple[str, ...], np.ndarray, float, float]]:
-    """Simulate ``runs`` of ``case`` once and run each estimator on the measurements.
-
-    A pure function of its arguments (the plant's random streams are keyed by scenario seed and
-    run index), so any executor, any worker and any order give the same bits.
-
-    Returns
-    -------
-    list of (names, values, dt, t0)
-        One per estimator; ``values`` float64, shape ``(len(runs), len(names), n_samples)``.
-    """
-    from ehafdi.plant import simulate
-
-    with _WORKER_LOCK:
-        sim = simulate(scenario, fault=case, runs=list(runs))
-        out = []
-        for est in estimators:
-            res = est.run(sim.measurements)
-            out.append(
-                (
-                    tuple(res.names),
-                    np.ascontiguousarray(res.values, dtype=np.float64),
-                    res.dt,
-                    res.t0,
-                )
-            )
-        return out
-
-
 def plant_case(case: FaultCase) -> FaultCase:
     """The case the plant must be simulated under to give ``case``'s measurements.
 
@@ -292,10 +257,12 @@ def compute_chunks(
     runs: tuple[int, ...],
     parts: tuple[tuple[FaultCase, tuple[Estimator, ...]], ...],
 ) -> list[list[tuple[tuple[str, ...], np.ndarray, float, float]]]:
-    """:func:`compute_chunk` for several cases that share one plant simulation.
+    """Simulate ``runs`` once and compute the residuals of several cases that share that plant.
 
     Every case in ``parts`` must have the same :func:`plant_case`: the plant is simulated once
     and a sensor-bias case gets NF's measurements with its bias added (:func:`sensor_biased`).
+    A pure function of its arguments (the plant's random streams are keyed by scenario seed and
+    run index), so any executor, any worker and any order give the same bits.
 
     Returns
     -------
