@@ -114,26 +114,46 @@ def noise_streams(
     sensor : (3, n_out) sensor noise of x_m, P_mm, i_cm, scaled to its per-sample σ
     process : (6, n_out) standard normals, one per output period, or ``None`` when it is off
     """
-    seed = scenario.monte_carlo.seed
     _, decim, steps_per_hold = timing_grid(scenario)
     n_hold = -(-(n_out * decim) // steps_per_hold)
-    ref_u = reference_draws(scenario, run, n_hold)
+    ref_u = np.empty(n_hold)
+    sens_z = np.empty((n_out, 3))
+    has_proc = any(q > 0.0 for q in scenario.process_noise.q)
+    proc = np.empty((n_out, 6)) if has_proc else None
+    _draw_streams(scenario, run, ref_u, sens_z, proc)
+    return ref_u, sens_z.T * _sensor_sigma(scenario)[:, None], None if proc is None else proc.T
+
+
+def _sensor_sigma(scenario: Scenario) -> np.ndarray:
+    """(3,) per-sample σ of the x_m, P_mm, i_cm noise."""
     s = scenario.sensors
     sig = np.array([s.sigma_x_m, s.sigma_P_mm, s.sigma_i_cm])
     if s.noise_at == "plant":
         # noise at every plant step averaged over the output period: the mean of `decim` iid
         # N(0, σ²) is exactly N(0, σ²/decim), so it is drawn in that form (same distribution).
-        sig = sig / math.sqrt(decim)
+        sig = sig / math.sqrt(timing_grid(scenario)[1])
+    return sig
+
+
+def _draw_streams(
+    scenario: Scenario,
+    run: int,
+    ref_u: np.ndarray,
+    sens_z: np.ndarray,
+    proc: np.ndarray | None,
+) -> None:
+    """Fill run ``run``'s draws in place: ``ref_u`` (n_hold,) held reference values, ``sens_z``
+    (n_out, 3) and ``proc`` (n_out, 6) standard normals, sample-major as drawn (a longer run
+    extends, not reshuffles, the same sequence)."""
+    seed = scenario.monte_carlo.seed
+    ref_u[:] = reference_draws(scenario, run, ref_u.shape[0])
     rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, run, STREAM_SENSORS])))
-    # drawn sample-major so a longer run extends (not reshuffles) the same noise sequence
-    sensor = rng.standard_normal((n_out, 3)).T * sig[:, None]
-    process = None
-    if any(q > 0.0 for q in scenario.process_noise.q):
+    rng.standard_normal(out=sens_z)  # the same numbers as standard_normal((n_out, 3))
+    if proc is not None:
         rng = np.random.Generator(
             np.random.PCG64(np.random.SeedSequence([seed, run, STREAM_PROCESS]))
         )
-        process = rng.standard_normal((n_out, 6)).T
-    return ref_u, sensor, process
+        rng.standard_normal(out=proc)
 
 
 @dataclass(frozen=True, eq=False)
@@ -248,18 +268,18 @@ def _simulate(
     R = len(idx)
     eq = equilibrium(scenario)
     y0 = np.append(eq.vector(), scenario.reference.x0)  # filter state starts at x0 too
-    draws = [noise_streams(scenario, r, n_out) for r in idx]
-    ref_u = np.ascontiguousarray(np.stack([d[0] for d in draws]))
-    sens = np.ascontiguousarray(np.stack([d[1] for d in draws]))
+    n_hold = -(-(n_out * decim) // steps_per_hold)
     T_out = 1.0 / scenario.timing.output_rate
     q = np.asarray(scenario.process_noise.q, dtype=np.float64)
-    if draws[0][2] is None:
-        proc = np.zeros((R, 6, 1))
-        proc_amp = np.zeros(6)
-    else:
-        proc = np.ascontiguousarray(np.stack([d[2] for d in draws]))
-        # white noise of spectral density q held over T_out has variance q / T_out
-        proc_amp = np.sqrt(q / T_out)
+    has_proc = bool(np.any(q > 0.0))
+    # the kernel reads the draws in the layout they are drawn in (no transposes, no stacking)
+    ref_u = np.empty((R, n_hold))
+    sens_z = np.empty((R, n_out, 3))
+    proc = np.empty((R, n_out, 6)) if has_proc else np.zeros((R, 1, 6))
+    for j, r in enumerate(idx):
+        _draw_streams(scenario, r, ref_u[j], sens_z[j], proc[j] if has_proc else None)
+    # white noise of spectral density q held over T_out has variance q / T_out
+    proc_amp = np.sqrt(q / T_out) if has_proc else np.zeros(6)
 
     meas = np.empty((R, len(MEASUREMENTS), n_out))
     states = np.empty((R, len(STATES), n_out))
@@ -275,7 +295,8 @@ def _simulate(
         _pack_params(scenario),
         y0,
         ref_u,
-        sens,
+        sens_z,
+        _sensor_sigma(scenario),
         proc_amp,
         proc,
         n_out,
@@ -286,7 +307,7 @@ def _simulate(
         float(fault.magnitude),
         float(ft.onset),
         float(ft.full),
-        block,
+        *work_items(R, block),
         meas,
         states,
         counts,
@@ -301,25 +322,78 @@ def _simulate(
     )
 
 
+# A work item is a 16-lane vector block (part-filled ones repeat a run in the spare lanes) or
+# runs simulated one by one in scalars. One thread of the bench machine (AVX-512, see
+# docs/performance.md) takes about the time of SCALAR_MAX_RUNS + 1 scalar runs for one vector
+# block, so a block's last group of at most that many runs goes scalar.
+LANES = 16
+SCALAR_MAX_RUNS = 2
+
+
+def work_items(n_runs: int, block: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Split runs 0..n_runs-1 into blocks of ``block`` runs and each block into kernel work items.
+
+    Returns
+    -------
+    start, length : (n_items,) int64
+        First run and number of runs of each item.
+    vector : (n_items,) bool
+        The item is one vector block of <= 16 runs (else: its runs one by one, scalar).
+    """
+    start, length, vector = [], [], []
+    for b0 in range(0, n_runs, block):
+        n = min(block, n_runs - b0)
+        for g0 in range(b0, b0 + n, LANES):
+            m = min(LANES, b0 + n - g0)
+            if m <= SCALAR_MAX_RUNS:
+                # few runs: one item per run, so they spread over the threads
+                for r in range(g0, g0 + m):
+                    start.append(r)
+                    length.append(1)
+                    vector.append(False)
+            else:
+                start.append(g0)
+                length.append(m)
+                vector.append(True)
+    return (
+        np.array(start, dtype=np.int64),
+        np.array(length, dtype=np.int64),
+        np.array(vector, dtype=np.bool_),
+    )
+
+
 def _call_kernel(kernels, threads: int | None, *args) -> None:
     import numba
 
-    p, y0, ref_u, sens, _amp, proc = args[:6]
+    p, y0, ref_u, sens_z, sig, _amp, proc = args[:7]
+    start, length, vector = args[-6:-3]
     meas, states, counts = args[-3:]
     R = meas.shape[0]
-    # the kernel trusts its inputs: check the packing and the shapes it indexes
-    if p.shape != (kernels.N_PARAMS,) or y0.shape != (7,):
+    n_out = meas.shape[2]
+    # the kernel trusts its inputs: check the packing, the shapes it indexes and the work items
+    if p.shape != (kernels.N_PARAMS,) or y0.shape != (7,) or sig.shape != (3,):
         raise AssertionError(f"plant kernel: parameter vector {p.shape}, initial state {y0.shape}")
+    if kernels.LANES != LANES:
+        raise AssertionError(f"plant kernel: {kernels.LANES} lanes, the wrapper packs {LANES}")
     for arr, lead in (
         (ref_u, (R,)),
-        (sens, (R, 3)),
-        (proc, (R, 6)),
+        (sens_z, (R, n_out, 3)),
+        (proc, (R,)),
         (meas, (R, 4)),
-        (states, (R, 7)),
+        (states, (R, 7, n_out)),
         (counts, (R, 3)),
     ):
         if arr.shape[: len(lead)] != lead or not arr.flags.c_contiguous:
             raise AssertionError(f"plant kernel: array of shape {arr.shape}, expected {lead}+")
+    if proc.shape[1:] not in ((n_out, 6), (1, 6)):
+        raise AssertionError(f"plant kernel: process noise of shape {proc.shape}")
+    covered = np.zeros(R, dtype=np.int64)
+    for r0, n, vec in zip(start, length, vector, strict=True):
+        if n < 1 or r0 < 0 or r0 + n > R or (vec and n > LANES):
+            raise AssertionError(f"plant kernel: work item ({r0}, {n}, {vec}) for {R} runs")
+        covered[r0 : r0 + n] += 1
+    if not np.all(covered == 1):
+        raise AssertionError("plant kernel: work items do not cover every run once")
 
     if threads is None:
         kernels.simulate_batch(*args)

@@ -8,6 +8,7 @@ from dataclasses import replace
 
 import naive  # tests/naive.py, on pytest's pythonpath (pyproject.toml)
 import numpy as np
+import pytest
 from plant_helpers import DEFAULT, QUIET, bits, short
 from scipy.stats import chi2
 
@@ -23,8 +24,9 @@ def test_same_seed_same_bits_whatever_the_batch_split_or_threads():
 
     # with process noise on, so all three random streams are checked
     sc = replace(short(0.5), process_noise=ProcessNoise(q=(1e-6, 1e-3, 1.0, 1e-4, 1.0, 1e-6)))
-    # 37 runs in blocks of 16: two blocks through the SIMD loop (LLVM vectorises the lane loop
-    # from 16 lanes on with AVX-512) and a block of 5 through its scalar remainder
+    # 37 runs in blocks of 16: two full 16-lane vector blocks and one with 5 runs (its 11 spare
+    # lanes repeat a run); the parts below go through the scalar path (1 run, block=1) and
+    # through part-filled vector blocks (block=3)
     full = simulate(sc, runs=37, block=16)
     two = min(2, numba.config.NUMBA_NUM_THREADS)
     parts = [
@@ -43,6 +45,34 @@ def test_same_seed_same_bits_whatever_the_batch_split_or_threads():
             assert np.array_equal(part.counts[j], full.counts[r])
     other = simulate(replace(sc, monte_carlo=replace(sc.monte_carlo, seed=7)), runs=[5])
     assert not np.array_equal(other.measurements["x_c"][0], full.measurements["x_c"][5])
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "euler"])
+def test_small_batches_give_the_bits_of_a_large_one(integrator, monkeypatch):
+    import sys
+
+    wrapper = sys.modules["ehafdi.plant.simulate"]  # the module (the package exports the function)
+    sc = short(0.3)
+    sc = replace(sc, timing=replace(sc.timing, integrator=integrator))
+    # F4 changes the plant inside the steps (the per-step ramp): move its ramp into the run
+    sc = replace(sc, faults=replace(sc.faults, onset=0.1, full=0.2))
+    fault = FaultCase("F4", 100.0)
+    big = simulate(sc, fault, runs=64)  # four full 16-lane vector blocks
+    # the default choice of path, then every small batch forced vector, then forced scalar
+    for scalar_max in (wrapper.SCALAR_MAX_RUNS, 0, 16):
+        monkeypatch.setattr(wrapper, "SCALAR_MAX_RUNS", scalar_max)
+        for n in (1, 3, 5, 8, 15):
+            runs = list(range(60, 60 - 4 * n, -4))  # spread out, in descending order
+            _, length, vector = wrapper.work_items(n, 16)
+            assert list(vector) == ([False] * n if n <= scalar_max else [True])
+            assert sum(length) == n
+            part = simulate(sc, fault, runs=runs)
+            for j, r in enumerate(runs):
+                assert np.array_equal(
+                    bits(part.measurements.values[j]), bits(big.measurements.values[r])
+                )
+                assert np.array_equal(bits(part.states.values[j]), bits(big.states.values[r]))
+                assert np.array_equal(part.counts[j], big.counts[r])
 
 
 def test_streams_do_not_depend_on_the_fault_case():
