@@ -24,6 +24,8 @@ __all__ = [
 ]
 
 MODES = {"dual": 0, "static": 1, "joint": 2}
+# batches of at least this many runs go to the lane kernel (docs/performance.md, Estimators)
+LANES_MIN_RUNS = 2
 
 
 @dataclass(frozen=True)
@@ -188,6 +190,7 @@ def run_filter(
     threads: int | None = None,
     save_state: bool = False,
     resume: FilterResult | None = None,
+    kernel: str = "auto",
 ) -> FilterResult:
     """Run the dual (or joint) EKF on a batch of runs.
 
@@ -236,6 +239,12 @@ def run_filter(
         ``K`` samples of ``y`` and ``u``: its outputs are copied and the filter continues from its
         state at sample ``K``, giving the bits of a run over all of ``y`` (cases of one simulation
         that agree up to a fault's onset share their prefix this way).
+    kernel
+        ``"lanes"``: :func:`~ehafdi.estimators.dekf._lanes.dekf_lanes`, runs in groups of
+        ``_lanes.L`` SIMD lanes (E1-E3 only, no truth, no stored states); ``"scalar"``:
+        :func:`~ehafdi.estimators.dekf._kernels.dekf_runs`, one run at a time; ``"auto"``
+        (default): the lanes for at least :data:`LANES_MIN_RUNS` runs where they apply. Both
+        give the same bits.
 
     Returns
     -------
@@ -325,17 +334,32 @@ def run_filter(
     )  # fmt: skip
     import numba
 
-    # threads: numba's setting by default, at most one per run; each thread calls the nogil
-    # kernel on runs i, i + t, i + 2t, … (runs are independent: the split changes no bit)
+    if kernel not in ("auto", "lanes", "scalar"):
+        raise ConfigError(f"dual EKF: kernel must be 'auto', 'lanes' or 'scalar', got {kernel!r}")
+    # the lane kernel has no truth (NEES) or stored-state outputs and no LINEAR model
+    lanes_ok = model in (models.E1, models.E2, models.E3) and not use_truth and not store_x
+    if kernel == "lanes" and not lanes_ok:
+        raise ConfigError("dual EKF: the lane kernel runs E1-E3 without truth or stored states")
+    use_lanes = kernel == "lanes" or (kernel == "auto" and lanes_ok and n_runs >= LANES_MIN_RUNS)
+    units = n_runs
+    kern = _kernels.dekf_runs
+    if use_lanes:
+        from ehafdi.estimators.dekf import _lanes
+
+        units = -(-n_runs // _lanes.L)  # groups of L runs (the last one padded)
+        kern = _lanes.dekf_lanes
+        args = args[:19] + args[23:27] + args[31:]  # no truth, NEES or stored-state arrays
+    # threads: numba's setting by default, at most one per run (group); each thread calls the
+    # nogil kernel on runs (groups) i, i + t, i + 2t, … (independent: the split changes no bit)
     t = numba.get_num_threads() if threads is None else int(threads)
-    t = max(1, min(t, numba.config.NUMBA_NUM_THREADS, n_runs))
+    t = max(1, min(t, numba.config.NUMBA_NUM_THREADS, units))
     if t == 1:
-        _kernels.dekf_runs(0, 1, *args)
+        kern(0, 1, *args)
     else:
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(t) as pool:
-            for f in [pool.submit(_kernels.dekf_runs, i, t, *args) for i in range(t)]:
+            for f in [pool.submit(kern, i, t, *args) for i in range(t)]:
                 f.result()
     return FilterResult(
         innov=innov,
