@@ -6,12 +6,15 @@ Side by side in one process, on the same simulated measurements (default scenari
   has no dual EKF: mean by RK4 (2 × 0.5 ms) on plain Python floats, Φ = expm(A·T) with scipy, Q_d
   by ``filterpy.common.van_loan_discretization`` every step. Its Jacobian comes from ehafdi's numba
   ``model_jac`` (one call, cheaper than any Python Jacobian: this favours filterpy).
-* ehafdi single run (``threads=1``) in ``joint`` mode (the same algorithm) and ``dual`` mode (the
-  default), and ehafdi batched (all numba threads) per run.
-* the three estimators with their default tunings over one 12 s run, single and batched.
+* ehafdi single run (``threads=1``, the scalar kernel) in ``joint`` mode (the same algorithm) and
+  ``dual`` mode (the default), and ehafdi batched per run: the scalar kernel (``dekf_runs``, one
+  run at a time on each thread) and the lane kernel (``dekf_lanes``, 8 runs in SIMD lanes; what
+  the estimators use for a batch) on all numba threads, and the lane kernel on one thread.
+* the three estimators with their default tunings over one 12 s run, single and batched (both
+  kernels).
 
-Single-run figures are given as wall time and as process CPU time (robust to other load on the
-machine); batched figures are wall time per run.
+Every figure is given as wall time and as process CPU time (all threads; robust to other load on
+the machine), per run-step for the batches.
 
     python bench/bench_estimators.py               # 300 filterpy steps, batch of 32
     python bench/bench_estimators.py --batch 64 --threads 2
@@ -19,9 +22,10 @@ machine); batched figures are wall time per run.
     python bench/bench_estimators.py --consistency --runs 50   # NIS / NEES summary
     python bench/bench_estimators.py --compile      # cold numba compile time per estimator
 
-``--compile`` runs each estimator's first call (a 20-sample, 3-run batch) in a fresh process with
-an empty ``NUMBA_CACHE_DIR``, then again in a second fresh process on the cache the first wrote,
-and prints the child's CPU time of that call (compilation included).
+``--compile`` runs each estimator's first call (a 20-sample, 3-run batch: the lane kernel; ``E1:1``
+a single run: the scalar kernel) in a fresh process with an empty ``NUMBA_CACHE_DIR``, then again
+in a second fresh process on the cache the first wrote, and prints the child's CPU time of that
+call (compilation included).
 
 ``--tradeoff`` and ``--consistency`` print the figures of docs/estimators.md (not timings).
 """
@@ -131,6 +135,15 @@ def filterpy_steps(sc, meas, n_steps):
     return (time.perf_counter() - t) / n_steps, (time.process_time() - c) / n_steps
 
 
+def _filter(est, meas, kernel: str, threads: int):
+    """The engine on an estimator's arrays with the named kernel (``est.filter`` picks it)."""
+    from ehafdi.estimators.dekf import engine
+
+    y, u, dec = est._inputs(meas)
+    kw = est._arrays(meas.dt * dec)
+    return engine.run_filter(**kw, y=y, u=u, threads=threads, kernel=kernel)
+
+
 def best_of(fn, repeat=3, clock=time.perf_counter):
     out = []
     for _ in range(repeat):
@@ -206,9 +219,9 @@ vals[:, 2] = 10.0  # P_mm near the nominal pressure (values do not matter for co
 m = SignalSet(("x_c", "x_m", "P_mm", "i_cm"), vals, 1e-3, 0.0)
 out = {}
 for name in sys.argv[1:]:
-    cls = {"E1": E1, "E2": E2, "E3": E3}[name]
+    cls = {"E1": E1, "E2": E2, "E3": E3}[name.split(":")[0]]
     t = time.process_time()
-    cls(sc).run(m)
+    cls(sc).run(m.run(0) if name.endswith(":1") else m)  # ":1": a single run (scalar kernel)
     out[name] = time.process_time() - t
 print(json.dumps(out))
 """
@@ -229,14 +242,15 @@ def compile_report() -> None:
 
     print("first call of each estimator in a fresh process (CPU s, compilation included)")
     print(f"  {'':<28s} {'empty numba cache':>18s} {'second process':>15s}")
-    for names in (["E1"], ["E2"], ["E3"], ["E3", "E2", "E1"]):
+    print("  (3-run batches: the lane kernel; E1:1 = one run: the scalar kernel)")
+    for names in (["E1"], ["E2"], ["E3"], ["E3", "E2", "E1"], ["E1:1"], ["E1:1", "E1"]):
         with tempfile.TemporaryDirectory() as cache:
             cold = child(cache, names)
             warm = child(cache, names)
         for n in names:
             label = n if len(names) == 1 else f"{n} (after {', '.join(names[: names.index(n)])})"
             if len(names) > 1 and n == names[0]:
-                label = f"{n} (first of E3, E2, E1)"
+                label = f"{n} (first of {', '.join(names)})"
             print(f"  {label:<28s} {cold[n]:18.1f} {warm[n]:15.2f}")
 
 
@@ -273,29 +287,40 @@ def main() -> None:
     rows = [("filterpy ExtendedKalmanFilter, joint, E1 model", fp, 1.0, fp_cpu, 1.0)]
     for mode in ("joint", "dual"):
         est = E1(sc, E1.Config(mode=mode))
-        est.filter(one, threads=1)  # compile / warm up
+        for kernel in ("scalar", "lanes"):
+            _filter(est, sim.measurements, kernel, threads)  # compile / warm up
         s1 = best_of(lambda est=est: est.filter(one, threads=1)) / N
         c1 = best_of(lambda est=est: est.filter(one, threads=1), clock=time.process_time) / N
-        sb = best_of(lambda est=est: est.filter(sim.measurements, threads=threads), 2)
-        sb /= N * args.batch
         rows.append((f"ehafdi E1 {mode}, single run", s1, fp / s1, c1, fp_cpu / c1))
-        rows.append((f"ehafdi E1 {mode}, batched {args.batch} (per run)", sb, fp / sb, None, None))
-    print(f"\none EKF step of E1's model ({args.steps} filterpy steps, {N} ehafdi steps)")
-    print(f"  {'':<48s} {'wall µs/step':>12s} {'× filterpy':>10s} {'CPU µs/step':>12s} {'×':>7s}")
-    for name, sec, ratio, cpu, cratio in rows:
-        cpu_s = f"{cpu * 1e6:12.2f} {cratio:7.1f}" if cpu is not None else ""
-        print(f"  {name:<48s} {sec * 1e6:12.2f} {ratio:10.1f} {cpu_s}")
+        for kernel, t in (("scalar", threads), ("lanes", threads), ("lanes", 1)):
 
-    print("\nall three estimators (default tunings) over one 12 s run")
-    tot1 = totb = 0.0
+            def fn(est=est, kernel=kernel, t=t):
+                return _filter(est, sim.measurements, kernel, t)
+
+            sb = best_of(fn, 3) / (N * args.batch)
+            cb = best_of(fn, 3, clock=time.process_time) / (N * args.batch)
+            name = f"ehafdi E1 {mode}, {kernel} kernel, batched {args.batch}, {t} thr (per run)"
+            rows.append((name, sb, fp / sb, cb, fp_cpu / cb))
+    print(f"\none EKF step of E1's model ({args.steps} filterpy steps, {N} ehafdi steps)")
+    print(f"  {'':<60s} {'wall µs/step':>12s} {'× filterpy':>10s} {'CPU µs/step':>12s} {'×':>7s}")
+    for name, sec, ratio, cpu, cratio in rows:
+        print(f"  {name:<60s} {sec * 1e6:12.2f} {ratio:10.1f} {cpu * 1e6:12.2f} {cratio:7.1f}")
+
+    print(f"\nall three estimators (default tunings) over one 12 s run, wall ms ({threads} thr)")
+    print(
+        f"  {'':<10s} {'single run':>11s} {'batched, scalar kernel':>23s} {'batched, lanes':>15s}"
+    )
+    tot = np.zeros(3)
     for cls in (E1, E2, E3):
         est = cls(sc)
         est.run(one)
         s1 = best_of(lambda est=est: est.run(one))
-        sb = best_of(lambda est=est: est.run(sim.measurements), 2) / args.batch
-        tot1, totb = tot1 + s1, totb + sb
-        print(f"  {cls.name}: single run {s1 * 1e3:8.1f} ms   batched {sb * 1e3:8.2f} ms/run")
-    print(f"  E1+E2+E3: single run {tot1 * 1e3:8.1f} ms   batched {totb * 1e3:8.2f} ms/run")
+        ss = best_of(lambda est=est: _filter(est, sim.measurements, "scalar", threads), 2)
+        sl = best_of(lambda est=est: est.run(sim.measurements), 2)  # auto: the lane kernel
+        row = np.array([s1, ss / args.batch, sl / args.batch]) * 1e3
+        tot += row
+        print(f"  {cls.name:<10s} {row[0]:11.1f} {row[1]:23.2f} {row[2]:15.2f}")
+    print(f"  {'E1+E2+E3':<10s} {tot[0]:11.1f} {tot[1]:23.2f} {tot[2]:15.2f}")
 
 
 if __name__ == "__main__":
