@@ -6,6 +6,9 @@ reference (Radau, rtol = atol = 1e-10) on the same equations.
 
     python bench/bench_plant.py                  # 12 s runs, batch of 64, reference over 12 s
     python bench/bench_plant.py --ref-t-end 2    # cheaper reference (errors over the first 2 s)
+
+The paper's setting also gets a small batch (``--small``, default 5 runs: the residual bank's
+chunks are 5..16 runs), which fills a third of a 16-lane vector block.
 """
 
 from __future__ import annotations
@@ -106,6 +109,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--t-end", type=float, default=12.0, help="simulated seconds per run")
     ap.add_argument("--batch", type=int, default=64, help="runs in the batch")
+    ap.add_argument("--small", type=int, default=5, help="runs in the small batch (RK4 10 µs)")
     ap.add_argument("--repeat", type=int, default=3, help="best of N for ehafdi timings")
     ap.add_argument("--ref-t-end", type=float, default=12.0, help="seconds for the error check")
     args = ap.parse_args()
@@ -140,16 +144,25 @@ def main() -> None:
         t_one = best_of(args.repeat, lambda v=v: simulate(v, runs=[0]))
         t_batch = best_of(args.repeat, lambda v=v: simulate(v, runs=args.batch))
         timed.append((name, t_one, t_batch))
+    t_small = best_of(args.repeat, lambda: simulate(sc, runs=args.small))
 
     us = 1e6 / ms
     print()
     print("wall = best of the repeats; cpu = process CPU time of that repeat, all threads")
     print("vs LSODA: wall-time ratio; per core: CPU-time ratio (what one free core would give)")
-    head = f"{'':36s}{'wall [s]':>10s}{'cpu [s]':>10s}{'µs / sim ms':>14s}{'vs LSODA':>10s}"
+    head = f"{'':40s}{'wall [s]':>10s}{'cpu [s]':>10s}{'µs / sim ms':>14s}{'vs LSODA':>10s}"
     print(head + f"{'per core':>10s}")
     rows = [("scipy LSODA, 1 run", t_lsoda[0], t_lsoda[1])]
-    for name, t_one, t_batch in timed:
+    for i, (name, t_one, t_batch) in enumerate(timed):
         rows.append((f"ehafdi {name}, 1 run", t_one[0], t_one[1]))
+        if i == 0:
+            rows.append(
+                (
+                    f"ehafdi {name}, batch {args.small} (per run)",
+                    t_small[0] / args.small,
+                    t_small[1] / args.small,
+                )
+            )
         rows.append(
             (
                 f"ehafdi {name}, batch {args.batch} (per run)",
@@ -159,7 +172,7 @@ def main() -> None:
         )
     for name, wall, cpu in rows:
         print(
-            f"{name:36s}{wall:10.4f}{cpu:10.4f}{wall * us:14.3f}{t_lsoda[0] / wall:10.1f}"
+            f"{name:40s}{wall:10.4f}{cpu:10.4f}{wall * us:14.3f}{t_lsoda[0] / wall:10.1f}"
             f"{t_lsoda[1] / cpu:10.1f}"
         )
 
