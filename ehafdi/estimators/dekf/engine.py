@@ -24,8 +24,9 @@ __all__ = [
 ]
 
 MODES = {"dual": 0, "static": 1, "joint": 2}
-# batches of at least this many runs go to the lane kernel (docs/performance.md, Estimators)
-LANES_MIN_RUNS = 2
+# batches of at least this many runs go to the lane kernel: from 3 runs on it beats the scalar
+# kernel on 2 threads in wall and CPU time, at 2 runs only in CPU (docs/performance.md, Estimators)
+LANES_MIN_RUNS = 3
 
 
 @dataclass(frozen=True)
