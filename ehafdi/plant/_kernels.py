@@ -255,6 +255,7 @@ def _vector_block(
     s0 = sens_sig[0]
     s1 = sens_sig[1]
     s2 = sens_sig[2]
+    G = (nl + 7) // 8  # 8-lane groups to step: 1 or 2
     for j in range(16):
         S[_X * 16 + j] = y0[0]
         S[_V * 16 + j] = y0[1]
@@ -314,12 +315,13 @@ def _vector_block(
             # four copies of the lane loop, so none carries a branch on the integrator or the noise
             if use_euler:
                 if quiet:
-                    _euler_lanes(S, ks0, cb0, c, h, e_full, i_max, Q_max, dz, False)
+                    _euler_lanes(S, G, ks0, cb0, c, h, e_full, i_max, Q_max, dz, False)
                 else:
-                    _euler_lanes(S, ks0, cb0, c, h, e_full, i_max, Q_max, dz, True)
+                    _euler_lanes(S, G, ks0, cb0, c, h, e_full, i_max, Q_max, dz, True)
             elif quiet:
                 _rk4_lanes(
                     S,
+                    G,
                     ks0,
                     ksm,
                     ks1,
@@ -340,6 +342,7 @@ def _vector_block(
             else:
                 _rk4_lanes(
                     S,
+                    G,
                     ks0,
                     ksm,
                     ks1,
@@ -419,45 +422,51 @@ def _quiet(has_proc, y0):  # pragma: no cover
 
 
 @njit(cache=True, inline="always")
-def _euler_lanes(S, ks0, cb0, c, h, e_full, i_max, Q_max, dz, noisy):  # pragma: no cover
-    """One Euler step of the 16 lanes of a block."""
-    for j in range(16):
-        zj = S[_Z * 16 + j]
-        uj = S[_U * 16 + j]
-        y = euler_step(_lane_state(S, j), _lane_noise(S, j), zj, ks0, cb0, c, h, noisy)
-        _store_lane(S, j, y, uj + (zj - uj) * e_full, i_max, Q_max, dz)
+def _euler_lanes(S, G, ks0, cb0, c, h, e_full, i_max, Q_max, dz, noisy):  # pragma: no cover
+    """One Euler step of lanes 0 .. 8 G - 1 of a block (as :func:`_rk4_lanes`)."""
+    for g in range(G):
+        for jj in range(8):
+            j = g * 8 + jj
+            zj = S[_Z * 16 + j]
+            uj = S[_U * 16 + j]
+            y = euler_step(_lane_state(S, j), _lane_noise(S, j), zj, ks0, cb0, c, h, noisy)
+            _store_lane(S, j, y, uj + (zj - uj) * e_full, i_max, Q_max, dz)
 
 
 @njit(cache=True, inline="always")
 def _rk4_lanes(
-    S, ks0, ksm, ks1, cb0, cbm, cb1, c, h, hh, h6, e_half, e_full, i_max, Q_max, dz, noisy
+    S, G, ks0, ksm, ks1, cb0, cbm, cb1, c, h, hh, h6, e_half, e_full, i_max, Q_max, dz, noisy
 ):  # pragma: no cover
-    """One RK4 step of the 16 lanes of a block."""
-    for j in range(16):
-        zj = S[_Z * 16 + j]
-        uj = S[_U * 16 + j]
-        # exact solution of the 1st-order reference LPF over a held input
-        zm = uj + (zj - uj) * e_half
-        z1 = uj + (zj - uj) * e_full
-        y = rk4_step(
-            _lane_state(S, j),
-            _lane_noise(S, j),
-            zj,
-            zm,
-            z1,
-            ks0,
-            ksm,
-            ks1,
-            cb0,
-            cbm,
-            cb1,
-            c,
-            h,
-            hh,
-            h6,
-            noisy,
-        )
-        _store_lane(S, j, y, z1, i_max, Q_max, dz)
+    """One RK4 step of lanes 0 .. 8 G - 1 of a block: G passes of an 8-lane loop (one AVX-512
+    vector of float64; the literal 8 and the row stride 16 let LLVM vectorise it without runtime
+    alias checks), so a block of at most 8 runs costs half a full one."""
+    for g in range(G):
+        for jj in range(8):
+            j = g * 8 + jj
+            zj = S[_Z * 16 + j]
+            uj = S[_U * 16 + j]
+            # exact solution of the 1st-order reference LPF over a held input
+            zm = uj + (zj - uj) * e_half
+            z1 = uj + (zj - uj) * e_full
+            y = rk4_step(
+                _lane_state(S, j),
+                _lane_noise(S, j),
+                zj,
+                zm,
+                z1,
+                ks0,
+                ksm,
+                ks1,
+                cb0,
+                cbm,
+                cb1,
+                c,
+                h,
+                hh,
+                h6,
+                noisy,
+            )
+            _store_lane(S, j, y, z1, i_max, Q_max, dz)
 
 
 @njit(cache=True)

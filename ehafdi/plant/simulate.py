@@ -218,7 +218,9 @@ def simulate(
     threads
         numba threads for this call (default: numba's current setting). Never changes the numbers.
     block
-        Runs per SIMD block (a performance knob; never changes the numbers).
+        Runs per block (a performance knob; never changes the numbers). Each block's runs go in
+        vector items of up to 16 runs (8-lane SIMD groups, spare lanes repeating a run), a lone
+        run through the scalar path; see :func:`work_items`.
 
     Returns
     -------
@@ -307,7 +309,7 @@ def _simulate(
         float(fault.magnitude),
         float(ft.onset),
         float(ft.full),
-        *work_items(R, block),
+        *work_items(R, block, _threads(threads)),
         meas,
         states,
         counts,
@@ -322,44 +324,71 @@ def _simulate(
     )
 
 
-# A work item is a 16-lane vector block (part-filled ones repeat a run in the spare lanes) or
-# runs simulated one by one in scalars. One thread of the bench machine (AVX-512, see
-# docs/performance.md) takes about the time of SCALAR_MAX_RUNS + 1 scalar runs for one vector
-# block, so a block's last group of at most that many runs goes scalar.
+# A work item is a vector block of up to 16 runs, stepped in 8-lane groups (one AVX-512 vector
+# of float64; a part-filled group repeats a run in its spare lanes), or runs simulated one by one
+# in scalars. On one thread of the bench machine (docs/performance.md) a group of 8 lanes costs
+# about 1.3 scalar runs: groups of SCALAR_MAX_RUNS runs or fewer go scalar.
 LANES = 16
-SCALAR_MAX_RUNS = 2
+GROUP = 8
+SCALAR_MAX_RUNS = 1
 
 
-def work_items(n_runs: int, block: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Split runs 0..n_runs-1 into blocks of ``block`` runs and each block into kernel work items.
+def work_items(
+    n_runs: int, block: int, threads: int = 1
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Split runs 0..n_runs-1 into blocks of ``block`` runs and each block into kernel work items
+    of up to 16 runs; while there are fewer items than ``threads``, a 16-run item is split in two
+    (the same CPU time, half the wall time).
 
     Returns
     -------
     start, length : (n_items,) int64
         First run and number of runs of each item.
     vector : (n_items,) bool
-        The item is one vector block of <= 16 runs (else: its runs one by one, scalar).
+        The item is one vector block (else: its runs one by one, scalar).
     """
-    start, length, vector = [], [], []
+    items: list[tuple[int, int, bool]] = []
+
+    def add(g0: int, m: int) -> None:
+        if m <= SCALAR_MAX_RUNS:
+            items.extend((r, 1, False) for r in range(g0, g0 + m))
+        else:
+            items.append((g0, m, True))
+
     for b0 in range(0, n_runs, block):
-        n = min(block, n_runs - b0)
-        for g0 in range(b0, b0 + n, LANES):
-            m = min(LANES, b0 + n - g0)
-            if m <= SCALAR_MAX_RUNS:
-                # few runs: one item per run, so they spread over the threads
-                for r in range(g0, g0 + m):
-                    start.append(r)
-                    length.append(1)
-                    vector.append(False)
+        end = min(b0 + block, n_runs)
+        for g0 in range(b0, end, LANES):
+            m = min(LANES, end - g0)
+            if m > GROUP and m - GROUP <= SCALAR_MAX_RUNS:
+                add(g0, GROUP)  # a full group and a scalar run, not two groups
+                add(g0 + GROUP, m - GROUP)
             else:
-                start.append(g0)
-                length.append(m)
-                vector.append(True)
+                add(g0, m)
+    while len(items) < threads:
+        wide = [i for i, it in enumerate(items) if it[1] > GROUP]
+        if not wide:
+            break
+        g0, m, _ = items.pop(wide[0])
+        add(g0, GROUP)
+        add(g0 + GROUP, m - GROUP)
+    items.sort()
+    start, length, vector = zip(*items, strict=True)
     return (
         np.array(start, dtype=np.int64),
         np.array(length, dtype=np.int64),
         np.array(vector, dtype=np.bool_),
     )
+
+
+def _threads(threads: int | None) -> int:
+    """The numba thread count a call with ``threads`` runs on."""
+    import numba
+
+    if threads is None:
+        return numba.get_num_threads()
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ConfigError(f"threads = {threads!r}: expected a positive integer")
+    return min(threads, numba.config.NUMBA_NUM_THREADS)
 
 
 def _call_kernel(kernels, threads: int | None, *args) -> None:

@@ -24,9 +24,9 @@ def test_same_seed_same_bits_whatever_the_batch_split_or_threads():
 
     # with process noise on, so all three random streams are checked
     sc = replace(short(0.5), process_noise=ProcessNoise(q=(1e-6, 1e-3, 1.0, 1e-4, 1.0, 1e-6)))
-    # 37 runs in blocks of 16: two full 16-lane vector blocks and one with 5 runs (its 11 spare
-    # lanes repeat a run); the parts below go through the scalar path (1 run, block=1) and
-    # through part-filled vector blocks (block=3)
+    # 37 runs in blocks of 16: two full vector blocks (two 8-lane groups each) and one of 5 runs
+    # (its 3 spare lanes repeat a run); the parts below go through the scalar path (1 run,
+    # block=1) and through part-filled vector blocks (block=3)
     full = simulate(sc, runs=37, block=16)
     two = min(2, numba.config.NUMBA_NUM_THREADS)
     parts = [
@@ -57,15 +57,16 @@ def test_small_batches_give_the_bits_of_a_large_one(integrator, monkeypatch):
     # F4 changes the plant inside the steps (the per-step ramp): move its ramp into the run
     sc = replace(sc, faults=replace(sc.faults, onset=0.1, full=0.2))
     fault = FaultCase("F4", 100.0)
-    big = simulate(sc, fault, runs=64)  # four full 16-lane vector blocks
+    big = simulate(sc, fault, runs=64)  # four full vector blocks of 16 runs
     # the default choice of path, then every small batch forced vector, then forced scalar
     for scalar_max in (wrapper.SCALAR_MAX_RUNS, 0, 16):
         monkeypatch.setattr(wrapper, "SCALAR_MAX_RUNS", scalar_max)
-        for n in (1, 3, 5, 8, 15):
+        for n in (1, 3, 5, 8, 15, 16):
             runs = list(range(60, 60 - 4 * n, -4))  # spread out, in descending order
             _, length, vector = wrapper.work_items(n, 16)
             assert list(vector) == ([False] * n if n <= scalar_max else [True])
             assert sum(length) == n
+            # (on two threads, simulate splits 15 and 16 runs into two items)
             part = simulate(sc, fault, runs=runs)
             for j, r in enumerate(runs):
                 assert np.array_equal(
@@ -73,6 +74,12 @@ def test_small_batches_give_the_bits_of_a_large_one(integrator, monkeypatch):
                 )
                 assert np.array_equal(bits(part.states.values[j]), bits(big.states.values[r]))
                 assert np.array_equal(part.counts[j], big.counts[r])
+    monkeypatch.undo()
+    assert [n.tolist() for n in wrapper.work_items(16, 16, threads=2)] == [
+        [0, 8],
+        [8, 8],
+        [True, True],
+    ]
 
 
 def test_streams_do_not_depend_on_the_fault_case():
