@@ -424,13 +424,14 @@ def _call_kernel(kernels, threads: int | None, *args) -> None:
     if not np.all(covered == 1):
         raise AssertionError("plant kernel: work items do not cover every run once")
 
-    if threads is None:
+    # no more threads than work items: an idle OpenMP thread only costs (measured: a single run
+    # takes 7 % longer on 2 threads than on 1 when the other core is busy)
+    n_threads = min(_threads(threads), len(start))
+    before = numba.get_num_threads()
+    if n_threads == before:
         kernels.simulate_batch(*args)
         return
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ConfigError(f"threads = {threads!r}: expected a positive integer")
-    before = numba.get_num_threads()
-    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(n_threads)
     try:
         kernels.simulate_batch(*args)
     finally:
