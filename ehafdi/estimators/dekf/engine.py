@@ -1,7 +1,9 @@
 """Validating wrappers around the dual EKF kernels.
 
 :func:`run_filter` checks shapes, dtypes and values, allocates the outputs and calls
-:func:`ehafdi.estimators.dekf._kernels.dekf_runs` (one call per thread). :func:`discrete_step` and :func:`van_loan`
+:func:`ehafdi.estimators.dekf._kernels.dekf_runs` or, for a batch, the same filter in SIMD lanes,
+:func:`ehafdi.estimators.dekf._lanes.dekf_lanes` (one call per thread; the same bits).
+:func:`discrete_step` and :func:`van_loan`
 expose one discrete step of a model and its van Loan noise (used by the tests and the benchmark).
 numba is imported only when one of these runs.
 """
