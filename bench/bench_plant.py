@@ -7,6 +7,8 @@ reference (Radau, rtol = atol = 1e-10) on the same equations.
     python bench/bench_plant.py                  # 12 s runs, batch of 64, reference over 12 s
     python bench/bench_plant.py --ref-t-end 2    # cheaper reference (errors over the first 2 s)
 
+    python bench/bench_plant.py --compile        # only: the first call's compile time, empty cache
+
 The paper's setting also gets a small batch (``--small``, default 5 runs: the residual bank's
 chunks are 5..16 runs), which fills a third of a 16-lane vector block.
 """
@@ -17,6 +19,9 @@ import argparse
 import math
 import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 from dataclasses import replace
 
@@ -105,6 +110,35 @@ def cpu_name() -> str:
     return platform.processor() or "unknown CPU"
 
 
+_FIRST_CALL = """
+import time
+from dataclasses import replace
+from ehafdi.plant import simulate
+from ehafdi.scenario import Scenario
+from ehafdi.scenario.spec import TimingSpec
+sc = replace(Scenario(), timing=TimingSpec(t_end=0.01, steady_start=0.005))
+t = time.perf_counter()
+simulate(sc, runs=3)
+print(time.perf_counter() - t)
+"""
+
+
+def compile_time() -> float:
+    """Seconds of the first simulate() call in a fresh interpreter with an empty numba cache
+    (numba's compilation of the plant kernel, plus a 10 ms simulation)."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        out = subprocess.run(
+            [sys.executable, "-c", _FIRST_CALL],
+            env=env,
+            cwd=cache,  # not the checkout: import ehafdi as this interpreter does
+            check=True,
+            capture_output=True,
+            text=True,
+        )
+    return float(out.stdout.split()[-1])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--t-end", type=float, default=12.0, help="simulated seconds per run")
@@ -112,7 +146,11 @@ def main() -> None:
     ap.add_argument("--small", type=int, default=5, help="runs in the small batch (RK4 10 µs)")
     ap.add_argument("--repeat", type=int, default=3, help="best of N for ehafdi timings")
     ap.add_argument("--ref-t-end", type=float, default=12.0, help="seconds for the error check")
+    ap.add_argument("--compile", action="store_true", help="only time the kernel's compilation")
     args = ap.parse_args()
+    if args.compile:
+        print(f"first simulate() call with an empty numba cache: {compile_time():.1f} s")
+        return
 
     import numba
 
