@@ -59,9 +59,9 @@ __all__ = [
     "source_hash",
 ]
 
-# runs per chunk: a 20-run D-matrix case is two chunks (balances 2 workers), and 10 runs fill most
-# of one 16-lane plant block (a partial block still takes the vector path)
-DEFAULT_CHUNK_RUNS = 10
+# runs per chunk: one 8-run group of the plant's and of the dual EKF's SIMD lanes (a chunk of
+# 10 would cost 16 in both); a 20-run D-matrix case is three chunks (24 runs computed)
+DEFAULT_CHUNK_RUNS = 8
 BANK_FORMAT = 1  # bump when the meaning of a stored chunk changes
 STORAGES = ("float64", "float32")
 """Storage dtypes of a bank's chunks (:class:`ResidualBank` ``storage``, ``$EHAFDI_BANK_STORAGE``)."""

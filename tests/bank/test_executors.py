@@ -74,7 +74,7 @@ def test_dask_local_cluster_matches_local(tmp_path, monkeypatch):
     np.testing.assert_array_equal(local.values, remote.values)
 
 
-PLUGIN = '''
+PLUGIN = """
 from dataclasses import dataclass
 
 from ehafdi.estimators import Estimator, EstimatorConfig
@@ -99,7 +99,7 @@ class Gain(Estimator):
 
 def register(registry):
     registry.add(Gain)
-'''
+"""
 
 
 def test_directory_plugin_estimators_reach_spawned_workers(tmp_path):
@@ -118,7 +118,9 @@ def test_directory_plugin_estimators_reach_spawned_workers(tmp_path):
     inline = ResidualBank(tmp_path / "a", chunk_runs=2).residuals(sc, case, 4, [est])
     ex = make_executor(jobs=2)
     try:
-        pooled = ResidualBank(tmp_path / "b", chunk_runs=2).residuals(sc, case, 4, [est], executor=ex)
+        pooled = ResidualBank(tmp_path / "b", chunk_runs=2).residuals(
+            sc, case, 4, [est], executor=ex
+        )
     finally:
         ex.shutdown()
     assert inline.values.tobytes() == pooled.values.tobytes()
