@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ehafdi.estimators.dekf.models import model_fj
+from ehafdi.estimators.dekf.models import model_beta, model_fj, model_fjb
 
 MODE_DUAL, MODE_DUAL_STATIC, MODE_JOINT = 0, 1, 2
 
@@ -72,6 +72,7 @@ def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
     p = th.shape[0]
     c = Z.shape[1]  # n + p (no input columns: a noise-free input) or n + p + 2
     h = T / nsub
+    beta = model_beta(model, th, prm)  # θ is fixed over the period: one exp, not one per stage
     for i in range(n):
         xo[i] = x[i]
         for j in range(c):
@@ -102,12 +103,19 @@ def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
                 u = u0
                 du0 = 1.0
                 du1 = 0.0
-            # stage point: x + a·k_prev, Z + a·dK_prev
+            # stage point: x + a·k_prev, Z + a·dK_prev. At the first stage (a = 0) Z itself:
+            # Z + 0·dK = Z exactly, as Z never holds −0.0 (it starts at I and only ever has
+            # sums added; a zero sum of nonzero terms is +0.0) and dK is finite wherever Z is
             for i in range(n):
                 xs[i] = xo[i] + a * kacc[i]
-                for j in range(c):
-                    Zs[i, j] = Z[i, j] + a * dK[i, j]
-            model_fj(model, xs, u, th, prm, f, A, Fth, Fu)
+            if stage == 0:
+                Zin = Z
+            else:
+                Zin = Zs
+                for i in range(n):
+                    for j in range(c):
+                        Zs[i, j] = Z[i, j] + a * dK[i, j]
+            model_fjb(model, xs, u, th, beta, prm, f, A, Fth, Fu)
             # dK = A·Zs + [0 | ∂f/∂θ | ∂f/∂u·∂u/∂u0 | ∂f/∂u·∂u/∂u1], skipping A's structural zeros
             for i in range(n):
                 kacc[i] = f[i]
@@ -118,7 +126,7 @@ def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
                     aiq = A[i, q]
                     if aiq != 0.0:
                         for j in range(c):
-                            dK[i, j] += aiq * Zs[q, j]
+                            dK[i, j] += aiq * Zin[q, j]
                 for j in range(p):
                     dK[i, n + j] += Fth[i, j]
                 if c > n + p:

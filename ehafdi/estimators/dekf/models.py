@@ -37,8 +37,10 @@ __all__ = [
     "LINEAR",
     "MODEL_SIZES",
     "equilibrium",
+    "model_beta",
     "model_f",
     "model_fj",
+    "model_fjb",
     "model_jac",
     "plant_vector",
 ]
@@ -213,11 +215,26 @@ def model_jac(model, x, u, th, prm, A, Fth, Fu):
 
 
 @njit(cache=True)
+def model_beta(model, th, prm):
+    """β = β_nom·e^θ_β of the E1/E2 models (0 for the others): fixed while θ is, so a caller
+    evaluating the model several times at one θ computes it once for :func:`model_fjb`."""
+    if model == 1 or model == 2:
+        return prm[_BNOM] * math.exp(th[1])  # β = β_nom e^θ_β (log-parameterised: β̂ > 0)
+    return 0.0
+
+
+@njit(cache=True)
 def model_fj(model, x, u, th, prm, f, A, Fth, Fu):
     """``f(x, u, θ)`` and its analytic Jacobians in one pass (shared transcendental terms).
 
     ``f`` (n,), ``A = ∂f/∂x`` (n, n), ``Fth = ∂f/∂θ`` (n, p), ``Fu = ∂f/∂u`` (n,).
     """
+    model_fjb(model, x, u, th, model_beta(model, th, prm), prm, f, A, Fth, Fu)
+
+
+@njit(cache=True)
+def model_fjb(model, x, u, th, beta, prm, f, A, Fth, Fu):
+    """:func:`model_fj` with β = :func:`model_beta` given (the same numbers)."""
     n = x.shape[0]
     p = th.shape[0]
     for i in range(n):  # element loops: cheaper to compile than slice fills
@@ -257,7 +274,6 @@ def model_fj(model, x, u, th, prm, f, A, Fth, Fu):
         return
     f[1] = g_m * (-ks * x[0] - prm[_B] * x[1] + prm[_A] * x[2])
     A[1, 2] = g_m * prm[_A]
-    beta = prm[_BNOM] * math.exp(th[1])  # β = β_nom e^θ_β (log-parameterised: β̂ > 0)
     c = 4.0 * beta / prm[_V]
     # smoothed dead zone s(d_a) and its slope, sharing the exponentials
     dz = prm[_DZ]
@@ -268,7 +284,10 @@ def model_fj(model, x, u, th, prm, f, A, Fth, Fu):
     # skip the exponentials there (most of the time; they dominate the model's cost)
     e1 = math.exp(-abs(z1)) if abs(z1) < 40.0 else 0.0
     e2 = math.exp(-abs(z2)) if abs(z2) < 40.0 else 0.0
-    s = eps_dz * ((max(z1, 0.0) + math.log1p(e1)) - (max(z2, 0.0) + math.log1p(e2)))
+    # log1p(+0.0) is exactly +0.0: skip the call where the tail vanished
+    l1 = math.log1p(e1) if e1 > 0.0 else 0.0
+    l2 = math.log1p(e2) if e2 > 0.0 else 0.0
+    s = eps_dz * ((max(z1, 0.0) + l1) - (max(z2, 0.0) + l2))
     ds = (1.0 / (1.0 + e1) if z1 >= 0.0 else e1 / (1.0 + e1)) + (
         1.0 / (1.0 + e2) if z2 >= 0.0 else e2 / (1.0 + e2)
     )
