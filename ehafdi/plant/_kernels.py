@@ -27,7 +27,16 @@ N_PARAMS = 22
 FAULT_NONE, FAULT_F1, FAULT_F2, FAULT_F3, FAULT_F4, FAULT_F5 = 0, 1, 2, 3, 4, 5
 
 
-@njit(cache=True, inline="always")
+def _in_scalar_run(expr, caller_ir, callee_ir) -> bool:
+    """numba inline cost model of the small helpers: inline them at numba IR level into
+    :func:`_scalar_run` only. There LLVM then keeps the dead-zone and flow-sign tests as
+    (predicted) branches off the run's latency chain; everywhere else LLVM inlines them after
+    optimising each on its own (selects, which the vector lanes need anyway), and numba's IR
+    inlining -- deep copies of the callee's IR, most of the compile time -- is left out."""
+    return caller_ir.func_id.func_name == "_scalar_run"
+
+
+@njit(cache=True, inline=_in_scalar_run)
 def dead_zone(d, dz):
     """Spool overlap dead zone: zero inside ±dz, shifted by dz outside."""
     if d > dz:
@@ -37,14 +46,14 @@ def dead_zone(d, dz):
     return 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_in_scalar_run)
 def servo_current(xn, xc, K_v, K_pK_pfb, i_max):
     """Unsaturated and saturated servo current i_c = K_v (x_n + K_p K_pfb x_c) [mA]."""
     ic_raw = K_v * (xn + K_pK_pfb * xc)
     return ic_raw, min(max(ic_raw, -i_max), i_max)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_in_scalar_run)
 def valve_flow(da, P, Co, P_s, dz, Q_max):
     """Unsaturated and saturated load flow Q_d of the critically centred 4-way spool [cm³/s]."""
     s = dead_zone(da, dz)
@@ -116,7 +125,7 @@ def rhs(
     return dx, dv, dP, dda, ddb, dxn, ic_raw, q_raw
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_in_scalar_run)
 def ramp(t, onset, full):
     """Fault profile: 0 before onset, linear to 1 at full, 1 after."""
     if t <= onset:
@@ -126,7 +135,7 @@ def ramp(t, onset, full):
     return (t - onset) / (full - onset)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_in_scalar_run)
 def _rhs_t(y, z, ks, cb, c, w, noisy):  # pragma: no cover
     """:func:`rhs` on a state tuple ``y`` and a process-noise tuple ``w``."""
     return rhs(
@@ -134,7 +143,7 @@ def _rhs_t(y, z, ks, cb, c, w, noisy):  # pragma: no cover
     )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_in_scalar_run)
 def _shift(y, hs, k):  # pragma: no cover
     """The RK4 stage argument y + hs k (state tuples)."""
     return (
@@ -147,7 +156,7 @@ def _shift(y, hs, k):  # pragma: no cover
     )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline=_in_scalar_run)
 def _combine(y, h6, k1, k2, k3, k4):  # pragma: no cover
     """The RK4 update y + h/6 (k1 + 2 k2 + 2 k3 + k4), then k1's unsaturated i_c and Q_d."""
     return (
@@ -366,7 +375,7 @@ def _vector_block(
         counts[r0 + j, 2] = np.int64(S[_CD * 16 + j])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _lane_state(S, j):  # pragma: no cover
     """Lane j's (x, v, P_m, d_a, d_b, x_n)."""
     return (
@@ -379,7 +388,7 @@ def _lane_state(S, j):  # pragma: no cover
     )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _lane_noise(S, j):  # pragma: no cover
     """Lane j's process-noise inputs w1..w6 (held over the output period)."""
     return (
@@ -392,7 +401,7 @@ def _lane_noise(S, j):  # pragma: no cover
     )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _store_lane(S, j, y, z1, i_max, Q_max, dz):  # pragma: no cover
     """Write lane j's new state and count its saturations (sampled at the step's start: the
     lane's d_a is still the old one when this reads it)."""
