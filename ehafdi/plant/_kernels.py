@@ -206,7 +206,7 @@ def euler_step(y, w, z0, ks0, cb0, c, h, noisy):  # pragma: no cover
 # of the output period, and the three step counters (float64 counts, exact below 2**53).
 _X, _V, _P, _DA, _DB, _XN, _Z, _U, _W, _CI, _CQ, _CD = 0, 1, 2, 3, 4, 5, 6, 7, 8, 14, 15, 16
 N_ROWS = 17
-LANES = 16  # runs per vector block; must equal the literal 16 of the lane loops in _vector_block
+LANES = 16  # runs per vector block: the literal row stride 16 of _vector_block (two groups of 8)
 
 
 @njit(cache=True)
@@ -232,12 +232,13 @@ def _vector_block(
     states,
     counts,
 ):  # pragma: no cover - compiled
-    """Runs r0 .. r0 + nl - 1 (nl <= 16) as the 16 SIMD lanes of one block. Lanes nl..15 repeat
-    run r0 + nl - 1's inputs and their outputs are dropped, so the lane loops always have the
-    literal trip count 16: all lanes live in one array at constant offsets (no runtime alias
-    checks, no scalar remainder) and a part-filled block costs what a full one does."""
-    # Every lane loop below is `for j in range(16)` with 16 written out: LLVM only sees the
-    # constant trip count (and vectorises without checks) when it is a literal.
+    """Runs r0 .. r0 + nl - 1 (nl <= 16) in the SIMD lanes of one block, stepped as G = 1 or 2
+    groups of 8 lanes. Lanes nl .. 8 G - 1 repeat run r0 + nl - 1's inputs and their outputs
+    are dropped, so the stepping loops always have the literal trip count 8: all lanes live in
+    one array at constant offsets (no runtime alias checks, no scalar remainder) and a
+    part-filled group costs what a full one does."""
+    # The lane loops are written with literal 8 / 16: LLVM only sees a constant trip count and
+    # stride (and vectorises without checks) when it is a literal.
     S = np.zeros(N_ROWS * 16)
     h = p[19]
     e_half = p[20]
@@ -620,8 +621,8 @@ def simulate_batch(
     states,
     counts,
 ):  # pragma: no cover - compiled
-    """Simulate ``R`` runs of the EHA as work items (16-lane vector blocks or single scalar runs)
-    in parallel.
+    """Simulate ``R`` runs of the EHA as work items (vector blocks of up to 16 runs, or runs
+    one by one in scalars) in parallel.
 
     Parameters
     ----------

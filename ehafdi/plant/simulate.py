@@ -327,7 +327,7 @@ def _simulate(
 # A work item is a vector block of up to 16 runs, stepped in 8-lane groups (one AVX-512 vector
 # of float64; a part-filled group repeats a run in its spare lanes), or runs simulated one by one
 # in scalars. On one thread of the bench machine (docs/performance.md) a group of 8 lanes costs
-# about 1.3 scalar runs: groups of SCALAR_MAX_RUNS runs or fewer go scalar.
+# about 1.4 scalar runs: groups of SCALAR_MAX_RUNS runs or fewer go scalar.
 LANES = 16
 GROUP = 8
 SCALAR_MAX_RUNS = 1
