@@ -296,11 +296,12 @@ def compute_chunks(
         ]
 
 
-def warm_up(scenario: Scenario, estimators: tuple[Estimator, ...], part: str) -> None:
+def warm_up(scenario: Scenario, estimators: tuple[Estimator, ...], part: str, n_runs: int) -> None:
     """Compile ``part`` ("plant" or "estimators") in this worker, or load it from numba's cache.
 
-    A few samples on short copies of the real inputs, so the kernels get the signatures the real
-    chunks use. Sent to two workers before the chunks (:meth:`ResidualBank._run`): on a cold
+    A few samples of ``n_runs`` runs (a chunk's: batch size picks the kernel, e.g. the dual EKF's
+    SIMD lanes from 3 runs on) on short copies of the real inputs, so the kernels compiled are
+    the ones the real chunks use. Sent to two workers before the chunks (:meth:`ResidualBank._run`): on a cold
     numba cache each worker compiles one half, and every worker then loads the other half from
     the cache instead of compiling everything at once (the plant takes about 7 s of CPU to
     compile, the dual-EKF engine about 12 s). Best effort: a failure here is left for the real
@@ -312,10 +313,11 @@ def warm_up(scenario: Scenario, estimators: tuple[Estimator, ...], part: str) ->
         try:
             if part == "plant":
                 short = replace(scenario.timing, t_end=0.02, steady_start=0.01)
-                simulate(replace(scenario, timing=short), NF, runs=2)
+                simulate(replace(scenario, timing=short), NF, runs=n_runs)
             else:
                 dt = 1.0 / scenario.timing.output_rate
-                meas = SignalSet(MEASUREMENTS, np.zeros((2, len(MEASUREMENTS), 20)), dt, 0.0)
+                shape = (n_runs, len(MEASUREMENTS), 20)
+                meas = SignalSet(MEASUREMENTS, np.zeros(shape), dt, 0.0)
                 for est in estimators:
                     est.run_many([meas, meas])
         except Exception:  # the real computation reports it
@@ -653,8 +655,10 @@ class ResidualBank:
                 # compile the plant in one worker and the estimators in another, then start
                 ests = tuple({id(e): e for t in tasks for es in t.parts.values()
                               for e, _, _ in es}.values())  # fmt: skip
-                warm = [executor.submit(warm_up, tasks[0].scenario, ests, part)
-                        for part in ("plant", "estimators")]  # fmt: skip
+                sc, n = tasks[0].scenario, len(tasks[0].runs)
+                warm = [
+                    executor.submit(warm_up, sc, ests, part, n) for part in ("plant", "estimators")
+                ]
                 for fut in warm:
                     fut.result()
             for task in tasks:
