@@ -1,9 +1,10 @@
 """Benchmark of ``ehafdi roc``, side by side in one process.
 
 1. The grid evaluation alone: DH1's one-pass sweep over its whole .hyp grid on R runs × 12 000
-   samples, against (a) a loop calling ``Hypothesis.evaluate`` once per grid point (timed on a
-   sample of grid points, extrapolated per point and stated so) and (b) the time to read the
-   residuals once from a warm residual bank (the floor any evaluation pays).
+   samples (window [8 s, 12 s)), against (a) a loop calling ``Hypothesis.evaluate`` once per grid
+   point on the samples the window needs (timed on a sample of grid points, extrapolated per
+   point and stated so; both sides on every core) and (b) the time to read the residuals once
+   from a warm residual bank (the floor any evaluation pays).
 2. End to end: ``ehafdi roc --hyp hypotheses/dh1.hyp`` with its defaults, from a cold cache (a fresh
    bank directory and a fresh ``NUMBA_CACHE_DIR``: compilation included) and then three times
    warm, as subprocesses.
@@ -20,6 +21,7 @@ the bank read uses the real bank on the default scenario (built first if missing
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
 import subprocess
@@ -52,17 +54,23 @@ def bench_grid(runs: int, loop_points: int, cache: str | None, jobs: int | None)
     data = _synthetic(runs, 12_000)
     win = slice(8000, 12000)
     hyp.sweep({k: v[:2] for k, v in data.items()}, grid, window=win, rate=1000.0)  # warm-up / JIT
-    t0 = time.perf_counter()
-    sw = hyp.sweep(data, grid, window=win, rate=1000.0)
-    t_sweep = time.perf_counter() - t0
+    t_sweep = math.inf
+    for _ in range(3):  # best of 3 (the loop's figure is a mean over its points)
+        t0 = time.perf_counter()
+        sw = hyp.sweep(data, grid, window=win, rate=1000.0)
+        t_sweep = min(t_sweep, time.perf_counter() - t0)
     # the loop over grid points: evaluate + count, on `loop_points` points spread over the grid
     rng = np.random.default_rng(1)
     names = list(grid)
     idx = [tuple(int(rng.integers(len(grid[a]))) for a in names) for _ in range(loop_points)]
+    # the loop evaluates what the sweep reads: the window and the warm-up samples before it
+    # (decisions at k read samples k − warm-up … k only); both use every core (threads=None)
+    lo = win.start - hyp.warmup(1000.0)
+    part = {k: v[:, lo : win.stop] for k, v in data.items()}
     t0 = time.perf_counter()
     for ij in idx:
         th = {a: grid[a][i] for a, i in zip(names, ij, strict=True)}
-        d = hyp.evaluate(data, th, rate=1000.0)[:, win]
+        d = hyp.evaluate(part, th, rate=1000.0)[:, win.start - lo :]
         alarms = d.sum(axis=1)
         assert np.array_equal(alarms, sw.alarms[(slice(None), *ij)])
     t_loop_point = (time.perf_counter() - t0) / loop_points

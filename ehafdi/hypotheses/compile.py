@@ -572,6 +572,7 @@ class Hypothesis:
         fixed: Mapping[str, float] | None = None,
         window: slice = slice(None),
         rate: float | None = None,
+        threads: int | None = None,
     ):
         """Alarm counts, defined counts and first alarms over a threshold grid, in one pass.
 
@@ -580,7 +581,7 @@ class Hypothesis:
         """
         from ehafdi.hypotheses.sweep import sweep
 
-        return sweep(self, signals, grid, fixed=fixed, window=window, rate=rate)
+        return sweep(self, signals, grid, fixed=fixed, window=window, rate=rate, threads=threads)
 
     def sweep_plan(self, names: tuple[str, ...] | list[str]) -> dict[str, str | None]:
         """For each swept threshold: None when it sweeps in one pass, else why it is direct."""

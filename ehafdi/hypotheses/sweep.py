@@ -378,6 +378,7 @@ def sweep(
     fixed: Mapping[str, float] | None = None,
     window: slice = slice(None),
     rate: float | None = None,
+    threads: int | None = None,
 ) -> Sweep:
     """Alarm and defined counts and first alarms for every run and grid point.
 
@@ -395,6 +396,8 @@ def sweep(
         The samples counted (a slice of sample indices, step 1); the whole run by default.
     rate
         Samples per second, for duration windows.
+    threads
+        Threads for blocks of runs (default: the CPU count); the counts do not depend on it.
 
     Returns
     -------
@@ -410,11 +413,18 @@ def sweep(
         )
     k0, k1, _ = window.indices(n)
     k1 = max(k0, k1)
+    window_abs = (k0, k1)
     windows = hyp.resolve_windows(rate)
     warm = min(hyp.warmup(rate), n)
     the_plan = plan(hyp.tree, axes)
     rows = math.prod(lead)
     flat = {k: np.broadcast_to(v, (*lead, n)).reshape(rows, n) for k, v in arrays.items()}
+    # A decision at sample k reads samples k − warm … k only (trailing windows), so a window past
+    # the warm-up needs the samples from k0 − warm on: evaluate only those, shift indices back.
+    lo = k0 - warm if k0 > warm else 0
+    if lo:
+        flat = {k: v[:, lo:k1] for k, v in flat.items()}
+        n, k0, k1 = k1 - lo, k0 - lo, k1 - lo
     shape = tuple(len(v) for v in values)
     alarms = np.zeros((rows, *shape), dtype=np.int64)
     defined = np.zeros((rows, *shape), dtype=np.int64)
@@ -437,6 +447,7 @@ def sweep(
             k1,
             alarms,
             first,
+            threads,
         )
         defined += k1 - main0  # past the warm-up every sample is defined
     pre1 = min(k1, warm)
@@ -444,6 +455,8 @@ def sweep(
         _prefix(
             hyp, flat, rows, windows, fixed_values, axes, values, k0, pre1, alarms, defined, first
         )
+    if lo:
+        first = np.where(first >= 0, first + lo, -1)
     out_shape = lead + shape
     return Sweep(
         axes=axes,
@@ -453,22 +466,39 @@ def sweep(
         first=first.reshape(out_shape),
         direct=the_plan.direct,
         reasons={t: r for t, r in the_plan.reasons.items() if t in the_plan.direct and r},
-        window=(k0, k1),
+        window=window_abs,
         fixed=fixed_values,
     )
 
 
 def _main(
-    hyp, the_plan: Plan, flat, rows, n, windows, fixed_values, grid_of, axes, k0, k1, alarms, first
+    hyp,
+    the_plan: Plan,
+    flat,
+    rows,
+    n,
+    windows,
+    fixed_values,
+    grid_of,
+    axes,
+    k0,
+    k1,
+    alarms,
+    first,
+    threads=None,
 ) -> None:
     """Samples k0..k1-1 (all past the warm-up): one-pass cuts and joint counting."""
     from ehafdi.hypotheses import _kernels
+    from ehafdi.hypotheses.compile import _check_threads
+
+    threads = _check_threads(threads)
 
     direct = the_plan.direct
     onepass = the_plan.onepass
     dims = [len(grid_of[t]) for t in onepass]
     cells = math.prod(g + 1 for g in dims)
-    chunk = max(1, _CHUNK_SAMPLES // n)
+    # blocks of runs: bounded working memory, and at least two per thread to balance them
+    chunk = max(1, min(_CHUNK_SAMPLES // n, -(-rows // (2 * threads))))
     for combo in itertools.product(*(range(len(grid_of[t])) for t in direct)):
         thresholds = dict(fixed_values)
         thresholds.update({t: float(grid_of[t][i]) for t, i in zip(direct, combo, strict=True)})
@@ -477,8 +507,8 @@ def _main(
         it = iter(combo)
         for name in axes:
             index.append(next(it) if name in direct else slice(None))
-        for r0 in range(0, rows, chunk):
-            r1 = min(rows, r0 + chunk)
+
+        def block(r0: int, r1: int, thresholds=thresholds, index=index) -> None:
             batch = Batch({k: v[r0:r1] for k, v in flat.items()}, thresholds, windows, n)
             sub = (r1 - r0, n)
             psi = np.ones(sub, dtype=bool)
@@ -491,7 +521,7 @@ def _main(
                 f = np.where(hold.any(axis=1), np.argmax(hold, axis=1) + k0, -1)
                 alarms[(slice(r0, r1), *index)] = a
                 first[(slice(r0, r1), *index)] = f
-                continue
+                return
             cuts = np.empty((len(onepass), *sub), dtype=np.int32)
             for a, t in enumerate(onepass):
                 ev = _Cuts(batch, t, grid_of[t], sub)
@@ -518,6 +548,19 @@ def _main(
                     a_res, f_res = np.flip(a_res, ax), np.flip(f_res, ax)
             alarms[(slice(r0, r1), *index)] = a_res
             first[(slice(r0, r1), *index)] = f_res
+
+        # blocks of runs write disjoint rows of integer counts: the thread count changes nothing
+        blocks = [(r0, min(rows, r0 + chunk)) for r0 in range(0, rows, chunk)]
+        workers = min(threads, len(blocks))
+        if workers <= 1:
+            for r0, r1 in blocks:
+                block(r0, r1)
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                for fut in [pool.submit(block, r0, r1) for r0, r1 in blocks]:
+                    fut.result()
 
 
 def _prefix(hyp, flat, rows, windows, fixed_values, axes, values, k0, k1, alarms, defined, first):

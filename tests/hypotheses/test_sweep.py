@@ -90,15 +90,18 @@ def test_sweep_equals_evaluate_per_grid_point_on_noise():
     }
     h = compile_hypothesis(DH1)
     grid = {"Tx3": np.arange(0.0, 0.16, 0.01), "Tp1": np.arange(0.2, 2.0, 0.2)}
-    sw = h.sweep(sig, grid, window=slice(10, 380))
-    assert sw.direct == () and sw.alarms.shape == (5, 16, 9)
-    for i, j in itertools.product(range(16), range(9)):
-        holds, defined = h.evaluate3(sig, {"Tx3": grid["Tx3"][i], "Tp1": grid["Tp1"][j]})
-        assert np.array_equal(sw.alarms[:, i, j], holds[:, 10:380].sum(1))
-        assert np.array_equal(sw.defined[:, i, j], defined[:, 10:380].sum(1))
-        first = np.where(holds[:, 10:380].any(1), holds[:, 10:380].argmax(1) + 10, -1)
-        assert np.array_equal(sw.first[:, i, j], first)
-    assert sw.alarms.max() > 0 and (sw.first == -1).any()
+    # a window inside DH1's 30-sample warm-up, and one past it (the sweep then reads only the
+    # samples from the window's start minus the warm-up on); one thread and several
+    for k0, threads in ((10, 1), (100, 1), (100, 3)):
+        sw = h.sweep(sig, grid, window=slice(k0, 380), threads=threads)
+        assert sw.direct == () and sw.alarms.shape == (5, 16, 9) and sw.window == (k0, 380)
+        for i, j in itertools.product(range(16), range(9)):
+            holds, defined = h.evaluate3(sig, {"Tx3": grid["Tx3"][i], "Tp1": grid["Tp1"][j]})
+            assert np.array_equal(sw.alarms[:, i, j], holds[:, k0:380].sum(1))
+            assert np.array_equal(sw.defined[:, i, j], defined[:, k0:380].sum(1))
+            first = np.where(holds[:, k0:380].any(1), holds[:, k0:380].argmax(1) + k0, -1)
+            assert np.array_equal(sw.first[:, i, j], first)
+        assert sw.alarms.max() > 0 and (sw.first == -1).any()
 
 
 @pytest.mark.parametrize(
@@ -135,9 +138,11 @@ def test_chunk_boundaries_do_not_change_results(monkeypatch):
     whole = h.sweep(sig, grid)
     monkeypatch.setattr(sweep_mod, "_CHUNK_SAMPLES", 200)  # 2 runs per chunk
     monkeypatch.setattr(sweep_mod, "_PREFIX_CELLS", 100)
-    chunked = h.sweep(sig, grid)
+    chunked = h.sweep(sig, grid, threads=1)
+    threaded = h.sweep(sig, grid, threads=3)  # 4 blocks of runs on 3 threads
     for name in ("alarms", "defined", "first"):
         assert np.array_equal(getattr(whole, name), getattr(chunked, name))
+        assert np.array_equal(getattr(whole, name), getattr(threaded, name))
 
 
 def test_shapes_single_run_and_leading_axes():
