@@ -329,12 +329,16 @@ def run_filter(
         for dst, src in pairs:
             dst[:, :k0] = src
     state_out = np.zeros((n_runs if save_state else 1, S))
-    args = (
+    # the kernels' argument lists: the model and data, [truth], outputs, [states], checkpoints
+    head = (
         int(model), prm, H, R, Qc, float(Ru), x0, P0, theta0, Pw0, Qw, y, u, float(T),
-        int(substeps), bool(linear_input), MODES[mode], int(qd_every), scale, truth_x,
-        truth_theta, use_truth, bool(store_x), innov, nis, theta, sig, xpost, xsd, nees, nees_par,
-        k0, state_in, N if save_state else -1, state_out,
+        int(substeps), bool(linear_input), MODES[mode], int(qd_every), scale,
     )  # fmt: skip
+    truth = (truth_x, truth_theta, use_truth, bool(store_x))
+    outputs = (innov, nis, theta, sig)
+    states = (xpost, xsd, nees, nees_par)
+    checkpoints = (k0, state_in, N if save_state else -1, state_out)
+    args = head + truth + outputs + states + checkpoints
     import numba
 
     if kernel not in ("auto", "lanes", "scalar"):
@@ -351,7 +355,7 @@ def run_filter(
 
         units = -(-n_runs // _lanes.L)  # groups of L runs (the last one padded)
         kern = _lanes.dekf_lanes
-        args = args[:19] + args[23:27] + args[31:]  # no truth, NEES or stored-state arrays
+        args = head + outputs + checkpoints  # no truth, NEES or stored-state arrays
     # threads: numba's setting by default, at most one per run (group); each thread calls the
     # nogil kernel on runs (groups) i, i + t, i + 2t, … (independent: the split changes no bit)
     t = numba.get_num_threads() if threads is None else int(threads)
