@@ -299,12 +299,12 @@ def compute_chunks(
 def warm_up(scenario: Scenario, estimators: tuple[Estimator, ...], part: str, n_runs: int) -> None:
     """Compile ``part`` ("plant" or "estimators") in this worker, or load it from numba's cache.
 
-    A few samples of ``n_runs`` runs (a chunk's: batch size picks the kernel, e.g. the dual EKF's
-    SIMD lanes from 3 runs on) on short copies of the real inputs, so the kernels compiled are
-    the ones the real chunks use. Sent to two workers before the chunks (:meth:`ResidualBank._run`): on a cold
-    numba cache each worker compiles one half, and every worker then loads the other half from
-    the cache instead of compiling everything at once (the plant takes about 7 s of CPU to
-    compile, the dual-EKF engine about 12 s). Best effort: a failure here is left for the real
+    A few samples of ``n_runs`` runs (a chunk's: the batch size picks the kernel, e.g. the dual
+    EKF's SIMD lanes from 3 runs on) on short copies of the real inputs, so the kernels compiled
+    are the ones the real chunks use. :meth:`ResidualBank._run` sends one call per part to the
+    workers before the chunks: on a cold numba cache each part is compiled once, in one worker
+    (about 14 s of CPU each), and the other workers load it from the cache, instead of every
+    worker compiling both at the same time. Best effort: a failure here is left for the real
     chunk to report.
     """
     from ehafdi.plant import MEASUREMENTS, simulate
