@@ -411,11 +411,12 @@ def dekf_runs(
     parameters and their σ, ``xpost``/``xsd`` (runs, N or 1, n) posterior states and σ, ``nees``/``nees_par`` (runs, N) against
     ``truth_x`` (runs, N, n) and ``truth_th`` (runs, N, p) when ``use_truth``.
 
-    Checkpoints: with ``k0 > 0`` each run starts at sample ``k0`` from ``state_in[r]`` (the filter
-    as it was after sample ``k0 − 1``) and the outputs before ``k0`` are left untouched; with
-    ``0 ≤ save_at ≤ N`` the filter after sample ``save_at − 1`` is written to ``state_out[r]``.
-    Both hold the ``engine.state_size(n, p)`` numbers packed by :func:`_pack` (x, θ, P, P^w, Ψ, P_z, Q_d:
-    everything the next step reads), so a resumed run gives the bits of an uninterrupted one.
+    Checkpoints: with ``k0 > 0`` each run starts at sample ``k0`` from ``state_in[r]`` (the
+    filter as it was after sample ``k0 − 1``) and the outputs before ``k0`` are left untouched;
+    with ``0 ≤ save_at ≤ N`` the filter after sample ``save_at − 1`` is written to
+    ``state_out[r]``. Both hold the ``engine.state_size(n, p)`` numbers packed by :func:`_pack`
+    (x, θ, P, P^w, Ψ, P_z, Q_d: everything the next step reads), so a resumed run gives the bits
+    of an uninterrupted one.
     """
     for r in range(first, y.shape[0], stride):
         N, m = y.shape[1], y.shape[2]
