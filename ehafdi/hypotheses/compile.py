@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -364,6 +364,25 @@ class Batch:
         raise TypeError(f"no batch kernel for {node.func}")  # a bug: the table and this disagree
 
 
+def run_blocks(block: Callable[[int, int], None], rows: int, step: int, threads: int) -> None:
+    """Call ``block(r0, r1)`` on consecutive blocks of ``step`` rows, on up to ``threads`` threads.
+
+    Each block must write only its own rows: runs are independent, so the results do not depend
+    on the thread count (numpy ufuncs and the nogil kernels release the GIL).
+    """
+    blocks = [(r0, min(rows, r0 + step)) for r0 in range(0, rows, step)]
+    workers = min(threads, len(blocks))
+    if workers <= 1:
+        for r0, r1 in blocks:
+            block(r0, r1)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for fut in [pool.submit(block, r0, r1) for r0, r1 in blocks]:
+            fut.result()
+
+
 def _check_threads(threads: Any) -> int:
     """The thread count of a batch evaluation: ``None`` → the CPU count, else an int >= 1."""
     if threads is None:
@@ -536,20 +555,7 @@ class Hypothesis:
                 dfn[r0:r1, : und.shape[-1]] = ~und
 
         # a few runs at a time: every intermediate array of one block stays in cache
-        step = max(1, _EVAL_CHUNK // n)
-        blocks = [(r0, min(rows, r0 + step)) for r0 in range(0, rows, step)]
-        workers = min(threads, len(blocks))
-        if workers <= 1:
-            for r0, r1 in blocks:
-                block(r0, r1)
-        else:
-            # runs are independent and each block writes only its own rows, so the bits do not
-            # depend on the thread count; numpy ufuncs and the nogil kernels release the GIL
-            from concurrent.futures import ThreadPoolExecutor
-
-            with ThreadPoolExecutor(max_workers=workers) as pool:
-                for fut in [pool.submit(block, r0, r1) for r0, r1 in blocks]:
-                    fut.result()
+        run_blocks(block, rows, max(1, _EVAL_CHUNK // n), threads)
         return holds.reshape((*lead, n)), None if dfn is None else dfn.reshape((*lead, n))
 
     def stream(self, thresholds: Mapping[str, float], rate: float | None = None):

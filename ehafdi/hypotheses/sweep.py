@@ -36,7 +36,7 @@ import numpy as np
 
 from ehafdi.errors import HypothesisError
 from ehafdi.hypotheses import ast
-from ehafdi.hypotheses.compile import Batch, prepare_signals
+from ehafdi.hypotheses.compile import Batch, _check_threads, prepare_signals, run_blocks
 
 __all__ = ["Plan", "Sweep", "plan", "sweep"]
 
@@ -489,7 +489,6 @@ def _main(
 ) -> None:
     """Samples k0..k1-1 (all past the warm-up): one-pass cuts and joint counting."""
     from ehafdi.hypotheses import _kernels
-    from ehafdi.hypotheses.compile import _check_threads
 
     threads = _check_threads(threads)
 
@@ -550,17 +549,7 @@ def _main(
             first[(slice(r0, r1), *index)] = f_res
 
         # blocks of runs write disjoint rows of integer counts: the thread count changes nothing
-        blocks = [(r0, min(rows, r0 + chunk)) for r0 in range(0, rows, chunk)]
-        workers = min(threads, len(blocks))
-        if workers <= 1:
-            for r0, r1 in blocks:
-                block(r0, r1)
-        else:
-            from concurrent.futures import ThreadPoolExecutor
-
-            with ThreadPoolExecutor(max_workers=workers) as pool:
-                for fut in [pool.submit(block, r0, r1) for r0, r1 in blocks]:
-                    fut.result()
+        run_blocks(block, rows, chunk, threads)
 
 
 def _prefix(hyp, flat, rows, windows, fixed_values, axes, values, k0, k1, alarms, defined, first):
