@@ -269,15 +269,15 @@ def _consec_n(expression: str, residual: str, threshold: str) -> int | None:
 
 
 def _compile_sweep_meanwhile(
-    compiled: Any, grid: Mapping[str, Any], scenario: Scenario, bank: Any, requests: list,
-    executor: Any,
-) -> threading.Thread | None:  # fmt: skip
+    compiled: Any, grid: Mapping[str, Any], scenario: Scenario, executor: Any
+) -> threading.Thread | None:
     """Compile the sweep's kernels in a thread of this process while worker processes build the
-    bank (on a cold numba cache about 1.5 s, otherwise spent after the bank). ``None`` when the
-    bank is computed in this process or has nothing to compute."""
+    bank (on a cold numba cache about 1.5 s, otherwise spent after the bank; on a warm one the
+    thread only loads them, which the sweep would do anyway). ``None`` when the bank is
+    computed in this process."""
     from ehafdi.bank import InlineExecutor
 
-    if executor is None or isinstance(executor, InlineExecutor) or not bank.missing_runs(requests):
+    if executor is None or isinstance(executor, InlineExecutor):
         return None
     rate = scenario.timing.output_rate
 
@@ -450,7 +450,7 @@ def roc_study(
     if progress is not None:
         bank_progress = lambda done, total: progress("residuals", done, total)  # noqa: E731
     t0 = time.perf_counter()
-    warm = _compile_sweep_meanwhile(compiled, grid, scenario, bank, requests, executor)
+    warm = _compile_sweep_meanwhile(compiled, grid, scenario, executor)
     sets = bank.residuals_many(requests, executor=executor, progress=bank_progress)
     if warm is not None:
         warm.join()
