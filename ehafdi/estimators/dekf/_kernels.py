@@ -13,6 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
+from ehafdi.estimators.dekf._lanes import L, bc, ld, ldm, st, stm, vins
 from ehafdi.estimators.dekf.models import model_beta, model_fj, model_fjb
 
 MODE_DUAL, MODE_DUAL_STATIC, MODE_JOINT = 0, 1, 2
@@ -29,6 +30,26 @@ def _matmul(A, B, out):
             for q in range(k):
                 acc += A[i, q] * B[q, j]
             out[i, j] = acc
+
+
+@njit(cache=True)
+def _matmul_rows(A, B, out):
+    """:func:`_matmul` row by row on lane vectors: ``out[i, :] = Σ_q A[i, q]·B[q, :]``.
+
+    Each element is summed from 0.0 in ascending ``q``: the bits of :func:`_matmul`, without its
+    chain of dependent adds (4× faster on 6 × 6). Masked loads do not take their data from a store
+    still in flight, so this only pays where ``B`` was not just written element by element (van
+    Loan's blocks, each made by the product before).
+    """
+    n, k = A.shape
+    m = B.shape[1]
+    for j0 in range(0, m, L):
+        cnt = min(L, m - j0)
+        for i in range(n):
+            acc = bc(0.0)
+            for q in range(k):
+                acc = acc + A[i, q] * ldm(B, q, j0, cnt)
+            stm(out, i, j0, cnt, acc)
 
 
 # Shared loops as small functions: each call site is one statement for numba to type and lower
@@ -58,30 +79,59 @@ def _atb(A, B, out):
 
 
 @njit(cache=True)
-def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
+def _dk_rows(Zin, A, Fth, Fu, du0, du1, wt, n, p, c, nv, dK, dKsum):
+    for i in range(n):
+        for v in range(nv):
+            acc = bc(0.0)
+            for q in range(n):
+                aiq = A[i, q]
+                if aiq != 0.0:
+                    acc = acc + aiq * ld(Zin, q, v)
+            ex = bc(0.0)
+            lo = v * L
+            for j in range(p):
+                if lo <= n + j < lo + L:
+                    ex = vins(ex, n + j - lo, Fth[i, j])
+            if c > n + p:
+                if lo <= n + p < lo + L:
+                    ex = vins(ex, n + p - lo, Fu[i] * du0)
+                if lo <= n + p + 1 < lo + L:
+                    ex = vins(ex, n + p + 1 - lo, Fu[i] * du1)
+            acc = acc + ex
+            st(dK, i, v, acc)
+            st(dKsum, i, v, ld(dKsum, i, v) + wt * acc)
+
+
+@njit(cache=True)
+def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, c, xo, Z, w):
     """One filter period of classical RK4 with ``nsub`` substeps, and its exact tangent-linear map.
 
-    ``xo`` (n,) receives the mean at the end of the period; ``Z`` (n, n + p + 2) receives
-    ``[Φ | G | Γ₀ | Γ₁] = ∂xo/∂[x, θ, u0, u1]`` (with ``Z`` of n + p columns, only ``[Φ | G]``), the derivative of this discrete map itself (so the covariance
-    transition is consistent with the mean, estimation-and-semantics.md §A.7 rule 1). The input is
-    held at ``u0`` (zero-order hold) or, with ``linear_input``, interpolated from ``u0`` to ``u1``.
-    ``w`` is a :func:`rk4_work` tuple of scratch arrays.
+    ``xo`` (n,) receives the mean at the end of the period; ``Z`` (n, nv, L), read as the (n, nv·L)
+    matrix ``Z.reshape((n, -1))``, receives in its first ``c`` columns ``[Φ | G | Γ₀ | Γ₁] =
+    ∂xo/∂[x, θ, u0, u1]`` (with ``c = n + p``, only ``[Φ | G]``), the derivative of this discrete
+    map itself (so the covariance transition is consistent with the mean,
+    estimation-and-semantics.md §A.7 rule 1). The input is held at ``u0`` (zero-order hold) or, with
+    ``linear_input``, interpolated from ``u0`` to ``u1``. ``w`` is a :func:`rk4_work` tuple.
+
+    The rows of ``Z`` and of its stage derivatives are processed as lane vectors of ``L`` columns
+    (padding columns hold zeros and are never read): every element gets the operations of an
+    element loop, in the same order.
     """
-    xs, kacc, ksum, f, Fu, A, Fth, Zs, dK, dKsum = w
+    xs, kacc, ksum, f, Fu, A, Fth, Zs, dK, dKsum, Id = w
     n = x.shape[0]
     p = th.shape[0]
-    c = Z.shape[1]  # n + p (no input columns: a noise-free input) or n + p + 2
+    nv = Z.shape[1]
     h = T / nsub
     beta = model_beta(model, th, prm)  # θ is fixed over the period: one exp, not one per stage
     for i in range(n):
         xo[i] = x[i]
-        for j in range(c):
-            Z[i, j] = 1.0 if j == i else 0.0
+        for v in range(nv):
+            st(Z, i, v, ld(Id, i, v))
     for sub in range(nsub):
         for i in range(n):
             ksum[i] = 0.0
-            for j in range(c):
-                dKsum[i, j] = 0.0
+            for v in range(nv):
+                st(dKsum, i, v, 0.0)
         for stage in range(4):
             # classical RK4: nodes 0, h/2, h/2, h; weights 1, 2, 2, 1 (/6)
             if stage == 0:
@@ -108,45 +158,35 @@ def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, xo, Z, w):
             # sums added; a zero sum of nonzero terms is +0.0) and dK is finite wherever Z is
             for i in range(n):
                 xs[i] = xo[i] + a * kacc[i]
-            if stage == 0:
-                Zin = Z
-            else:
-                Zin = Zs
+            if stage > 0:
                 for i in range(n):
-                    for j in range(c):
-                        Zs[i, j] = Z[i, j] + a * dK[i, j]
+                    for v in range(nv):
+                        st(Zs, i, v, ld(Z, i, v) + a * ld(dK, i, v))
             model_fjb(model, xs, u, th, beta, prm, f, A, Fth, Fu)
-            # dK = A·Zs + [0 | ∂f/∂θ | ∂f/∂u·∂u/∂u0 | ∂f/∂u·∂u/∂u1], skipping A's structural zeros
             for i in range(n):
                 kacc[i] = f[i]
                 ksum[i] += wt * f[i]
-                for j in range(c):
-                    dK[i, j] = 0.0
-                for q in range(n):
-                    aiq = A[i, q]
-                    if aiq != 0.0:
-                        for j in range(c):
-                            dK[i, j] += aiq * Zin[q, j]
-                for j in range(p):
-                    dK[i, n + j] += Fth[i, j]
-                if c > n + p:
-                    dK[i, n + p] += Fu[i] * du0
-                    dK[i, n + p + 1] += Fu[i] * du1
-                for j in range(c):
-                    dKsum[i, j] += wt * dK[i, j]
+            if stage == 0:
+                _dk_rows(Z, A, Fth, Fu, du0, du1, wt, n, p, c, nv, dK, dKsum)
+            else:
+                _dk_rows(Zs, A, Fth, Fu, du0, du1, wt, n, p, c, nv, dK, dKsum)
         for i in range(n):
             xo[i] += h / 6.0 * ksum[i]
-            for j in range(c):
-                Z[i, j] += h / 6.0 * dKsum[i, j]
+            for v in range(nv):
+                st(Z, i, v, ld(Z, i, v) + h / 6.0 * ld(dKsum, i, v))
 
 
 @njit(cache=True)
-def rk4_work(n, p):
-    """Scratch arrays for :func:`rk4_tl`."""
-    c = n + p + 2
+def rk4_work(n, p, c):
+    """Scratch arrays for :func:`rk4_tl` with ``c`` columns of ``Z``."""
+    nv = (c + L - 1) // L
+    Id = np.zeros((n, nv, L))  # the identity, in Z's layout
+    Id2 = Id.reshape((n, nv * L))
+    for i in range(n):
+        Id2[i, i] = 1.0
     return (
         np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((n, n)),
-        np.zeros((n, p)), np.zeros((n, c)), np.zeros((n, c)), np.zeros((n, c)),
+        np.zeros((n, p)), np.zeros((n, nv, L)), np.zeros((n, nv, L)), np.zeros((n, nv, L)), Id,
     )  # fmt: skip
 
 
@@ -198,13 +238,13 @@ def vanloan(A, Qc, T, scale, Qd, w):
             e2[i, j] = 0.0
             e3[i, j] = e1[i, j]
     for k in range(8, 0, -1):
-        _matmul(X, e1, t1)
-        _matmul(X, e2, t2)
-        _matmul(Y, e3, t3)
+        _matmul_rows(X, e1, t1)
+        _matmul_rows(X, e2, t2)
+        _matmul_rows(Y, e3, t3)
         for i in range(n):
             for j in range(n):
                 t2[i, j] += t3[i, j]
-        _matmul(Zb, e3, t3)
+        _matmul_rows(Zb, e3, t3)
         inv = 1.0 / k
         for i in range(n):
             for j in range(n):
@@ -214,13 +254,13 @@ def vanloan(A, Qc, T, scale, Qd, w):
                 e3[i, j] = d + t3[i, j] * inv
     # squarings: [[e1, e2], [0, e3]]² = [[e1², e1 e2 + e2 e3], [0, e3²]]
     for _ in range(s):
-        _matmul(e1, e2, t1)
-        _matmul(e2, e3, t2)
+        _matmul_rows(e1, e2, t1)
+        _matmul_rows(e2, e3, t2)
         for i in range(n):
             for j in range(n):
                 t1[i, j] += t2[i, j]
-        _matmul(e1, e1, t2)
-        _matmul(e3, e3, t3)
+        _matmul_rows(e1, e1, t2)
+        _matmul_rows(e3, e3, t3)
         for i in range(n):
             for j in range(n):
                 e2[i, j] = t1[i, j]
@@ -439,8 +479,10 @@ def dekf_runs(
             for j in range(p):
                 Pz[n + i, n + j] = Pw0[i, j]
         # the input columns Γ₀, Γ₁ are only propagated when the input is noisy
-        Z = np.zeros((n, n + p + 2 if Ru > 0.0 else n + p))
-        wrk = rk4_work(n, p)
+        c = n + p + 2 if Ru > 0.0 else n + p
+        Z3 = np.zeros((n, (c + L - 1) // L, L))  # rk4_tl's layout: rows of lane vectors
+        Z = Z3.reshape((n, Z3.shape[1] * L))
+        wrk = rk4_work(n, p, c)
         wvl = np.zeros((9 * n, n))
         A = np.zeros((n, n))
         Fth = np.zeros((n, p))
@@ -493,7 +535,9 @@ def dekf_runs(
                 _pack(state_out[r], True, x, th, P, Pw, Psi, Pz, Qd)
             if k > 0:
                 # --- time update: mean by RK4 substeps, [Φ | G | Γ] by its tangent-linear map
-                rk4_tl(model, x, u[r, k - 1], u[r, k], linear_input, th, prm, T, nsub, xp, Z, wrk)
+                rk4_tl(
+                    model, x, u[r, k - 1], u[r, k], linear_input, th, prm, T, nsub, c, xp, Z3, wrk
+                )
                 for i in range(n):
                     for j in range(n):
                         Phi[i, j] = Z[i, j]

@@ -267,6 +267,67 @@ def vany(typingctx, m):
     return signature(types.boolean, m), codegen
 
 
+# --- masked row access: a run of up to L elements of one row of a plain 2-D array ---------------
+# (the scalar kernel's small matrix products work on whole rows with these; lanes past ``cnt``
+# are neither read nor written, so a short row of an (n, n) array needs no padding)
+
+_I32 = ir.IntType(32)
+
+
+def _row_ptr_mask(context, builder, sig, args):
+    arr = context.make_array(sig.args[0])(context, builder, args[0])
+    inds = [context.cast(builder, v, t, types.intp) for t, v in zip(sig.args[1:3], args[1:3],
+                                                                    strict=True)]  # fmt: skip
+    ptr = cgutils.get_item_pointer(context, builder, sig.args[0], arr, inds, wraparound=False)
+    cnt = builder.trunc(context.cast(builder, args[3], sig.args[3], types.int64), _I32)
+    vi32 = ir.VectorType(_I32, L)
+    splat = builder.insert_element(ir.Constant(vi32, ir.Undefined), cnt, ir.Constant(_I32, 0))
+    splat = builder.shuffle_vector(splat, ir.Constant(vi32, ir.Undefined),
+                                   ir.Constant(vi32, [0] * L))  # fmt: skip
+    return ptr, builder.icmp_signed("<", ir.Constant(vi32, list(range(L))), splat)
+
+
+@intrinsic
+def ldm(typingctx, arr, i, j, cnt):
+    """``a[i, j : j + cnt]`` of a 2-D float64 array as a lane vector (``cnt ≤ L``; lanes from
+    ``cnt`` on are 0.0 and their memory is not touched)."""
+
+    def codegen(context, builder, sig, args):
+        ptr, mask = _row_ptr_mask(context, builder, sig, args)
+        fnty = ir.FunctionType(_VT, [ptr.type, _I32, _MT, _VT])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, f"llvm.masked.load.v{L}f64.p0")
+        return builder.call(fn, [ptr, ir.Constant(_I32, 8), mask, ir.Constant(_VT, [0.0] * L)])
+
+    return signature(F8, arr, i, j, cnt), codegen
+
+
+@intrinsic
+def stm(typingctx, arr, i, j, cnt, v):
+    """``a[i, j : j + cnt] = v[:cnt]`` (the elements from ``j + cnt`` on are left as they are)."""
+
+    def codegen(context, builder, sig, args):
+        ptr, mask = _row_ptr_mask(context, builder, sig, args)
+        fnty = ir.FunctionType(ir.VoidType(), [_VT, ptr.type, _I32, _MT])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, f"llvm.masked.store.v{L}f64.p0")
+        val = _vec(context, builder, sig.args[4], args[4])
+        builder.call(fn, [val, ptr, ir.Constant(_I32, 8), mask])
+        return context.get_dummy_value()
+
+    return signature(types.none, arr, i, j, cnt, v), codegen
+
+
+@intrinsic
+def vins(typingctx, v, i, x):
+    """The lane vector ``v`` with lane ``i`` (a run-time index) set to the scalar ``x``."""
+
+    def codegen(context, builder, sig, args):
+        idx = context.cast(builder, args[1], sig.args[1], types.int32)
+        val = context.cast(builder, args[2], sig.args[2], types.float64)
+        return builder.insert_element(args[0], val, idx)
+
+    return signature(F8, v, i, x), codegen
+
+
 @njit(cache=True)
 def vmax(a, b):
     """Lane-wise ``max(a, b)`` with numba's semantics for floats: ``b if b > a else a``."""

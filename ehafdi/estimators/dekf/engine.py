@@ -152,13 +152,14 @@ def discrete_step(
     theta = _f64(theta, "theta", (None,))
     n, p = x.shape[0], theta.shape[0]
     xo = np.zeros(n)
-    Z = np.zeros((n, n + p + 2))
-    w = _kernels.rk4_work(n, p)
+    c = n + p + 2
+    Z = np.zeros((n, -(-c // _kernels.L), _kernels.L))  # rows of lane vectors (padded)
+    w = _kernels.rk4_work(n, p, c)
     _kernels.rk4_tl(
         int(model), x, float(u0), float(u1), bool(linear_input), theta,
-        _f64(prm, "prm", (None,)), float(T), int(substeps), xo, Z, w,
+        _f64(prm, "prm", (None,)), float(T), int(substeps), c, xo, Z, w,
     )  # fmt: skip
-    return xo, Z
+    return xo, Z.reshape((n, -1))[:, :c].copy()
 
 
 def state_size(n: int, p: int) -> int:
