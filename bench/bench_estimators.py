@@ -16,7 +16,7 @@ Side by side in one process, on the same simulated measurements (default scenari
 Every figure is given as wall time and as process CPU time (all threads; robust to other load on
 the machine), per run-step for the batches.
 
-    python bench/bench_estimators.py               # 300 filterpy steps, batch of 32
+    python bench/bench_estimators.py               # best of 3 × 300 filterpy steps, batch of 32
     python bench/bench_estimators.py --batch 64 --threads 2
     python bench/bench_estimators.py --tradeoff --runs 20      # the tuning trade-off table
     python bench/bench_estimators.py --consistency --runs 50   # NIS / NEES summary
@@ -81,8 +81,9 @@ def e1_rhs(sc: Scenario, eps_dz: float, eps_sgn: float, floor: float):
     return f
 
 
-def filterpy_steps(sc, meas, n_steps):
-    """Seconds per step of a filterpy joint EKF on E1's model (see the module docstring)."""
+def filterpy_steps(sc, meas, n_steps, repeat=3):
+    """Seconds per step of a filterpy joint EKF on E1's model (see the module docstring): the
+    fastest of ``repeat`` stretches of ``n_steps`` steps, wall and CPU."""
     from filterpy.common import van_loan_discretization
     from filterpy.kalman import ExtendedKalmanFilter
     from scipy.linalg import expm
@@ -118,11 +119,7 @@ def filterpy_steps(sc, meas, n_steps):
             ]
         return np.array(z)
 
-    t = c = 0.0
-    for k in range(0, n_steps + 1):
-        if k == 1:  # step 0 warms up (numba dispatch of model_jac, scipy imports)
-            t, c = time.perf_counter(), time.process_time()
-        k = max(k, 1)
+    def step(k):
         z = ekf.x
         models.model_jac(1, z[:6], xc[k - 1], z[6:], prm, A6, Fth, Fu)
         A = np.zeros((8, 8))
@@ -132,7 +129,16 @@ def filterpy_steps(sc, meas, n_steps):
         ekf.x = rk4(z, xc[k - 1], xc[k])
         ekf.P = ekf.F @ ekf.P @ ekf.F.T + ekf.Q
         ekf.update(y[k], HJacobian=lambda _x: H, Hx=lambda x: H @ x)
-    return (time.perf_counter() - t) / n_steps, (time.process_time() - c) / n_steps
+
+    step(1)  # warms up (numba dispatch of model_jac, scipy imports)
+    wall, cpu = [], []
+    for r in range(repeat):  # consecutive stretches of n_steps steps; the fastest one counts
+        t, c = time.perf_counter(), time.process_time()
+        for k in range(1 + r * n_steps, 1 + (r + 1) * n_steps):
+            step(k)
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return min(wall) / n_steps, min(cpu) / n_steps
 
 
 def _filter(est, meas, kernel: str, threads: int):
@@ -258,6 +264,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=300, help="filterpy steps to time")
     ap.add_argument("--batch", type=int, default=32, help="runs in the batched timing")
+    ap.add_argument("--repeat", type=int, default=9, help="single-run timings (the best counts)")
+    ap.add_argument("--fp-repeat", type=int, default=3, help="filterpy stretches (the best counts)")
     ap.add_argument("--threads", type=int, default=None, help="numba threads when batched")
     ap.add_argument("--tradeoff", action="store_true", help="print the tuning trade-off table")
     ap.add_argument("--consistency", action="store_true", help="print the NIS/NEES summary")
@@ -283,14 +291,14 @@ def main() -> None:
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"numba {numba.__version__}, {threads} numba threads when batched")  # fmt: skip
 
-    fp, fp_cpu = filterpy_steps(sc, sim.measurements, args.steps)
+    fp, fp_cpu = filterpy_steps(sc, sim.measurements, args.steps, args.fp_repeat)
     rows = [("filterpy ExtendedKalmanFilter, joint, E1 model", fp, 1.0, fp_cpu, 1.0)]
     for mode in ("joint", "dual"):
         est = E1(sc, E1.Config(mode=mode))
         for kernel in ("scalar", "lanes"):
             _filter(est, sim.measurements, kernel, threads)  # compile / warm up
-        s1 = best_of(lambda est=est: est.filter(one, threads=1)) / N
-        c1 = best_of(lambda est=est: est.filter(one, threads=1), clock=time.process_time) / N
+        s1 = best_of(lambda est=est: est.filter(one, threads=1), args.repeat) / N
+        c1 = best_of(lambda est=est: est.filter(one, threads=1), args.repeat, time.process_time) / N
         rows.append((f"ehafdi E1 {mode}, single run", s1, fp / s1, c1, fp_cpu / c1))
         for kernel, t in (("scalar", threads), ("lanes", threads), ("lanes", 1)):
 
@@ -301,7 +309,8 @@ def main() -> None:
             cb = best_of(fn, 3, clock=time.process_time) / (N * args.batch)
             name = f"ehafdi E1 {mode}, {kernel} kernel, batched {args.batch}, {t} thr (per run)"
             rows.append((name, sb, fp / sb, cb, fp_cpu / cb))
-    print(f"\none EKF step of E1's model ({args.steps} filterpy steps, {N} ehafdi steps)")
+    print(f"\none EKF step of E1's model (best of {args.fp_repeat} × {args.steps} filterpy steps; "
+          f"ehafdi: best of {args.repeat} single runs, 3 batches, of {N} steps)")  # fmt: skip
     print(f"  {'':<60s} {'wall µs/step':>12s} {'× filterpy':>10s} {'CPU µs/step':>12s} {'×':>7s}")
     for name, sec, ratio, cpu, cratio in rows:
         print(f"  {name:<60s} {sec * 1e6:12.2f} {ratio:10.1f} {cpu * 1e6:12.2f} {cratio:7.1f}")
