@@ -37,9 +37,9 @@ def _matmul_rows(A, B, out):
     """:func:`_matmul` row by row on lane vectors: ``out[i, :] = Σ_q A[i, q]·B[q, :]``.
 
     Each element is summed from 0.0 in ascending ``q``: the bits of :func:`_matmul`, without its
-    chain of dependent adds (4× faster on 6 × 6). Masked loads do not take their data from a store
-    still in flight, so this only pays where ``B`` was not just written element by element (van
-    Loan's blocks, each made by the product before).
+    chain of dependent adds (4× faster on 6 × 6). A masked load does not take its data from a
+    store still in flight, so this pays where ``B`` was not written just before (van Loan's blocks,
+    each made by the product before; ``Φ P⁻`` with P from the previous step's update).
     """
     n, k = A.shape
     m = B.shape[1]
@@ -337,22 +337,21 @@ def _joseph(P, K, H, R, tmpA, tmpB, W):
     """P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ (Joseph form: stays symmetric positive definite).
 
     The product is formed with H's low rank: T = P − K(HP), then T − (THᵀ)Kᵀ (m ≤ n).
-    ``tmpA``, ``tmpB``, ``W``: n × n scratch.
+    ``tmpA``, ``tmpB``, ``W``: n × n scratch (no slice of ``W``: a view costs a reference count).
     """
     n = P.shape[0]
     m = H.shape[0]
-    HP = W[:m, :]
     for a in range(m):
         for j in range(n):
             acc = 0.0
             for q in range(n):
                 acc += H[a, q] * P[q, j]
-            HP[a, j] = acc
+            W[a, j] = acc  # H P, in W's first m rows
     for i in range(n):
         for j in range(n):
             acc = P[i, j]
             for a in range(m):
-                acc -= K[i, a] * HP[a, j]
+                acc -= K[i, a] * W[a, j]
             tmpA[i, j] = acc  # (I − KH) P
     for i in range(n):
         for a in range(m):
@@ -587,7 +586,7 @@ def dekf_runs(
                     for i in range(p):
                         for j in range(p):
                             Pw[i, j] += Qw[i, j]
-                    _matmul(Phi, P, t_nn)
+                    _matmul_rows(Phi, P, t_nn)
                     _abt(t_nn, Phi, t_nn2)
                     for i in range(n):
                         for j in range(n):
