@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from ehafdi.estimators.dekf._lanes import L, bc, ld, ldm, st, stm, vins
-from ehafdi.estimators.dekf.models import model_beta, model_fj, model_fjb
+from ehafdi.estimators.dekf.models import model_beta, model_fj, model_fjs
 
 MODE_DUAL, MODE_DUAL_STATIC, MODE_JOINT = 0, 1, 2
 
@@ -123,6 +123,12 @@ def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, c, xo, Z, w):
     nv = Z.shape[1]
     h = T / nsub
     beta = model_beta(model, th, prm)  # θ is fixed over the period: one exp, not one per stage
+    for i in range(n):  # the model writes only its structural Jacobian entries (model_fjs)
+        Fu[i] = 0.0
+        for j in range(n):
+            A[i, j] = 0.0
+        for j in range(p):
+            Fth[i, j] = 0.0
     for i in range(n):
         xo[i] = x[i]
         for v in range(nv):
@@ -162,7 +168,7 @@ def rk4_tl(model, x, u0, u1, linear_input, th, prm, T, nsub, c, xo, Z, w):
                 for i in range(n):
                     for v in range(nv):
                         st(Zs, i, v, ld(Z, i, v) + a * ld(dK, i, v))
-            model_fjb(model, xs, u, th, beta, prm, f, A, Fth, Fu)
+            model_fjs(model, xs, u, th, beta, prm, f, A, Fth, Fu)
             for i in range(n):
                 kacc[i] = f[i]
                 ksum[i] += wt * f[i]

@@ -41,6 +41,7 @@ __all__ = [
     "model_f",
     "model_fj",
     "model_fjb",
+    "model_fjs",
     "model_jac",
     "plant_vector",
 ]
@@ -243,6 +244,16 @@ def model_fjb(model, x, u, th, beta, prm, f, A, Fth, Fu):
             A[i, j] = 0.0
         for j in range(p):
             Fth[i, j] = 0.0
+    model_fjs(model, x, u, th, beta, prm, f, A, Fth, Fu)
+
+
+@njit(cache=True)
+def model_fjs(model, x, u, th, beta, prm, f, A, Fth, Fu):
+    """:func:`model_fjb` writing only ``f`` and the model's structural Jacobian entries: ``A``,
+    ``Fth``, ``Fu`` must hold zeros elsewhere (the entries written are the same on every call, so
+    a caller evaluating the model repeatedly into the same arrays zeroes them once)."""
+    n = x.shape[0]
+    p = th.shape[0]
     if model == 0:
         for i in range(n):
             Fu[i] = prm[n * n + i]
