@@ -80,6 +80,15 @@ def _atb(A, B, out):
 
 @njit(cache=True)
 def _dk_rows(Zin, A, Fth, Fu, du0, du1, wt, n, p, c, nv, dK, dKsum):
+    """One RK4 stage of :func:`rk4_tl`'s tangent-linear map, row by row on lane vectors.
+
+    ``dK = A·Zin + [0 | ∂f/∂θ | ∂f/∂u·du0 | ∂f/∂u·du1]`` and ``dKsum += wt·dK``, with ``Zin``,
+    ``dK``, ``dKsum`` in the (n, nv, L) layout and ``c`` real columns. A's zero entries are
+    skipped, as an element loop would; the extra columns are inserted into one vector and added to
+    the finished sum (+0.0 in the other columns: the sum starts at +0.0 and is never −0.0, so
+    adding +0.0 leaves it as it is). Scalar stores into a row that is then loaded as a vector
+    would wait for the stores to reach the cache: nothing here does that.
+    """
     for i in range(n):
         for v in range(nv):
             acc = bc(0.0)
