@@ -5,6 +5,13 @@ The pipeline, one stage per subpackage (data flows one way)::
     scenario ─► plant ─► estimators ─► bank ─► hypotheses ─► analysis ─► reports / cli
                                                                    └─ study: the whole pipeline
 
+:class:`Session` is the composition root (scenario, registry, bank, executor, progress); every
+study is one of its methods::
+
+    s = Session(cache_dir="cache")
+    dm = s.dmatrix(runs=20)
+    roc = s.roc("hypotheses/dh1.hyp", runs=400)
+
 The names below are the public surface; numba, lark and matplotlib load only when first used.
 """
 
@@ -30,6 +37,7 @@ from ehafdi.scenario import (
     parse_fault,
     scenario_to_toml,
 )
+from ehafdi.session import Session
 from ehafdi.signals import SignalSet
 from ehafdi.study.dmatrix import run_dmatrix
 from ehafdi.study.residuals import residual_study
@@ -54,6 +62,7 @@ __all__ = [
     "Registry",
     "ResidualBank",
     "Scenario",
+    "Session",
     "SignalSet",
     "Simulation",
     "Sweep",

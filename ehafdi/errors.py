@@ -15,6 +15,7 @@ Any other exception escaping to the CLI is a bug in ehafdi and keeps its traceba
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 __all__ = [
     "BankError",
@@ -36,7 +37,35 @@ class EhafdiError(Exception):
 
 
 class ConfigError(EhafdiError, ValueError):
-    """A configuration value is wrong: unknown key, wrong type, non-physical value."""
+    """A configuration value is wrong: unknown key, wrong type, non-physical value.
+
+    Parameters
+    ----------
+    message
+        What is wrong and what was expected. When ``param`` is given the message starts with
+        it (``"runs 1: expected an integer >= 2"``).
+    param
+        The library parameter (or scenario key) the message names, if any; the CLI renames it to
+        its option with :meth:`for_option`.
+    """
+
+    def __init__(self, message: str, *, param: str | None = None) -> None:
+        super().__init__(message)
+        self.param = param
+
+    def __reduce__(self) -> tuple[Any, ...]:  # keep ``param`` across processes
+        return (_config_error, (str(self), self.param))
+
+    def for_option(self, option: str) -> ConfigError:
+        """The same error naming ``option`` (a CLI flag) where the message names ``param``."""
+        text = str(self)
+        if self.param and text.startswith(self.param):
+            text = option + text[len(self.param) :]
+        return ConfigError(text, param=self.param)
+
+
+def _config_error(message: str, param: str | None) -> ConfigError:
+    return ConfigError(message, param=param)
 
 
 class PluginError(EhafdiError):

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ehafdi.errors import ConfigError
+from ehafdi.paper import RESIDUALS, TABLE2
 
 __all__ = [
     "PAPER_RESIDUALS",
@@ -348,13 +349,5 @@ def agreement(
     return agree, total, diff
 
 
-PAPER_RESIDUALS = ("Rx1", "Rp1", "K1", "B1", "Rx2", "Rp2", "K2", "B2", "Rx3", "K3")
-PAPER_TABLE2: dict[str, tuple[int, ...]] = {
-    # the paper's Table 2, columns PAPER_RESIDUALS
-    "F1": (1, 0, 1, 0, 1, 1, 1, 0, 1, 1),
-    "F2": (1, 1, 1, 0, 1, 1, 1, 0, 1, 1),
-    "F3": (0, 0, 0, 0, 1, 1, 1, 1, 0, 0),
-    "F4": (1, 1, 1, 0, 1, 1, 1, 0, 1, 1),
-    "F5": (0, 0, 0, 1, 0, 0, 0, 1, 0, 0),
-    "NF": (0, 0, 0, 0, 0, 0, 0, 0, 0, 0),
-}
+PAPER_RESIDUALS = RESIDUALS  # the paper's residual names and Table 2 live in ehafdi.paper
+PAPER_TABLE2 = TABLE2

@@ -10,9 +10,13 @@ Sensor faults (F1–F3) bias one FDI channel and leave the plant and the other c
 bit-identical (the plant contract: run streams do not depend on the fault case). An estimator
 that does not consume the biased channel therefore gives exactly its NF residuals, and the bank
 reuses the NF entry for it (:func:`effective_case`) instead of running it again. For the same
-reason NF and every sensor-bias case of a chunk share one plant simulation (:func:`plant_case`,
-:func:`sensor_biased`, :func:`compute_chunks`): the bias is added to NF's channel as the plant
+reason NF and every sensor-bias case of a chunk share one plant simulation
+(:func:`compute_chunks`, with the plant's :func:`~ehafdi.plant.sensors.plant_case` and
+:func:`~ehafdi.plant.sensors.sensor_biased`): the bias is added to NF's channel as the plant
 kernel adds it, bit for bit.
+
+Progress is reported through the one protocol of :mod:`ehafdi.progress`:
+``progress("residuals", case_runs_done, case_runs_total)``.
 
 A warm chunk is read row by row straight into the request's output array and its CRC-32
 verified (:meth:`ChunkStore.read_chunk` with a sink); residuals are stored as float64 by
@@ -38,8 +42,11 @@ import numpy as np
 
 from ehafdi.bank.cache import Chunk, ChunkHeader, ChunkStore, resolve_cache_dir
 from ehafdi.bank.executors import InlineExecutor
-from ehafdi.errors import ConfigError, ExecutorError, PluginError
+from ehafdi.errors import ConfigError, EhafdiError, ExecutorError, PluginError
 from ehafdi.estimators.base import Estimator
+from ehafdi.estimators.checks import validate_output
+from ehafdi.plant.sensors import plant_case, sensor_biased
+from ehafdi.progress import Progress
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
 from ehafdi.signals import SignalSet
 
@@ -53,9 +60,7 @@ __all__ = [
     "compute_chunks",
     "effective_case",
     "entry_key",
-    "plant_case",
     "scenario_fingerprint",
-    "sensor_biased",
     "source_hash",
 ]
 
@@ -67,8 +72,8 @@ STORAGES = ("float64", "float32")
 """Storage dtypes of a bank's chunks (:class:`ResidualBank` ``storage``, ``$EHAFDI_BANK_STORAGE``)."""
 DEFAULT_STORAGE = "float64"  # exact: results bit-identical to the estimators' output
 
-Progress = Callable[[int, int], None]
-"""``progress(runs_done, runs_total)``, called once before work starts and after every chunk."""
+STAGE = "residuals"
+"""The stage name the bank reports progress under (``progress(STAGE, done, total)``)."""
 
 
 @dataclass(frozen=True)
@@ -223,35 +228,6 @@ _WORKER_LOCK = (
 )  # one chunk at a time per process (numba's workqueue is not reentrant)
 
 
-def plant_case(case: FaultCase) -> FaultCase:
-    """The case the plant must be simulated under to give ``case``'s measurements.
-
-    NF for a sensor bias (F1–F3 act on an FDI channel only; the plant and the other channels are
-    NF's, see :func:`sensor_biased`), else ``case`` itself.
-    """
-    info = FAULTS.get(case.fault or "")
-    return NF if info is not None and info.kind == "bias" else case
-
-
-def sensor_biased(scenario: Scenario, case: FaultCase, nf: SignalSet) -> SignalSet:
-    """``case``'s measurements (a sensor bias F1–F3) from the NF measurements of the same runs.
-
-    The plant kernel writes a biased channel as ``(signal + noise) + b(t_k)`` with
-    ``b = magnitude · ramp(t_k)`` and ``t_k = k·decim·h``, and NF as ``(signal + noise) + 0.0``;
-    adding the same ``b`` in the same order to NF's value gives the same bits
-    (``tests/bank/test_bank.py`` checks it against :func:`ehafdi.plant.simulate` for F1–F3).
-    """
-    from ehafdi.plant import fault_profile, timing_grid
-
-    info = FAULTS[case.fault]
-    n_out, decim, _ = timing_grid(scenario)
-    t_k = (np.arange(n_out, dtype=np.int64) * decim) * scenario.timing.dt  # the kernel's t_k
-    values = np.array(nf.values)  # a writable copy; NF's own array is shared with its estimators
-    ch = nf.names.index(info.variable)
-    values[..., ch, :] += fault_profile(scenario, case, t_k)
-    return SignalSet(nf.names, values, nf.dt, nf.t0)
-
-
 def compute_chunks(
     scenario: Scenario,
     runs: tuple[int, ...],
@@ -285,8 +261,8 @@ def compute_chunks(
         res: dict[tuple[int, int], SignalSet] = {}
         for est in {id(e): e for _, ests in parts for e in ests}.values():
             need = [i for i, (_, ests) in enumerate(parts) if any(e is est for e in ests)]
-            for i, r in zip(need, est.run_many([meas[i] for i in need]), strict=True):
-                res[i, id(est)] = r
+            for i, r in zip(need, _run_many(est, [meas[i] for i in need]), strict=True):
+                res[i, id(est)] = validate_output(est, meas[i], r, origin=_origin(est))
         return [
             [
                 (tuple(r.names), np.ascontiguousarray(r.values, dtype=np.float64), r.dt, r.t0)
@@ -294,6 +270,31 @@ def compute_chunks(
             ]
             for i, (_, ests) in enumerate(parts)
         ]
+
+
+def _origin(est: Estimator) -> str:
+    """Where an estimator's class comes from, for a message: its source file or its module."""
+    src = inspect.getsourcefile(type(est))
+    return src or f"module {type(est).__module__}"
+
+
+def _run_many(est: Estimator, measurements: list[SignalSet]) -> list[SignalSet]:
+    """``est.run_many``; anything but an ehafdi error becomes a PluginError naming the plugin."""
+    try:
+        out = est.run_many(measurements)
+    except EhafdiError:
+        raise
+    except Exception as exc:
+        raise PluginError(
+            f"estimator {est.name} (plugin {_origin(est)}): run() raised "
+            f"{type(exc).__name__}: {exc}"
+        ) from None
+    if not isinstance(out, list | tuple) or len(out) != len(measurements):
+        raise PluginError(
+            f"estimator {est.name} (plugin {_origin(est)}): run_many() must return one "
+            f"SignalSet per measurement set ({len(measurements)})"
+        )
+    return list(out)
 
 
 def warm_up(scenario: Scenario, estimators: tuple[Estimator, ...], part: str, n_runs: int) -> None:
@@ -406,7 +407,8 @@ class ResidualBank:
         executor
             Where missing chunks are computed; ``None`` computes them in this process.
         progress
-            ``progress(runs_done, runs_total)`` for the runs that must be computed.
+            ``progress("residuals", done, total)`` over the case-runs that must be computed
+            (:class:`ehafdi.progress.Progress`).
 
         Returns
         -------
@@ -427,9 +429,9 @@ class ResidualBank:
     ) -> list[SignalSet]:
         """Several requests at once, so that their missing chunks share one executor queue.
 
-        ``executor_factory`` (used when ``executor`` is ``None``) is called only if some chunk
-        is missing, and the executor it returns is shut down afterwards: a fully cached request
-        starts no worker processes. :attr:`last_runs_computed` tells how many case-runs
+        ``executor_factory`` (used when ``executor`` is ``None``) is called only if more than one
+        chunk is missing, and the executor it returns is shut down afterwards: a fully cached
+        request starts no worker processes, and a single missing chunk is computed here. :attr:`last_runs_computed` tells how many case-runs
         (a run of one fault case) were computed.
         """
         # chunks read or computed during this call, so each is read from disk at most once
@@ -441,7 +443,9 @@ class ResidualBank:
             if tasks:
                 self.store.ensure_writable()
                 own = None
-                if executor is None and executor_factory is not None:
+                # one missing chunk is computed in this process: a pool's start-up would cost
+                # more than it saves (same bits: a chunk is a pure function of its arguments)
+                if executor is None and executor_factory is not None and len(tasks) > 1:
                     own = executor = executor_factory()
                 try:
                     self._run(tasks, executor, progress)
@@ -617,7 +621,7 @@ class ResidualBank:
         total = sum(t.case_runs for t in tasks)
         done = 0
         if progress:
-            progress(0, total)
+            progress(STAGE, 0, total)
         for t in tasks:
             for ests in t.parts.values():
                 for _, key, info in ests:
@@ -639,7 +643,7 @@ class ResidualBank:
             self.computed_chunks += len(task.parts)
             done += task.case_runs
             if progress:
-                progress(done, total)
+                progress(STAGE, done, total)
 
         def args(task: _Task):
             parts = tuple((c, tuple(e for e, _, _ in ests)) for c, ests in task.parts.items())

@@ -1,4 +1,4 @@
-"""Helpers the command modules share: consoles, ``--json`` output, option parsing, plugins.
+"""Helpers the command modules share: consoles, ``--json`` output, option parsing, the Session.
 
 rich and the study layer are imported inside the functions, so ``ehafdi --help`` stays fast.
 """
@@ -13,9 +13,10 @@ from typing import Any
 import typer
 
 __all__ = [
+    "PARAM_FLAGS",
     "check_seed_and_runs",
     "echo_json",
-    "load_plugins",
+    "make_session",
     "print_written",
     "split_names",
     "stderr_console",
@@ -69,11 +70,59 @@ def check_seed_and_runs(seed: int | None, runs: int) -> None:
         raise ConfigError(f"--runs {runs}: expected a positive number of runs")
 
 
-def load_plugins(plugins: Iterable[Path] | None) -> Any:
-    """The estimator registry: the installed estimators plus those in the ``--plugins`` folders."""
-    from ehafdi.estimators.registry import load_registry
+PARAM_FLAGS: dict[str, str] = {
+    # library parameter (ConfigError.param) → the option that sets it
+    "scenario": "--scenario",
+    "fault": "--fault",
+    "faults": "--fault",
+    "fas": "--fas",
+    "runs": "--runs",
+    "seed": "--seed",
+    "window": "--window",
+    "deadline": "--deadline",
+    "sweeps": "--sweep",
+    "residual": "--residual",
+    "residuals": "--residuals",
+    "estimators": "--estimators",
+    "presets": "--preset",
+    "sets": "--set",
+    "jobs": "--jobs",
+    "scheduler": "--scheduler",
+    "cache_dir": "--cache-dir",
+}
+"""How :func:`ehafdi.cli.app.main` renames a library error's parameter to the flag that set it."""
 
-    return load_registry([str(p) for p in plugins or ()])
+
+def make_session(
+    *,
+    scenario: Path | None = None,
+    plugins: Iterable[Path] | None = None,
+    cache_dir: Path | None = None,
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    progress: Any = None,
+) -> Any:
+    """The one :class:`ehafdi.session.Session` a command runs its study on.
+
+    ``scenario`` is loaded (a TOML path, default the paper's); ``plugins`` are extra plugin
+    folders. Nothing is built until the study needs it (registry, bank, executor).
+    """
+    from ehafdi.errors import ConfigError
+    from ehafdi.scenario import load_scenario
+    from ehafdi.session import Session
+
+    if jobs is not None and scheduler is not None:
+        raise ConfigError("give --jobs or --scheduler, not both")
+    if jobs is not None and jobs < 1:
+        raise ConfigError(f"--jobs {jobs}: expected a positive number of worker processes")
+    return Session(
+        load_scenario(scenario),
+        plugin_dirs=[str(p) for p in plugins or ()],
+        cache_dir=cache_dir,
+        jobs=jobs,
+        scheduler=scheduler,
+        progress=progress,
+    )
 
 
 def print_written(con: Any, doc: Mapping[str, Any], keys: Iterable[str]) -> None:

@@ -14,30 +14,29 @@ __all__ = ["ProgressBar"]
 class ProgressBar:
     """Steps done of total, percentage, steps per second and time left, on stderr.
 
-    Use it as a context manager and pass it as the study's ``progress`` callback; it accepts both
-    callback shapes the studies use: ``progress(done, total)`` (the bank: runs) and
-    ``progress(what, done, total)`` (a staged study: ``what`` names the stage). When the count
-    goes back (a new stage starts from 0), the bar restarts so rate and time left are the stage's.
+    Use it as a context manager and pass it as the Session's ``progress`` callback (the one
+    protocol, :class:`ehafdi.progress.Progress`: ``progress(stage, done, total)``). When the
+    count goes back (a new stage starts from 0), the bar restarts so rate and time left are the
+    stage's. The ``"done"`` stage (a study has finished) draws nothing.
 
     Parameters
     ----------
     disable
         No bar at all (e.g. for ``--json``); there is none either when stderr is not a terminal,
         not even the blank line rich leaves behind.
-    label
-        Text in front of the bar for ``progress(done, total)`` calls.
-    unit
-        What a step is, shown as ``<rate> <unit>/s``.
+    labels
+        Text in front of the bar per stage (default: the stage's name; ``"residuals"`` reads
+        ``simulating``).
     units
-        Per-stage units for ``progress(what, done, total)`` calls, overriding ``unit``.
+        What a step of each stage is, shown as ``<rate> <unit>/s`` (default ``runs`` for
+        ``residuals``, ``cases`` for ``sweep``).
     """
 
     def __init__(
         self,
         disable: bool,
         *,
-        label: str = "simulating",
-        unit: str = "runs",
+        labels: Mapping[str, str] | None = None,
         units: Mapping[str, str] | None = None,
     ) -> None:
         from rich.console import Console
@@ -69,9 +68,11 @@ class ProgressBar:
             transient=True,
             disable=disable or not console.is_terminal,
         )
-        self.label, self.unit, self.units = label, unit, dict(units or {})
+        self.labels = {"residuals": "simulating", **dict(labels or {})}
+        self.units = {"residuals": "runs", "sweep": "cases", **dict(units or {})}
         self.task: Any = None
         self._done = 0
+        self._what = ""
 
     def __enter__(self) -> ProgressBar:
         self.bar.__enter__()
@@ -80,19 +81,16 @@ class ProgressBar:
     def __exit__(self, *exc: Any) -> None:
         self.bar.__exit__(*exc)
 
-    def __call__(self, *args: Any) -> None:
-        """``progress(done, total)`` or ``progress(what, done, total)``."""
-        if len(args) == 2:
-            (done, total), what = args, self.label
-        elif len(args) == 3:
-            what, done, total = args
-        else:
-            raise TypeError(f"progress takes (done, total) or (what, done, total), got {args!r}")
-        unit = self.units.get(what, self.unit)
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        """``progress(stage, done, total)``."""
+        if stage == "done":
+            return
+        what = self.labels.get(stage, stage)
+        unit = self.units.get(stage, "steps")
         if self.task is None:
             self.task = self.bar.add_task(what, total=total, completed=done, unit=unit)
-        elif done < self._done:  # a new stage: its own rate and time left
+        elif done < self._done or what != self._what:  # a new stage: its own rate and time left
             self.bar.reset(self.task, total=total, completed=done, description=what, unit=unit)
         else:
             self.bar.update(self.task, completed=done, total=total, description=what, unit=unit)
-        self._done = done
+        self._done, self._what = done, what

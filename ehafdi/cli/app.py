@@ -10,7 +10,7 @@ import sys
 
 import typer
 
-from ehafdi.errors import EhafdiError
+from ehafdi.errors import ConfigError, EhafdiError
 
 COMMAND_MODULES = [
     # one entry per line; each module is ehafdi.cli.<name> with a register(app) function
@@ -58,15 +58,26 @@ def main() -> None:
 
     The app runs in click's standalone mode, which already turns usage errors into a message and
     exit code 2 and ``typer.Exit`` into its code; only EhafdiError needs handling here. Any other
-    exception is a bug in ehafdi and keeps its traceback.
+    exception is a bug in ehafdi and keeps its traceback. A :class:`ConfigError` that names a
+    library parameter (``runs``) is printed naming the option that sets it (``--runs``).
     """
     try:
         app()
-    except EhafdiError as exc:
-        from rich.console import Console
-        from rich.markup import escape
+    except ConfigError as exc:
+        from ehafdi.cli._common import PARAM_FLAGS
 
-        Console(stderr=True, highlight=False, soft_wrap=True).print(
-            f"[red]error:[/red] {escape(exc.render())}"
-        )
+        flag = PARAM_FLAGS.get(exc.param or "")
+        _print_error(exc.for_option(flag) if flag else exc)
         sys.exit(2)
+    except EhafdiError as exc:
+        _print_error(exc)
+        sys.exit(2)
+
+
+def _print_error(exc: EhafdiError) -> None:
+    from rich.console import Console
+    from rich.markup import escape
+
+    Console(stderr=True, highlight=False, soft_wrap=True).print(
+        f"[red]error:[/red] {escape(exc.render())}"
+    )

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ehafdi.cli._common import echo_json
+from ehafdi.cli._common import echo_json, make_session
 
 __all__ = ["register"]
 
@@ -33,9 +33,7 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print as JSON."),
     ) -> None:
         """Entries (case × estimator), chunks and bytes in the cache."""
-        from ehafdi.bank import ResidualBank
-
-        info = ResidualBank(cache_dir).info()
+        info = make_session(cache_dir=cache_dir).bank.info()
         if as_json:
             echo_json(info, indent=1)
             return
@@ -63,9 +61,7 @@ def register(app: typer.Typer) -> None:
     @bank_app.command("clear")
     def clear_cmd(cache_dir: Path | None = _CACHE) -> None:
         """Remove every cached residual chunk (only ehafdi's own folder inside the cache)."""
-        from ehafdi.bank import ResidualBank
-
-        bank = ResidualBank(cache_dir)
+        bank = make_session(cache_dir=cache_dir).bank
         freed = bank.clear()
         typer.echo(f"cleared {bank.root}: {_human(freed)} freed")
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ehafdi.cli._common import echo_json, load_plugins, print_written, split_names, stdout_console
+from ehafdi.cli._common import echo_json, make_session, print_written, split_names, stdout_console
 from ehafdi.cli._progress import ProgressBar
 
 __all__ = ["StudyOptions", "register", "run_study"]
@@ -46,37 +46,34 @@ def run_study(
     cache_dir: Path | None,
     plugins: list[Path] | None,
     quiet: bool,
+    *,
+    logic: bool = False,
 ):
-    """Validate the shared options, then run :func:`ehafdi.study.dmatrix.run_dmatrix`."""
+    """Validate the shared options, build the Session, run its ``dmatrix`` (or ``logic``) study."""
     from ehafdi.errors import ConfigError
-    from ehafdi.scenario import load_scenario, parse_fault, validate_fault
-    from ehafdi.study.dmatrix import DMATRIX_RUNS, run_dmatrix
+    from ehafdi.scenario import parse_fault
 
-    sc = load_scenario(scenario)
-    overrides: dict[str, float] = {}
+    cases = []
     for text in fault or ():
         case = parse_fault(text)
         if case.fault is None:
             raise ConfigError("--fault NF: NF is always the reference row; name a fault F1..F5")
-        overrides[case.fault] = validate_fault(case, sc).magnitude
-    if jobs is not None and jobs < 1:
-        raise ConfigError(f"--jobs {jobs}: expected a positive number of worker processes")
+        cases.append(case)
     if runs is not None and runs < 2:
         raise ConfigError(f"--runs {runs}: expected at least 2 runs (a run-to-run spread)")
-    registry = load_plugins(plugins)
     names = None if residuals is None else split_names(residuals, "--residuals", "Rx1,Rp1")
     with ProgressBar(disable=quiet) as bar:
-        return run_dmatrix(
-            sc,
-            runs=runs or DMATRIX_RUNS,
-            faults=overrides,
-            residuals=names,
+        session = make_session(
+            scenario=scenario,
+            plugins=plugins,
             cache_dir=cache_dir,
             jobs=jobs,
             scheduler=scheduler,
-            registry=registry,
             progress=bar,
         )
+        with session:
+            study = session.logic if logic else session.dmatrix
+            return study(runs=runs, faults=cases, residuals=names)
 
 
 def register(app: typer.Typer) -> None:
@@ -122,8 +119,7 @@ def register(app: typer.Typer) -> None:
 
 def print_dmatrix(study, *, effects: bool, doc: dict) -> None:
     """The Table 2-like table, the rule, the non-isolable groups and the agreement with Table 2."""
-    from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2, agreement
-    from ehafdi.reports.dmatrix import dmatrix_table, effects_table
+    from ehafdi.reports.dmatrix import dmatrix_table, effects_table, paper_agreement
 
     dm = study.dmatrix
     con = stdout_console(width=160)
@@ -134,7 +130,7 @@ def print_dmatrix(study, *, effects: bool, doc: dict) -> None:
         "non-isolable groups: "
         + ("; ".join(" ≡ ".join(g) for g in groups) if groups else "none (every row differs)")
     )
-    agree, total, diff = agreement(dm, PAPER_TABLE2, PAPER_RESIDUALS)
+    agree, total, diff = paper_agreement(dm)
     if total:
         cells = ", ".join(f"{f}/{r} ({o} vs {p})" for f, r, o, p in diff) or "none"
         con.print(

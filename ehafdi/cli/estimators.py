@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ehafdi.cli._common import echo_json, load_plugins, stderr_console
+from ehafdi.cli._common import echo_json, make_session, stderr_console
 
 __all__ = ["print_load_errors", "register"]
 
@@ -45,12 +45,13 @@ def register(app: typer.Typer) -> None:
         """
         from ehafdi.errors import PluginError
 
-        registry = load_plugins(plugins)
+        session = make_session(plugins=plugins)
+        registry = session.registry
         checks: dict[str, str] = {}
         if check:
             from ehafdi.study.residuals import check_registered
 
-            checks = check_registered(registry)
+            checks = check_registered(registry, session.scenario)
         if as_json:
             doc = {
                 "estimators": [e.as_dict() for e in registry.entries()],

@@ -45,24 +45,24 @@ def register(app: typer.Typer) -> None:
                     "--write-hyp needs the simulated D-matrix (thresholds come from the NF "
                     "spread); drop --paper"
                 )
-            logic, doc, header = _paper_logic(), {"source": "paper Table 2"}, None
+            from ehafdi.session import Session
+
+            result = Session().logic(paper=True)
+            header = None
         else:
-            study = run_study(
-                scenario, runs, fault, residuals, jobs, scheduler, cache_dir, plugins, as_json
-            )
-            logic = study.logic
+            result = run_study(
+                scenario, runs, fault, residuals, jobs, scheduler, cache_dir, plugins, as_json,
+                logic=True,
+            )  # fmt: skip
+            study = result.dmatrix
             dm = study.dmatrix
-            doc = {
-                "source": "simulated D-matrix",
-                "runs": dm.n_runs,
-                "seed": study.scenario.monte_carlo.seed,
-            }
             header = (
                 f"Skeleton written by `ehafdi logic --write-hyp` from the simulated D-matrix\n"
                 f"({dm.n_runs} runs per case, seed {study.scenario.monte_carlo.seed}, steady window "
                 f"{dm.window[0]:g}-{dm.window[1]:g} s). Edit the expression and sweeps freely."
             )
-        doc.update(logic.to_json())
+        logic = result.logic
+        doc = result.to_json()
         if write_hyp is not None:
             from ehafdi.scenario import FAULTS
 
@@ -90,14 +90,3 @@ def register(app: typer.Typer) -> None:
             con.print(f"wrote {p}")
 
     del logic_cmd
-
-
-def _paper_logic():
-    import numpy as np
-
-    from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2
-    from ehafdi.analysis.isolation import derive_logic
-
-    faults = [f for f in PAPER_TABLE2 if f != "NF"]
-    m = np.array([PAPER_TABLE2[f] for f in faults])
-    return derive_logic(m, faults, PAPER_RESIDUALS, nf_row=PAPER_TABLE2["NF"])

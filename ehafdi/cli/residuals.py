@@ -1,5 +1,5 @@
-"""``ehafdi residuals``: simulate a fault and no fault with the same seed, run the estimators,
-print per-residual statistics over the steady window, plot the residual grid."""
+"""``ehafdi residuals``: a fault and no fault on the same runs, through the residual bank (a
+repeated command is read from the cache); per-residual statistics over the steady window, plot."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import typer
 from ehafdi.cli._common import (
     check_seed_and_runs,
     echo_json,
-    load_plugins,
+    make_session,
     print_written,
     split_names,
     stdout_console,
@@ -62,43 +62,38 @@ def register(app: typer.Typer) -> None:
             metavar="DIR",
             help="Also load plugins from DIR (repeatable; also $EHAFDI_PLUGINS).",
         ),
+        jobs: int | None = typer.Option(
+            None, "--jobs", help="Local worker processes (default: all cores)."
+        ),
+        cache_dir: Path | None = typer.Option(
+            None, "--cache-dir", help="Residual cache (default: $EHAFDI_CACHE or the user cache)."
+        ),
     ) -> None:
         """Residual mean and σ over the steady window, fault vs the same seed without fault."""
         from ehafdi.cli.estimators import print_load_errors
         from ehafdi.reports.residuals import check_plot_path
-        from ehafdi.scenario import load_scenario, parse_fault, validate_fault
-        from ehafdi.study.residuals import (
-            check_out_path,
-            estimator_configs,
-            residual_study,
-            save_study,
-        )
+        from ehafdi.study.residuals import check_out_path, estimator_configs, save_study
 
-        sc = load_scenario(scenario)
         check_seed_and_runs(seed, runs)
-        case = validate_fault(parse_fault(fault), sc)
         names = None if estimators is None else split_names(estimators, "--estimators", "E1,E3")
         if out is not None:
-            check_out_path(out)
+            check_out_path(out, "--out")
         if plot is not None:
             check_plot_path(plot)
-        registry = load_plugins(plugins)
-        run_names = names if names is not None else registry.names()
-        configs = estimator_configs(registry, run_names, presets=preset or (), sets=set_ or ())
-        with ProgressBar(disable=as_json, unit="steps") as progress:
-            study = residual_study(
-                sc,
-                case,
-                estimators=names,
-                configs=configs,
-                runs=runs,
-                seed=seed,
-                registry=registry,
+        with ProgressBar(disable=as_json) as progress:
+            session = make_session(
+                scenario=scenario, plugins=plugins, cache_dir=cache_dir, jobs=jobs,
                 progress=progress,
-            )
+            )  # fmt: skip
+            session.fault(fault)  # a bad --fault fails before the plugins load
+            registry = session.registry
+            run_names = names if names is not None else registry.names()
+            configs = estimator_configs(registry, run_names, presets=preset or (), sets=set_ or ())
+            with session:
+                study = session.residuals(fault, runs, estimators=names, configs=configs, seed=seed)
         doc = study.as_dict()
         if out is not None:
-            doc["npz"] = str(save_study(study, out))
+            doc["npz"] = str(save_study(study, out, "--out"))
         if plot is not None:
             from ehafdi.reports.residuals import plot_residual_grid
 

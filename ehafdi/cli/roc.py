@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import typer
 
-from ehafdi.cli._common import echo_json, load_plugins, stdout_console
+from ehafdi.cli._common import echo_json, make_session, stdout_console
 from ehafdi.cli._progress import ProgressBar
 
 __all__ = ["parse_duration", "parse_fault_list", "parse_sweep", "parse_window", "register"]
@@ -136,28 +134,24 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """P_D and P_FA per sample and per run over a hypothesis's threshold grid (or one residual)."""
-        from ehafdi.analysis.roc import RATES, Acceptance
-        from ehafdi.bank import ResidualBank
         from ehafdi.errors import ConfigError
-        from ehafdi.scenario import load_scenario
+        from ehafdi.study.roc import RATES, Acceptance, RocOptions
 
         if (hyp is None) == (residual is None):
             raise ConfigError("give exactly one of --hyp FILE or --residual NAME")
         if rate not in RATES:
             raise ConfigError(f"--rate {rate!r}: expected one of {', '.join(RATES)}")
-        if jobs is not None and scheduler is not None:
-            raise ConfigError("give --jobs or --scheduler, not both")
-        sc = load_scenario(scenario)
+        if hyp is not None and not hyp.is_file():
+            raise ConfigError(f"--hyp {hyp}: no such file")
         faults = [c for f in fault or () for c in parse_fault_list(f, "--fault")] or None
         win = parse_window(window) if window is not None else None
         dl = parse_duration(deadline, "--deadline") if deadline is not None else None
-        registry = load_plugins(plugins)
-        bank = ResidualBank(cache_dir)
-        if hyp is not None:
-            from ehafdi.study.roc import RocOptions, roc_study
-
-            if not hyp.is_file():
-                raise ConfigError(f"--hyp {hyp}: no such file")
+        if residual is not None:
+            if fas and [f.strip().upper() for f in fas] != ["NF"]:
+                raise ConfigError("--residual compares against NF only; drop --fas")
+            if sweep:
+                raise ConfigError("--residual chooses its own threshold grid; drop --sweep")
+        else:
             fas_cases = None
             if fas:
                 fas_cases = tuple(
@@ -179,58 +173,29 @@ def register(app: typer.Typer) -> None:
                 sample_method=sample_interval,
                 run_method=run_interval,
             )
-            with _executor_and_bar(jobs, scheduler, as_json) as (executor, progress):
-                study = roc_study(
-                    hyp,
-                    scenario=sc,
-                    options=options,
-                    registry=registry,
-                    bank=bank,
-                    executor=executor,
-                    progress=progress,
-                )
-            _outputs(study, rate, as_json, csv_path, plot)
-            return
-
-        from ehafdi.study.roc import residual_roc
-
-        if fas and [f.strip().upper() for f in fas] != ["NF"]:
-            raise ConfigError("--residual compares against NF only; drop --fas")
-        if sweep:
-            raise ConfigError("--residual chooses its own threshold grid; drop --sweep")
-        with _executor_and_bar(jobs, scheduler, as_json) as (executor, progress):
-            roc = residual_roc(
-                residual,
-                faults or [],
-                scenario=sc,
-                runs=runs,
-                window=win,
-                deadline=dl,
-                level=level,
-                registry=registry,
-                bank=bank,
-                executor=executor,
-                progress=progress,
+        # the bank counts runs, the sweep stage counts fault cases
+        with ProgressBar(disable=as_json) as bar:
+            session = make_session(
+                scenario=scenario,
+                plugins=plugins,
+                cache_dir=cache_dir,
+                jobs=jobs,
+                scheduler=scheduler,
+                progress=bar,
             )
-        _residual_outputs(roc, rate, as_json, csv_path, plot)
+            with session:
+                if hyp is not None:
+                    study = session.roc(hyp, options)
+                else:
+                    roc = session.residual_roc(
+                        residual, faults or [], runs=runs, window=win, deadline=dl, level=level
+                    )
+        if hyp is not None:
+            _outputs(study, rate, as_json, csv_path, plot)
+        else:
+            _residual_outputs(roc, rate, as_json, csv_path, plot)
 
     del roc_cmd
-
-
-@contextmanager
-def _executor_and_bar(
-    jobs: int | None, scheduler: str | None, quiet: bool
-) -> Iterator[tuple[Any, ProgressBar]]:
-    """The bank's executor (shut down at the end, also on error) and the progress bar."""
-    from ehafdi.bank import make_executor
-
-    executor = make_executor(jobs, scheduler)
-    try:
-        # the bank counts runs, the sweep stage counts fault cases
-        with ProgressBar(disable=quiet, unit="cases", units={"residuals": "runs"}) as bar:
-            yield executor, bar
-    finally:
-        executor.shutdown()
 
 
 def _print_wrote(con: Any, csv_path: Path | None, plot: Path | None) -> None:

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import typer
 
-from ehafdi.cli._common import check_seed_and_runs, echo_json, print_written
+from ehafdi.cli._common import check_seed_and_runs, echo_json, make_session, print_written
 
 __all__ = ["register"]
 
@@ -30,16 +29,11 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     ) -> None:
         """Simulate the EHA; print ranges and time in saturation / dead zone."""
-        from ehafdi.plant import simulate
         from ehafdi.reports.simulate import plot_simulation, save_npz, summarize
-        from ehafdi.scenario import MonteCarloSpec, load_scenario, parse_fault, validate_fault
 
-        sc = load_scenario(scenario)
+        session = make_session(scenario=scenario)
         check_seed_and_runs(seed, runs)
-        if seed is not None:
-            sc = replace(sc, monte_carlo=MonteCarloSpec(seed=seed, runs=sc.monte_carlo.runs))
-        case = validate_fault(parse_fault(fault), sc)
-        sim = simulate(sc, case, runs)
+        sim = session.simulate(fault, runs, seed=seed)
         summary = summarize(sim)
         if out is not None:
             summary["npz"] = str(save_npz(sim, out))

@@ -14,9 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2, DMatrix
+from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2, DMatrix, agreement
 from ehafdi.analysis.isolation import FaultGroup, IsolationLogic
 from ehafdi.errors import ConfigError
+from ehafdi.paper import TABLE3
 
 __all__ = [
     "PAPER_TABLE3",
@@ -25,19 +26,20 @@ __all__ = [
     "effects_table",
     "hyp_skeleton",
     "logic_table",
+    "paper_agreement",
     "plot_heatmap",
     "threshold_name",
     "write_csv",
     "write_hyp_skeletons",
 ]
 
-PAPER_TABLE3: dict[str, str] = {
-    # the paper's Table 3, overbars written ¬
-    "F1": "Rx3·¬Rp1·¬B1",
-    "F2 or F4": "Rx3·Rp1",
-    "F3": "¬Rx1·Rx2·Rp2",
-    "F5": "B1",
-}
+PAPER_TABLE3 = TABLE3  # ehafdi.paper holds the paper's tables
+
+
+def paper_agreement(dm: DMatrix) -> tuple[int, int, list[tuple[str, str, int, int]]]:
+    """Cells agreeing with the paper's Table 2, cells compared, and the differing ones
+    ``(fault, residual, ours, paper)`` (:func:`ehafdi.analysis.dmatrix.agreement`)."""
+    return agreement(dm, PAPER_TABLE2, PAPER_RESIDUALS)
 
 
 def check_output_path(path: Path, what: str, suffixes: Sequence[str] = ()) -> Path:

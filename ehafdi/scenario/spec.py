@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from ehafdi.paper import TABLE1
+
 __all__ = [
     "FAULTS",
     "NF",
@@ -226,21 +228,8 @@ class FaultInfo:
 
 
 FAULTS: dict[str, FaultInfo] = {
-    "F1": FaultInfo("F1", "x_m", "bias", "V", (0.03, 0.05, 0.07, 0.09, 0.11), "LVDT bias"),
-    "F2": FaultInfo("F2", "P_mm", "bias", "ksc", (1.0, 2.0, 3.0, 4.0, 5.0), "pressure-sensor bias"),
-    "F3": FaultInfo("F3", "i_cm", "bias", "mA", (0.2, 0.4, 0.6, 0.8, 1.0), "current-sensor bias"),
-    "F4": FaultInfo(
-        "F4", "K_SD", "parameter", "kgf·m/deg", (20.0, 40.0, 60.0, 80.0, 100.0), "seal stiffness up"
-    ),
-    "F5": FaultInfo(
-        "F5",
-        "beta",
-        "parameter",
-        "kgf/cm²",
-        (-400.0, -800.0, -1200.0, -1600.0, -2000.0),
-        "bulk modulus down",
-    ),
-}
+    code: FaultInfo(code, *row) for code, row in TABLE1.items()
+}  # Table 1, from ehafdi.paper (the one place the paper's numbers are typed)
 
 
 @dataclass(frozen=True)

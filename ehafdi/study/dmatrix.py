@@ -14,25 +14,32 @@ from collections.abc import Mapping, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ehafdi.analysis.dmatrix import (
-    PAPER_RESIDUALS,
     DMatrix,
     DMatrixRule,
     compute_dmatrix,
 )
 from ehafdi.analysis.isolation import IsolationLogic, derive_logic
 from ehafdi.errors import ConfigError
+from ehafdi.paper import RESIDUALS
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
+
+if TYPE_CHECKING:
+    from ehafdi.session import Session
 
 __all__ = [
     "DMATRIX_RUNS",
     "MEAN_WINDOW",
     "DMatrixStudy",
+    "LogicStudy",
+    "dmatrix_study",
     "fault_cases",
+    "logic_study",
+    "paper_logic",
     "reference_seed",
     "run_dmatrix",
     "select_residuals",
@@ -77,25 +84,37 @@ class DMatrixStudy:
 
 
 def fault_cases(
-    overrides: Mapping[str, float] | Sequence[FaultCase] | None = None,
+    overrides: Mapping[str, float] | Sequence[FaultCase | str] | None = None,
 ) -> list[FaultCase]:
     """F1..F5 at their largest Table 1 magnitude, with ``overrides`` replacing some magnitudes.
 
-    ``overrides`` maps a fault code to a magnitude (or is a sequence of :class:`FaultCase`).
+    ``overrides`` maps a fault code to a magnitude, or is a sequence of :class:`FaultCase` or
+    their text (``"F1=0.09"``).
+
+    Raises
+    ------
+    ConfigError
+        NF or an unknown code among ``overrides`` (naming the parameter ``faults``).
     """
+    from ehafdi.scenario import parse_fault
+
     mags = {code: info.largest for code, info in FAULTS.items()}
     if overrides:
-        items = (
-            [(c.fault, c.magnitude) for c in overrides]
-            if not isinstance(overrides, Mapping)
-            else list(overrides.items())
-        )
+        if isinstance(overrides, Mapping):
+            items = list(overrides.items())
+        else:
+            cases = [parse_fault(c) if isinstance(c, str) else c for c in overrides]
+            items = [(c.fault, c.magnitude) for c in cases]
         for code, mag in items:
             if code is None:
-                raise ConfigError("--fault: NF is always the reference row; name a fault F1..F5")
+                raise ConfigError(
+                    "faults NF: NF is always the reference row; name a fault F1..F5",
+                    param="faults",
+                )
             if code not in FAULTS:
                 raise ConfigError(
-                    f"--fault {code}: unknown fault code; expected one of {', '.join(FAULTS)}"
+                    f"faults {code}: unknown fault code; expected one of {', '.join(FAULTS)}",
+                    param="faults",
                 )
             mags[code] = float(mag)
     return [FaultCase(code, mags[code]) for code in FAULTS]
@@ -114,79 +133,60 @@ def select_residuals(registry: Any, residuals: Sequence[str] | None) -> list[str
                 names.append(r)
         return names
     known = set(registry.residual_names())
-    names = [r for r in PAPER_RESIDUALS if r in known]
+    names = [r for r in RESIDUALS if r in known]
     if not names:
         raise ConfigError(
-            "no residuals to tabulate: none of the paper's residuals is registered; name some "
-            "with --residuals"
+            "residuals: none of the paper's residuals is registered; name the residuals to "
+            "tabulate",
+            param="residuals",
         )
     return names
 
 
-def run_dmatrix(
-    scenario: Scenario | None = None,
+def dmatrix_study(
+    session: Session,
     *,
-    runs: int = DMATRIX_RUNS,
-    faults: Mapping[str, float] | Sequence[FaultCase] | None = None,
+    runs: int | None = None,
+    faults: Mapping[str, float] | Sequence[FaultCase | str] | None = None,
     residuals: Sequence[str] | None = None,
-    cache_dir: str | Path | None = None,
-    executor: Executor | None = None,
-    jobs: int | None = None,
-    scheduler: str | None = None,
-    registry: Any = None,
-    plugin_dirs: Sequence[str] = (),
     rule: DMatrixRule | None = None,
-    progress: Any = None,
-    chunk_runs: int | None = None,
 ) -> DMatrixStudy:
-    """Compute the D-matrix and the isolation logic of a scenario.
+    """Compute the D-matrix and the isolation logic of the session's scenario.
 
     Parameters
     ----------
-    scenario
-        The study (default: the paper's scenario).
+    session
+        Scenario, registry, bank, executor and progress.
     runs
-        Monte Carlo runs per case (the NF reference block has as many).
+        Monte Carlo runs per case (default :data:`DMATRIX_RUNS`; the NF reference block has as
+        many).
     faults
-        Magnitudes replacing the largest Table 1 ones, e.g. ``{"F1": 0.09}``.
+        Magnitudes replacing the largest Table 1 ones, e.g. ``{"F1": 0.09}`` or ``["F1=0.09"]``.
     residuals
         Residual columns (default: the paper's ten).
-    cache_dir
-        Bank cache root (default ``$EHAFDI_CACHE`` or the user cache directory).
-    executor, jobs, scheduler
-        Where missing chunks run: an executor, or one made by
-        :func:`ehafdi.bank.make_executor` from ``jobs`` / ``scheduler`` (only if anything is
-        missing from the cache; a ``scheduler`` is contacted up front so that a bad address fails
-        at once).
-    registry, plugin_dirs
-        The estimator registry (default :func:`load_registry` with ``plugin_dirs``).
     rule
         The 0/1 rule (default :class:`DMatrixRule`).
-    progress
-        ``progress(runs_done, runs_total)`` while chunks are computed.
-    chunk_runs
-        Runs per bank chunk (default :data:`ehafdi.bank.DEFAULT_CHUNK_RUNS`).
     """
-    from ehafdi.bank import DEFAULT_CHUNK_RUNS, Request, ResidualBank, make_executor
-    from ehafdi.estimators.registry import load_registry
+    from ehafdi.bank import Request
     from ehafdi.scenario import validate_fault
 
     t_start = time.perf_counter()
-    scenario = scenario or Scenario()
+    scenario = session.scenario
+    runs = DMATRIX_RUNS if runs is None else runs
     if isinstance(runs, bool) or not isinstance(runs, int | np.integer) or runs < 2:
-        raise ConfigError(f"--runs must be an integer >= 2 (a run-to-run spread), got {runs!r}")
+        raise ConfigError(
+            f"runs must be an integer >= 2 (a run-to-run spread), got {runs!r}", param="runs"
+        )
     runs = int(runs)
     cases = fault_cases(faults)
     for c in cases:
         validate_fault(c, scenario)
-    if registry is None:
-        registry = load_registry(plugin_dirs)
+    registry = session.registry
     cols = select_residuals(registry, residuals)
     classes = registry.for_residuals(cols)
     estimators = [cls(scenario) for cls in classes]
     produced = [r for e in estimators for r in e.residuals]
 
-    bank = ResidualBank(cache_dir, chunk_runs=chunk_runs or DEFAULT_CHUNK_RUNS)
     ref_sc = replace(
         scenario,
         monte_carlo=replace(scenario.monte_carlo, seed=reference_seed(scenario.monte_carlo.seed)),
@@ -194,23 +194,11 @@ def run_dmatrix(
     requests = [Request(scenario, NF, runs, estimators)]
     requests += [Request(scenario, c, runs, estimators) for c in cases]
     requests.append(Request(ref_sc, NF, runs, estimators))
-
-    own = None
-    if executor is None and scheduler is not None:
-        # contacted up front: a bad address fails now, even when the cache is warm
-        own = executor = make_executor(jobs, scheduler)
-    try:
-        # a local pool is made only when a chunk is missing (a warm run starts no processes)
-        sets = bank.residuals_many(
-            requests,
-            executor=executor,
-            progress=progress,
-            executor_factory=lambda: make_executor(jobs, None),
-        )
-    finally:
-        if own is not None:
-            own.shutdown()
-    missing = bank.last_runs_computed
+    bank = session.bank
+    chunks_before = getattr(bank, "computed_chunks", 0)
+    # a local pool is made only when a chunk is missing (a warm run starts no processes)
+    sets = session.compute(requests)
+    missing = getattr(bank, "last_runs_computed", 0)
     t_built = time.perf_counter()
 
     idx = [produced.index(r) for r in cols]
@@ -236,6 +224,7 @@ def run_dmatrix(
     logic = derive_logic(dm.fault_rows, dm.faults[:-1], cols, sensitivity=dm.sensitivity())
     spread = _nf_spread(nf[:, :, window], cols)
     t_done = time.perf_counter()
+    session.progress("done", 1, 1)
     return DMatrixStudy(
         dmatrix=dm,
         logic=logic,
@@ -247,10 +236,101 @@ def run_dmatrix(
             "build_s": t_built - t_start,
             "analysis_s": t_done - t_built,
             "total_s": t_done - t_start,
-            "chunks_computed": float(bank.computed_chunks),
+            "chunks_computed": float(getattr(bank, "computed_chunks", 0) - chunks_before),
             "runs_computed": float(missing),
         },
     )
+
+
+@dataclass(frozen=True)
+class LogicStudy:
+    """Everything ``ehafdi logic`` reports: the isolation logic and where it came from.
+
+    Attributes
+    ----------
+    logic
+        The shortest isolating conjunction per fault group (Table 3).
+    source
+        ``"simulated D-matrix"`` or ``"paper Table 2"``.
+    dmatrix
+        The D-matrix study the logic was derived from (``None`` for the paper's Table 2).
+    """
+
+    logic: IsolationLogic
+    source: str
+    dmatrix: DMatrixStudy | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """The logic's JSON with its source (and runs and seed for a simulated D-matrix)."""
+        doc: dict[str, Any] = {"source": self.source}
+        if self.dmatrix is not None:
+            doc["runs"] = self.dmatrix.dmatrix.n_runs
+            doc["seed"] = self.dmatrix.scenario.monte_carlo.seed
+        doc.update(self.logic.to_json())
+        return doc
+
+
+def paper_logic() -> IsolationLogic:
+    """The isolation logic derived from the paper's Table 2 (:data:`ehafdi.paper.TABLE2`)."""
+    from ehafdi.paper import RESIDUALS, TABLE2
+
+    faults = [f for f in TABLE2 if f != "NF"]
+    m = np.array([TABLE2[f] for f in faults])
+    return derive_logic(m, faults, RESIDUALS, nf_row=TABLE2["NF"])
+
+
+def logic_study(
+    session: Session,
+    *,
+    paper: bool = False,
+    runs: int | None = None,
+    faults: Mapping[str, float] | Sequence[FaultCase | str] | None = None,
+    residuals: Sequence[str] | None = None,
+) -> LogicStudy:
+    """The isolation logic of the session's simulated D-matrix, or of the paper's Table 2.
+
+    With ``paper=True`` nothing is simulated (``runs``, ``faults``, ``residuals`` are unused).
+    """
+    if paper:
+        return LogicStudy(paper_logic(), "paper Table 2")
+    study = dmatrix_study(session, runs=runs, faults=faults, residuals=residuals)
+    return LogicStudy(study.logic, "simulated D-matrix", study)
+
+
+def run_dmatrix(
+    scenario: Scenario | None = None,
+    *,
+    runs: int = DMATRIX_RUNS,
+    faults: Mapping[str, float] | Sequence[FaultCase] | None = None,
+    residuals: Sequence[str] | None = None,
+    cache_dir: str | Path | None = None,
+    executor: Executor | None = None,
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    registry: Any = None,
+    plugin_dirs: Sequence[str] = (),
+    rule: DMatrixRule | None = None,
+    progress: Any = None,
+    chunk_runs: int | None = None,
+) -> DMatrixStudy:
+    """:func:`dmatrix_study` on a :class:`~ehafdi.session.Session` made of these arguments.
+
+    Kept for scripts written before the Session; ``Session(...).dmatrix(...)`` is the same.
+    """
+    from ehafdi.session import Session
+
+    with Session(
+        scenario,
+        registry=registry,
+        plugin_dirs=plugin_dirs,
+        cache_dir=cache_dir,
+        chunk_runs=chunk_runs,
+        jobs=jobs,
+        scheduler=scheduler,
+        executor=executor,
+        progress=progress,
+    ) as s:
+        return s.dmatrix(runs=runs, faults=faults, residuals=residuals, rule=rule)
 
 
 def _nf_spread(w: np.ndarray, cols: Sequence[str]) -> dict[str, dict[str, float]]:

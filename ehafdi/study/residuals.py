@@ -9,22 +9,25 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ehafdi.errors import ConfigError, PluginError
 from ehafdi.estimators.base import Estimator, EstimatorConfig
 from ehafdi.estimators.checks import validate_output
-from ehafdi.estimators.registry import Registry, load_registry
+from ehafdi.estimators.registry import Registry
+from ehafdi.progress import Progress
 from ehafdi.scenario import NF, FaultCase, Scenario
 from ehafdi.signals import SignalSet
 
+if TYPE_CHECKING:
+    from ehafdi.session import Session
+
 __all__ = [
-    "Progress",
     "ResidualStat",
     "ResidualStudy",
     "check_out_path",
@@ -32,12 +35,11 @@ __all__ = [
     "estimator_configs",
     "residual_stats",
     "residual_study",
+    "residuals_study",
+    "resolve_estimators",
     "run_estimators",
     "save_study",
 ]
-
-Progress = Callable[[str, int, int], None]
-"""``progress(what, done, total)``: called before each stage and once at the end."""
 
 
 @dataclass(frozen=True)
@@ -268,7 +270,7 @@ def _convert(text: str, default: Any, key: str) -> Any:
         return float(t)
     except ValueError as exc:
         kind = "None or a number" if default is None else type(default).__name__
-        raise ConfigError(f"--set {key}={text}: expected {kind} ({exc})") from None
+        raise ConfigError(f"sets {key}={text}: expected {kind} ({exc})", param="sets") from None
 
 
 def estimator_configs(
@@ -305,19 +307,21 @@ def estimator_configs(
             est, _, preset = (v.strip() for v in item.partition("="))
             if est not in classes:
                 raise ConfigError(
-                    f"--preset {item}: estimator {est!r} is not run; running {list(classes)}"
+                    f"presets {item}: estimator {est!r} is not run; running {list(classes)}",
+                    param="presets",
                 )
             try:
                 classes[est].Config.preset(preset)
             except ConfigError as exc:
-                raise ConfigError(f"--preset {item}: {exc}") from None
+                raise ConfigError(f"presets {item}: {exc}", param="presets") from None
             chosen[est] = preset
         else:
             preset = item.strip()
             having = [n for n, c in classes.items() if preset in getattr(c.Config, "PRESETS", {})]
             if not having:
                 raise ConfigError(
-                    f"--preset {item}: no estimator among {list(classes)} has a preset {preset!r}"
+                    f"presets {item}: no estimator among {list(classes)} has a preset {preset!r}",
+                    param="presets",
                 )
             chosen.update(dict.fromkeys(having, preset))
     overrides: dict[str, dict[str, Any]] = {}
@@ -325,15 +329,18 @@ def estimator_configs(
         key, eq, value = item.partition("=")
         est, dot, field = key.strip().partition(".")
         if not (eq and dot and est and field):
-            raise ConfigError(f"--set {item}: expected NAME.FIELD=VALUE such as E1.tau_K=10")
+            raise ConfigError(
+                f"sets {item}: expected NAME.FIELD=VALUE such as E1.tau_K=10", param="sets"
+            )
         if est not in classes:
             raise ConfigError(
-                f"--set {item}: estimator {est!r} is not run; running {list(classes)}"
+                f"sets {item}: estimator {est!r} is not run; running {list(classes)}", param="sets"
             )
         fields = {f.name: f for f in dataclasses.fields(classes[est].Config)}
         if field not in fields:
             raise ConfigError(
-                f"--set {item}: {est} has no setting {field!r}; settings: {', '.join(fields)}"
+                f"sets {item}: {est} has no setting {field!r}; settings: {', '.join(fields)}",
+                param="sets",
             )
         default = getattr(classes[est].Config(), field)
         overrides.setdefault(est, {})[field] = _convert(value, default, key.strip())
@@ -344,10 +351,93 @@ def estimator_configs(
         try:
             configs[n] = dataclasses.replace(base, **overrides.get(n, {}))
         except ConfigError as exc:
-            raise ConfigError(f"--set for {n}: {exc}") from None
+            raise ConfigError(f"sets for {n}: {exc}", param="sets") from None
         except (TypeError, ValueError) as exc:
-            raise ConfigError(f"--set for {n}: {exc}") from None
+            raise ConfigError(f"sets for {n}: {exc}", param="sets") from None
     return configs
+
+
+def resolve_estimators(
+    registry: Registry,
+    scenario: Scenario,
+    names: Sequence[str] | None = None,
+    configs: Mapping[str, EstimatorConfig] | None = None,
+) -> list[Estimator]:
+    """Instances of the estimators ``names`` (default: every registered one) on ``scenario``.
+
+    Raises
+    ------
+    PluginError
+        An unknown name (listing the known ones), or no estimator registered.
+    ConfigError
+        ``configs`` names an estimator that is not run.
+    """
+    classes, origins = _resolve(registry, names)
+    configs = dict(configs or {})
+    unknown = sorted(set(configs) - set(origins))
+    if unknown:
+        raise ConfigError(f"configs given for estimators not run: {unknown}", param="configs")
+    return [cls(scenario, configs.get(cls.name)) for cls in classes]
+
+
+def residuals_study(
+    session: Session,
+    fault: FaultCase | str,
+    runs: int | Sequence[int] = 1,
+    *,
+    estimators: Sequence[str] | None = None,
+    configs: Mapping[str, EstimatorConfig] | None = None,
+) -> ResidualStudy:
+    """The residuals of ``fault`` and of NF on the same runs, through the session's bank.
+
+    Parameters
+    ----------
+    session
+        Scenario (its steady window ``[timing.steady_start, timing.t_end)`` is used), registry,
+        bank, executor, progress.
+    fault
+        The fault case or its text (``NF`` compares no fault with itself).
+    runs
+        A count or run indices.
+    estimators
+        Estimator names (default: every registered one), in the order wanted.
+    configs
+        Estimator name → config (default: each estimator's ``Config()``).
+
+    Returns
+    -------
+    ResidualStudy
+        Residual sets of both cases, ``(n_runs, n_residuals, n)`` at the estimator rate, and
+        per-residual window statistics. A repeated study is read from the bank's cache.
+    """
+    from ehafdi.bank import Request
+
+    if isinstance(runs, bool) or (isinstance(runs, int) and runs < 1):
+        raise ConfigError(f"runs {runs!r}: expected a positive number of runs", param="runs")
+    scenario = session.scenario
+    case = session.fault(fault)
+    ests = session.estimators(estimators, configs)
+    origins = {e.name: session.registry.origin(e.name) for e in ests}
+    cases = [case] if case.is_nominal else [case, NF]
+    sets = session.compute([Request(scenario, c, runs, ests) for c in cases])
+    session.progress("done", 1, 1)
+    fault_set, nominal_set = sets[0], sets[-1]
+    t = scenario.timing
+    window = fault_set.window(t.steady_start, t.t_end)
+    owners = {r: e.name for e in ests for r in e.residuals}
+    stats = residual_stats(fault_set, nominal_set, window, owners)
+    return ResidualStudy(
+        scenario=scenario,
+        case=case,
+        runs=tuple(int(r) for r in (range(runs) if isinstance(runs, int) else runs)),
+        estimators=tuple(e.name for e in ests),
+        origins=origins,
+        fault=fault_set,
+        nominal=nominal_set,
+        window=(float(t.steady_start), float(t.t_end)),
+        samples=window,
+        stats=stats,
+    )
 
 
 def residual_study(
@@ -361,106 +451,35 @@ def residual_study(
     registry: Registry | None = None,
     plugin_dirs: Sequence[str] = (),
     progress: Progress | None = None,
+    cache_dir: str | Path | None = None,
 ) -> ResidualStudy:
-    """Simulate ``case`` and NF on the same runs, run the estimators, summarise the residuals.
+    """:func:`residuals_study` on a :class:`~ehafdi.session.Session` made of these arguments.
 
-    Parameters
-    ----------
-    scenario
-        The study; its steady window ``[timing.steady_start, timing.t_end)`` is used.
-    case
-        The fault case (``NF`` compares no fault with itself).
-    estimators
-        Estimator names (default: every registered one), in the order wanted.
-    runs
-        A count or run indices.
-    seed
-        Replaces ``scenario.monte_carlo.seed``.
-    configs
-        Estimator name → config (default: each estimator's ``Config()``).
-    registry
-        Where the names are looked up (default: :func:`load_registry` of ``plugin_dirs``).
-    plugin_dirs
-        Plugin directories, when no ``registry`` is given.
-    progress
-        ``progress(what, done, total)`` callback.
-
-    Returns
-    -------
-    ResidualStudy
-        Residual sets of both cases, ``(n_runs, n_residuals, n)`` at the estimator rate, and
-        per-residual window statistics.
+    Kept for scripts written before the Session; ``Session(scenario, ...).residuals(...)`` is
+    the same study.
     """
-    from ehafdi.plant import simulate  # the plant's numba kernels load only when simulating
+    from ehafdi.session import Session
 
-    if seed is not None:
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise ConfigError(f"seed = {seed!r}: expected a non-negative integer")
-        scenario = dataclasses.replace(
-            scenario, monte_carlo=dataclasses.replace(scenario.monte_carlo, seed=seed)
-        )
-    if isinstance(runs, int) and not isinstance(runs, bool) and runs < 1:
-        raise ConfigError(f"runs = {runs!r}: expected a positive number of runs")
-    registry = registry if registry is not None else load_registry(plugin_dirs)
-    classes, origins = _resolve(registry, estimators)
-    configs = dict(configs or {})
-    unknown = sorted(set(configs) - set(origins))
-    if unknown:
-        raise ConfigError(f"configs given for estimators not run: {unknown}")
-    ests = [cls(scenario, configs.get(cls.name)) for cls in classes]
-
-    cases = [case] if case.is_nominal else [case, NF]
-    total = len(cases) * (1 + len(ests))
-    outs: dict[FaultCase, SignalSet] = {}
-    step = 0
-    sim_runs = None
-    for c in cases:
-        if progress is not None:
-            progress(f"simulate {c.label}", step, total)
-        sim = simulate(scenario, c, runs)
-        sim_runs = sim.runs
-        step += 1
-        outs[c] = run_estimators(
-            ests,
-            sim.measurements,
-            origins=origins,
-            progress=progress,
-            label=c.label,
-            offset=step,
-            total=total,
-        )
-        step += len(ests)
-    if progress is not None:
-        progress("done", total, total)
-    fault_set = outs[case]
-    nominal_set = outs[NF]
-    t = scenario.timing
-    window = fault_set.window(t.steady_start, t.t_end)
-    owners = {r: e.name for e in ests for r in e.residuals}
-    stats = residual_stats(fault_set, nominal_set, window, owners)
-    return ResidualStudy(
-        scenario=scenario,
-        case=case,
-        runs=tuple(sim_runs or ()),
-        estimators=tuple(e.name for e in ests),
-        origins=origins,
-        fault=fault_set,
-        nominal=nominal_set,
-        window=(float(t.steady_start), float(t.t_end)),
-        samples=window,
-        stats=stats,
-    )
+    with Session(
+        scenario,
+        registry=registry,
+        plugin_dirs=plugin_dirs,
+        cache_dir=cache_dir,
+        jobs=1,
+        progress=progress,
+    ) as s:
+        return s.residuals(case, runs, estimators=estimators, configs=configs, seed=seed)
 
 
-def check_out_path(path: str | Path) -> Path:
-    """The ``--out`` file name as a Path; ConfigError unless it ends in ``.npz``."""
+def check_out_path(path: str | Path, what: str = "path") -> Path:
+    """The output file name as a Path; ConfigError (naming ``what``) unless it ends in ``.npz``."""
     p = Path(path)
     if p.suffix != ".npz":
-        raise ConfigError(f"--out {str(path)!r}: expected a file name ending in .npz")
+        raise ConfigError(f"{what} {str(path)!r}: expected a file name ending in .npz", param=what)
     return p
 
 
-def save_study(study: ResidualStudy, path: str | Path) -> Path:
+def save_study(study: ResidualStudy, path: str | Path, what: str = "path") -> Path:
     """Write the residuals of both cases and their description to a ``.npz`` file.
 
     Arrays: ``fault`` and ``nominal`` ``(n_runs, n_residuals, n)``, ``time`` ``(n,)``,
@@ -472,7 +491,7 @@ def save_study(study: ResidualStudy, path: str | Path) -> Path:
     ConfigError
         The file cannot be written (names the path).
     """
-    p = check_out_path(path)
+    p = check_out_path(path, what)
     try:
         np.savez_compressed(
             p,
@@ -490,7 +509,9 @@ def save_study(study: ResidualStudy, path: str | Path) -> Path:
             window_end=np.array(study.window[1]),
         )
     except OSError as exc:
-        raise ConfigError(f"--out {str(path)!r}: cannot write: {exc.strerror or exc}") from None
+        raise ConfigError(
+            f"{what} {str(path)!r}: cannot write: {exc.strerror or exc}", param=what
+        ) from None
     return p
 
 

@@ -21,14 +21,15 @@ import math
 import re
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ehafdi.analysis.roc import (
+    RATES,
     Acceptance,
     GridRoc,
     SweepCounts,
@@ -40,25 +41,29 @@ from ehafdi.analysis.roc import (
     shift_and_sigma,
 )
 from ehafdi.errors import ConfigError, HypothesisError
+from ehafdi.progress import Progress
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
 from ehafdi.signals import SignalSet
 
+if TYPE_CHECKING:
+    from ehafdi.session import Session
+
 __all__ = [
     "PAPER_MAGNITUDES",
+    "RATES",
+    "Acceptance",
     "Ceiling",
-    "Progress",
     "ResidualRoc",
     "RocOptions",
     "RocStudy",
     "default_magnitudes",
     "expand_fas",
     "residual_roc",
+    "residual_roc_of",
     "residual_sweep_counts",
+    "roc_of",
     "roc_study",
 ]
-
-Progress = Callable[[str, int, int], None]
-"""``progress(what, done, total)``: the bank's runs while it builds, then one call per stage."""
 
 PAPER_MAGNITUDES: dict[str, tuple[float, ...]] = {
     "F1": (0.07, 0.09),  # Tables 4 and 5, Figures 7 and 8
@@ -88,20 +93,23 @@ def expand_fas(fas: Sequence[FaultCase | str], targets: Sequence[str]) -> tuple[
     for item in fas:
         if isinstance(item, str):
             if item.strip().lower() != "all":
-                raise ConfigError(f"--fas {item!r}: expected NF, CODE=MAGNITUDE or all")
+                raise ConfigError(f"fas {item!r}: expected NF, CODE=MAGNITUDE or all", param="fas")
             cases = [NF] + [FaultCase(c, FAULTS[c].largest) for c in FAULTS if c not in targets]
         else:
             cases = [item]
         for c in cases:
             if c.fault in targets:
                 raise ConfigError(
-                    f"--fas {c.label}: {c.fault} is a target of the hypothesis "
-                    f"(targets: {', '.join(targets)}); a false-alarm case must be another fault or NF"
+                    f"fas {c.label}: {c.fault} is a target of the hypothesis "
+                    f"(targets: {', '.join(targets)}); a false-alarm case must be another fault or NF",
+                    param="fas",
                 )
             if c not in out:
                 out.append(c)
     if not out:
-        raise ConfigError("the false-alarm set is empty; expected NF, CODE=MAGNITUDE or all")
+        raise ConfigError(
+            "fas: the false-alarm set is empty; expected NF, CODE=MAGNITUDE or all", param="fas"
+        )
     return tuple(out)
 
 
@@ -230,7 +238,8 @@ def _validate_window(window: tuple[float, float], t_end: float, what: str) -> No
     if not (math.isfinite(t0) and math.isfinite(t1)) or not (0.0 <= t0 < t1 <= t_end + 1e-12):
         raise ConfigError(
             f"{what} [{t0:g} s, {t1:g} s) lies outside the run [0 s, {t_end:g} s]; "
-            f"expected 0 ≤ start < end ≤ {t_end:g} s"
+            f"expected 0 ≤ start < end ≤ {t_end:g} s",
+            param=what,
         )
 
 
@@ -269,15 +278,13 @@ def _consec_n(expression: str, residual: str, threshold: str) -> int | None:
 
 
 def _compile_sweep_meanwhile(
-    compiled: Any, grid: Mapping[str, Any], scenario: Scenario, executor: Any
+    compiled: Any, grid: Mapping[str, Any], scenario: Scenario, parallel: bool
 ) -> threading.Thread | None:
     """Compile the sweep's kernels in a thread of this process while worker processes build the
     bank (on a cold numba cache about 1.5 s, otherwise spent after the bank; on a warm one the
     thread only loads them, which the sweep would do anyway). ``None`` when the bank is
-    computed in this process."""
-    from ehafdi.bank import InlineExecutor
-
-    if executor is None or isinstance(executor, InlineExecutor):
+    computed in this process (``parallel`` false)."""
+    if not parallel:
         return None
     rate = scenario.timing.output_rate
 
@@ -310,34 +317,22 @@ def _window_slices(
     return sample_win, run_win, onset_idx
 
 
-def roc_study(
-    hyp: Any,
-    *,
-    scenario: Scenario | None = None,
-    options: RocOptions | None = None,
-    registry: Any = None,
-    bank: Any = None,
-    executor: Any = None,
-    progress: Progress | None = None,
+def roc_of(
+    session: Session, hyp: Any, options: RocOptions | None = None, **overrides: Any
 ) -> RocStudy:
     """Joint ROC of a hypothesis over its sweep grid, at each target magnitude, against the FAS.
 
     Parameters
     ----------
+    session
+        Scenario, registry, bank, executor and progress (``progress(stage, done, total)``:
+        ``"residuals"`` while the bank builds, then ``"sweep"`` per case, then ``"done"``).
     hyp
         A ``.hyp`` path or a loaded ``HypFile`` (:func:`ehafdi.hypotheses.load_hyp`).
-    scenario
-        Default: the paper's embedded scenario.
     options
         Overrides (:class:`RocOptions`).
-    registry
-        Estimator registry; default :func:`ehafdi.estimators.registry.load_registry`.
-    bank
-        A :class:`ehafdi.bank.ResidualBank` (default: one on the default cache directory).
-    executor
-        Where missing bank chunks are computed (``None``: in this process).
-    progress
-        ``progress(what, done, total)``.
+    **overrides
+        :class:`RocOptions` fields replacing those of ``options`` (``runs=100``).
 
     Returns
     -------
@@ -350,19 +345,31 @@ def roc_study(
         the run, a sweep with no values), a residual no registered estimator produces.
     """
     options = options or RocOptions()
-    scenario = scenario or Scenario()
+    if overrides:
+        known = {f.name for f in fields(RocOptions)}
+        bad = sorted(set(overrides) - known)
+        if bad:
+            raise ConfigError(
+                f"{bad[0]}: not a ROC option; expected one of {', '.join(sorted(known))}",
+                param=bad[0],
+            )
+        options = replace(options, **overrides)
+    if options.faults is not None:
+        options = replace(options, faults=tuple(session.fault(c, "faults") for c in options.faults))
+    if options.fas is not None:
+        options = replace(
+            options,
+            fas=tuple(
+                c if isinstance(c, str) and c.strip().lower() == "all" else session.fault(c, "fas")
+                for c in options.fas
+            ),
+        )
+    scenario = session.scenario
     if isinstance(hyp, str | Path):
         from ehafdi.hypotheses import load_hyp
 
         hyp = load_hyp(hyp)
-    if registry is None:
-        from ehafdi.estimators.registry import load_registry
-
-        registry = load_registry()
-    if bank is None:
-        from ehafdi.bank import ResidualBank
-
-        bank = ResidualBank()
+    registry = session.registry
     from ehafdi.scenario import validate_fault
 
     targets = tuple(hyp.targets)
@@ -377,8 +384,9 @@ def roc_study(
     for name, vals in options.sweeps.items():
         if name not in compiled.thresholds:
             raise ConfigError(
-                f"--sweep {name}: the hypothesis has no threshold {name!r} "
-                f"(thresholds: {', '.join(compiled.thresholds) or 'none'})"
+                f"sweeps {name}: the hypothesis has no threshold {name!r} "
+                f"(thresholds: {', '.join(compiled.thresholds) or 'none'})",
+                param="sweeps",
             )
         sweeps[name] = tuple(vals)
     grid: dict[str, np.ndarray] = {}
@@ -386,7 +394,7 @@ def roc_study(
         if name not in sweeps:
             raise ConfigError(
                 f"{path or hyp.name}: threshold {name} has no sweep values; "
-                f"expected a line 'sweep {name} = ...' or --sweep {name}=v1,v2,..."
+                f"expected a line 'sweep {name} = ...' or sweep values for {name} in the options"
             )
         vals = np.asarray(sweeps[name], float)
         if vals.size == 0:
@@ -410,12 +418,15 @@ def roc_study(
     else:
         cases = tuple(FaultCase(f, m) for f in targets for m in default_magnitudes(f))
     if not cases:
-        raise ConfigError("no target magnitude given; expected --fault CODE=m1,m2,...")
+        raise ConfigError(
+            "faults: no target magnitude given; expected cases such as F1=0.07", param="faults"
+        )
     for c in cases:
         if c.fault not in targets:
             raise ConfigError(
-                f"--fault {c.label}: hypothesis {hyp.name} does not target "
-                f"{c.fault or 'NF'} (targets: {', '.join(targets)})"
+                f"faults {c.label}: hypothesis {hyp.name} does not target "
+                f"{c.fault or 'NF'} (targets: {', '.join(targets)})",
+                param="faults",
             )
         validate_fault(c, scenario)
     fas_in = options.fas if options.fas is not None else (getattr(hyp, "fas", None) or (NF,))
@@ -425,16 +436,19 @@ def roc_study(
 
     runs = options.runs if options.runs is not None else scenario.monte_carlo.runs
     if not isinstance(runs, int) or isinstance(runs, bool) or runs < 2:
-        raise ConfigError(f"--runs must be an integer ≥ 2 (intervals need two runs), got {runs!r}")
+        raise ConfigError(
+            f"runs must be an integer ≥ 2 (intervals need two runs), got {runs!r}", param="runs"
+        )
     t_end = scenario.timing.t_end
     onset = scenario.faults.onset
     window = options.window or (scenario.timing.steady_start, t_end)
-    _validate_window(window, t_end, "--window")
+    _validate_window(window, t_end, "window")
     deadline = options.deadline if options.deadline is not None else t_end - onset
     if not (math.isfinite(deadline) and deadline > 0 and onset + deadline <= t_end + 1e-12):
         raise ConfigError(
-            f"--deadline {deadline:g} s: the detection window [{onset:g} s, {onset + deadline:g} s) "
-            f"must be non-empty and end by the end of the run ({t_end:g} s)"
+            f"deadline {deadline:g} s: the detection window [{onset:g} s, {onset + deadline:g} s) "
+            f"must be non-empty and end by the end of the run ({t_end:g} s)",
+            param="deadline",
         )
 
     # --- residuals -------------------------------------------------------------------------
@@ -446,12 +460,9 @@ def roc_study(
     # only the rows the hypothesis reads are read from the bank (and verified)
     wanted = list(compiled.residuals)
     requests = [Request(scenario, c, runs, estimators, residuals=wanted) for c in all_cases]
-    bank_progress = None
-    if progress is not None:
-        bank_progress = lambda done, total: progress("residuals", done, total)  # noqa: E731
     t0 = time.perf_counter()
-    warm = _compile_sweep_meanwhile(compiled, grid, scenario, executor)
-    sets = bank.residuals_many(requests, executor=executor, progress=bank_progress)
+    warm = _compile_sweep_meanwhile(compiled, grid, scenario, session.parallel)
+    sets = session.compute(requests)
     if warm is not None:
         warm.join()
     t_res = time.perf_counter() - t0
@@ -467,9 +478,9 @@ def roc_study(
         n_consec = _consec_n(hyp.expression, residual, axes[0])
     counts: dict[str, tuple[SweepCounts, SweepCounts]] = {}
     ceiling_data: dict[str, np.ndarray] = {}
+    progress = session.progress
     for i, case in enumerate(all_cases):
-        if progress is not None:
-            progress("sweep", i, len(all_cases))
+        progress("sweep", i, len(all_cases))
         sig = sets[i]
         data = {name: sig[name] for name in compiled.residuals}
         warm = compiled.warmup(sig.rate)
@@ -518,8 +529,7 @@ def roc_study(
             if sigma > 0:
                 ceilings[c.label] = Ceiling(residual, axes[0], n_consec, shifts, sigma)
     t_rates = time.perf_counter() - t0
-    if progress is not None:
-        progress("done", 1, 1)
+    progress("done", 1, 1)
 
     return RocStudy(
         name=hyp.name,
@@ -607,20 +617,16 @@ class ResidualRoc:
     timings: Mapping[str, float]
 
 
-def residual_roc(
+def residual_roc_of(
+    session: Session,
     residual: str,
-    faults: Sequence[FaultCase],
+    faults: Sequence[FaultCase | str],
     *,
-    scenario: Scenario | None = None,
     runs: int | None = None,
     window: tuple[float, float] | None = None,
     deadline: float | None = None,
     n_thresholds: int = 201,
     level: float = 0.95,
-    registry: Any = None,
-    bank: Any = None,
-    executor: Any = None,
-    progress: Progress | None = None,
 ) -> ResidualRoc:
     """The ROC of one residual against NF (``residual > T``), a curve per fault magnitude.
 
@@ -629,19 +635,13 @@ def residual_roc(
     (resolving the per-run curves); the AUC is the trapezoid area of the
     per-sample curve closed with (0, 0) and (1, 1).
     """
-    scenario = scenario or Scenario()
-    if registry is None:
-        from ehafdi.estimators.registry import load_registry
-
-        registry = load_registry()
-    if bank is None:
-        from ehafdi.bank import ResidualBank
-
-        bank = ResidualBank()
+    scenario = session.scenario
+    registry = session.registry
     from ehafdi.bank import Request
     from ehafdi.errors import PluginError
     from ehafdi.scenario import validate_fault
 
+    faults = [session.fault(c, "faults") for c in faults]
     try:
         cls = registry.get(registry.owner_of(residual))
     except PluginError as exc:
@@ -649,37 +649,42 @@ def residual_roc(
             f"{i.cls.name} produces {', '.join(i.cls.residuals)}" for i in registry.entries()
         )
         raise ConfigError(
-            f"--residual {residual}: no registered estimator produces it ({listing or 'none'})"
+            f"residual {residual}: no registered estimator produces it ({listing or 'none'})",
+            param="residual",
         ) from exc
     if not faults:
-        raise ConfigError("--residual needs --fault CODE=m1,m2,... (the magnitudes to plot)")
+        raise ConfigError(
+            "faults: the single-residual ROC needs fault cases such as F1=0.07 (the magnitudes "
+            "to plot)",
+            param="faults",
+        )
     for c in faults:
         if c.is_nominal:
-            raise ConfigError("--fault NF: the single-residual ROC plots faults against NF")
+            raise ConfigError(
+                "faults NF: the single-residual ROC plots faults against NF", param="faults"
+            )
         validate_fault(c, scenario)
     if n_thresholds < 2:
-        raise ConfigError(f"need at least 2 thresholds, got {n_thresholds}")
+        raise ConfigError(
+            f"n_thresholds {n_thresholds}: expected at least 2 thresholds", param="n_thresholds"
+        )
     runs = runs if runs is not None else scenario.monte_carlo.runs
     if not isinstance(runs, int) or runs < 2:
-        raise ConfigError(f"--runs must be an integer ≥ 2, got {runs!r}")
+        raise ConfigError(f"runs must be an integer ≥ 2, got {runs!r}", param="runs")
     t_end, onset = scenario.timing.t_end, scenario.faults.onset
     window = window or (scenario.timing.steady_start, t_end)
-    _validate_window(window, t_end, "--window")
+    _validate_window(window, t_end, "window")
     deadline = deadline if deadline is not None else t_end - onset
     if not (deadline > 0 and onset + deadline <= t_end + 1e-12):
-        raise ConfigError(f"--deadline {deadline:g} s must end by the end of the run ({t_end:g} s)")
+        raise ConfigError(
+            f"deadline {deadline:g} s must end by the end of the run ({t_end:g} s)",
+            param="deadline",
+        )
 
     est = cls(scenario)
     cases = [NF, *faults]
     t0 = time.perf_counter()
-    bank_progress = None
-    if progress is not None:
-        bank_progress = lambda done, total: progress("residuals", done, total)  # noqa: E731
-    sets = bank.residuals_many(
-        [Request(scenario, c, runs, [est], residuals=[residual]) for c in cases],
-        executor=executor,
-        progress=bank_progress,
-    )
+    sets = session.compute([Request(scenario, c, runs, [est], residuals=[residual]) for c in cases])
     t_res = time.perf_counter() - t0
     t0 = time.perf_counter()
     sample_win, run_win, _ = _window_slices(sets[0], window, onset, deadline)
@@ -710,4 +715,70 @@ def residual_roc(
         windows={"sample": tuple(window), "run": (onset, onset + deadline)},
         estimator=est.fingerprint(),
         timings={"residuals": t_res, "rates": time.perf_counter() - t0},
+    )
+
+
+def roc_study(
+    hyp: Any,
+    *,
+    scenario: Scenario | None = None,
+    options: RocOptions | None = None,
+    registry: Any = None,
+    bank: Any = None,
+    executor: Any = None,
+    progress: Progress | None = None,
+) -> RocStudy:
+    """:func:`roc_of` on a :class:`~ehafdi.session.Session` made of these arguments.
+
+    Kept for scripts written before the Session; ``Session(...).roc(hyp, options)`` is the same.
+    ``executor`` ``None`` computes missing chunks in this process, as before.
+    """
+    from ehafdi.session import Session
+
+    s = Session(
+        scenario,
+        registry=registry,
+        bank=bank,
+        executor=executor,
+        jobs=1 if executor is None else None,
+        progress=progress,
+    )
+    return s.roc(hyp, options)
+
+
+def residual_roc(
+    residual: str,
+    faults: Sequence[FaultCase],
+    *,
+    scenario: Scenario | None = None,
+    runs: int | None = None,
+    window: tuple[float, float] | None = None,
+    deadline: float | None = None,
+    n_thresholds: int = 201,
+    level: float = 0.95,
+    registry: Any = None,
+    bank: Any = None,
+    executor: Any = None,
+    progress: Progress | None = None,
+) -> ResidualRoc:
+    """:func:`residual_roc_of` on a :class:`~ehafdi.session.Session` made of these arguments."""
+    from ehafdi.session import Session
+
+    s = Session(
+        scenario,
+        registry=registry,
+        bank=bank,
+        executor=executor,
+        jobs=1 if executor is None else None,
+        progress=progress,
+    )
+    return residual_roc_of(
+        s,
+        residual,
+        faults,
+        runs=runs,
+        window=window,
+        deadline=deadline,
+        n_thresholds=n_thresholds,
+        level=level,
     )

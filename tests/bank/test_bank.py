@@ -42,7 +42,7 @@ def test_matches_direct_computation_and_hits_cache(tmp_path, sc):
     assert bank.computed_chunks == 3  # chunks 0, 1, 2 (runs 0-8)
     again = ResidualBank(tmp_path, chunk_runs=3)
     seen = []
-    got2 = again.residuals(sc, case, [7, 0, 4], ests, progress=lambda d, t: seen.append((d, t)))
+    got2 = again.residuals(sc, case, [7, 0, 4], ests, progress=lambda *a: seen.append(a))
     assert again.computed_chunks == 0 and seen == []
     # runs 7, 0, 4 are rows 5, (outside), 2 of the first request; compare with direct runs
     np.testing.assert_array_equal(got2.values, direct(sc, case, [7, 0, 4], ests))
@@ -115,7 +115,7 @@ def test_interrupted_build_keeps_finished_chunks_and_resumes(tmp_path, sc):
     case = FaultCase("F5", -2000.0)
     whole = ResidualBank(tmp_path / "whole", chunk_runs=2).residuals(sc, case, 8, ests).values
 
-    def stop_after_two(done, total):
+    def stop_after_two(stage, done, total):
         if done >= 4:
             raise KeyboardInterrupt
 
@@ -139,7 +139,7 @@ def test_killed_process_resumes_with_the_same_bits(tmp_path, sc):
         from ehafdi.bank import ResidualBank
         from ehafdi.scenario import NF
         sc = short_scenario()
-        def kill(done, total):
+        def kill(stage, done, total):
             if done >= 6:
                 os.kill(os.getpid(), signal.SIGKILL)
         ResidualBank({str(tmp_path / "cut")!r}, chunk_runs=2).residuals(
@@ -236,7 +236,7 @@ def test_sensor_bias_on_the_nf_plant_is_bit_identical_to_simulating_it(sc, defau
     # the bank simulates the plant once for NF and F1-F3 and adds the bias itself
     # (sensor_biased); every channel must equal the plant's own simulation of the case, bit for
     # bit, mid-ramp included, on the short test scenario and on the paper's default scenario
-    from ehafdi.bank.bank import plant_case, sensor_biased
+    from ehafdi.plant.sensors import plant_case, sensor_biased
     from ehafdi.scenario import FAULTS, Scenario
 
     scen = Scenario() if default_scenario else sc

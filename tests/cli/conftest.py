@@ -14,6 +14,13 @@ from ehafdi.cli.app import main
 ENTRY = "from ehafdi.cli.app import main; main()"
 
 
+@pytest.fixture(autouse=True)
+def _bank_in_tmp(tmp_path_factory, monkeypatch):
+    """Every command's residual bank in one temporary folder of this test session, never the
+    user's cache (``ehafdi residuals`` reads its runs through the bank too)."""
+    monkeypatch.setenv("EHAFDI_CACHE", str(tmp_path_factory.getbasetemp() / "bank"))
+
+
 @pytest.fixture
 def cli(monkeypatch, capsys) -> Callable[..., tuple[int, str, str]]:
     """``cli(*args)``: run ``ehafdi *args`` in-process through ``main()``.

@@ -175,12 +175,16 @@ def _closed_port() -> int:
         (["--csv", "/nonexistent-dir/x.csv"], "does not exist"),
         (["--plot", "x.txt"], "expected a file ending"),
         (["--scheduler", "SCHED"], "cannot reach Dask scheduler"),
+        (["--scheduler", "SCHED", "--jobs", "2"], "give --jobs or --scheduler, not both"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(extra, needle, short_toml, tmp_path, cli):
     extra = [f"tcp://127.0.0.1:{_closed_port()}" if a == "SCHED" else a for a in extra]
     c = tmp_path / "cache"
-    code, out, err = cli("dmatrix", *base(short_toml, c), *extra)
+    args = base(short_toml, c)
+    if "--scheduler" in extra or "--jobs" in extra:  # --jobs and --scheduler exclude each other
+        args = args[:-2]
+    code, out, err = cli("dmatrix", *args, *extra)
     assert code == 2, (out, err)
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in err, err

@@ -80,7 +80,8 @@ def test_plugin_returning_the_wrong_shape(plugins, cli, one_error_line):
     assert code == 2
     line = one_error_line(err)
     assert "estimator Wrong (plugin" in line and "wrong.py" in line
-    assert "shape (2, 1, 11999), expected (2, 1, 12000)" in line
+    # the bank computes whole chunks (8 runs) even when 2 are asked for
+    assert "shape (8, 1, 11999), expected (8, 1, 12000)" in line
 
 
 def test_plugin_whose_register_raises(plugins, cli, one_error_line):

@@ -38,7 +38,7 @@ class FakeBank:
         self.requests = []
         self.t_end = t_end
 
-    def residuals_many(self, requests, *, executor=None, progress=None):
+    def residuals_many(self, requests, *, executor=None, progress=None, executor_factory=None):
         out = []
         for req in requests:
             self.requests.append(req)
@@ -58,7 +58,7 @@ class FakeBank:
                     s = SHIFT.get(name, {}).get(req.case.fault, 0.0) * req.case.magnitude
                     vals[i, j] = noise + s * ramp
             if progress:
-                progress(len(runs), len(runs))
+                progress("residuals", len(runs), len(runs))
             out.append(SignalSet(tuple(names), vals, 1.0 / RATE, 0.0))
         return out
 
@@ -197,7 +197,7 @@ def roc_cli(cli, monkeypatch):
     """``roc_cli(*args)``: ``ehafdi roc *args`` in-process, on a :class:`FakeBank`."""
     import ehafdi.bank
 
-    monkeypatch.setattr(ehafdi.bank, "ResidualBank", lambda cache_dir=None: FakeBank())
+    monkeypatch.setattr(ehafdi.bank, "ResidualBank", lambda cache_dir=None, **kw: FakeBank())
     return lambda *args: cli("roc", *args)
 
 
