@@ -39,9 +39,6 @@ from ehafdi.scenario import (
 )
 from ehafdi.session import Session
 from ehafdi.signals import SignalSet
-from ehafdi.study.dmatrix import run_dmatrix
-from ehafdi.study.residuals import residual_study
-from ehafdi.study.roc import residual_roc, roc_study
 
 __version__ = "0.1.0"
 
@@ -73,10 +70,6 @@ __all__ = [
     "load_scenario",
     "make_executor",
     "parse_fault",
-    "residual_roc",
-    "residual_study",
-    "roc_study",
-    "run_dmatrix",
     "scenario_to_toml",
     "simulate",
 ]

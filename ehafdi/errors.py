@@ -5,6 +5,7 @@
     EhafdiError                 anything a user can cause; the CLI prints one line, exit code 2
     ├── ConfigError             a scenario / option value is wrong (names the key path and the value)
     ├── PluginError             an estimator plugin failed to load, register or run (names the plugin)
+    │   └── PluginLoadError     one plugin that could not be loaded (collected by the registry)
     ├── HypothesisError         a hypothesis text or .hyp file is wrong (carries a source span)
     ├── BankError               the residual bank cannot be read or written (names the path)
     └── ExecutorError           a Monte Carlo executor cannot be reached or failed (names the address)
@@ -24,6 +25,7 @@ __all__ = [
     "ExecutorError",
     "HypothesisError",
     "PluginError",
+    "PluginLoadError",
     "Span",
 ]
 
@@ -70,6 +72,31 @@ def _config_error(message: str, param: str | None) -> ConfigError:
 
 class PluginError(EhafdiError):
     """An estimator plugin failed to import, register or produce valid residuals."""
+
+
+class PluginLoadError(PluginError):
+    """A plugin that could not be loaded: its name, where it is, and why.
+
+    The registry collects these (``Registry.errors``) instead of raising them, so that one broken
+    plugin does not hide the others; ``ehafdi estimators`` reports them.
+    """
+
+    def __init__(self, plugin: str, origin: str, message: str) -> None:
+        super().__init__(plugin, origin, message)
+        self.plugin, self.origin, self.message = plugin, origin, message
+
+    def __str__(self) -> str:
+        return f"plugin {self.plugin!r} ({self.origin}) failed to load: {self.message}"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, PluginLoadError) and self.as_dict() == other.as_dict()
+
+    def __hash__(self) -> int:
+        return hash((self.plugin, self.origin, self.message))
+
+    def as_dict(self) -> dict[str, str]:
+        """``{"plugin", "origin", "error"}`` (what ``ehafdi estimators --json`` prints)."""
+        return {"plugin": self.plugin, "origin": self.origin, "error": self.message}
 
 
 class BankError(EhafdiError):

@@ -146,6 +146,18 @@ def source_hash() -> str | None:
     return h.hexdigest()
 
 
+@lru_cache(maxsize=1)
+def _package_version() -> str:
+    """The installed distribution's version (read from its metadata: importing ``ehafdi`` itself
+    here would make the bank import every layer above it)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("ehafdi")
+    except PackageNotFoundError:  # a checkout on sys.path without an install
+        return "0+unknown"
+
+
 @lru_cache(maxsize=64)
 def _file_hash(path: str) -> str:
     try:
@@ -193,12 +205,11 @@ def entry_key(
     config, residual names, module source), the chunk size and, for a non-default storage,
     the storage dtype (float32 and float64 entries never mix).
     """
-    import ehafdi
-
+    ehafdi_version = _package_version()
     case = effective_case(case, estimator)
     content = {
         "format": BANK_FORMAT,
-        "version": ehafdi.__version__,
+        "version": ehafdi_version,
         "source": source_hash(),
         "scenario": scenario_fingerprint(scenario),
         "case": {"fault": case.fault, "magnitude": repr(float(case.magnitude))},
@@ -215,7 +226,7 @@ def entry_key(
         "chunk_runs": chunk_runs,
         "storage": storage,
         "seed": scenario.monte_carlo.seed,
-        "version": ehafdi.__version__,
+        "version": ehafdi_version,
         "content": _jsonable(content),
     }
     return key, info

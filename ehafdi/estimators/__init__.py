@@ -4,7 +4,7 @@ from ehafdi.estimators.base import Estimator, EstimatorConfig, decimation_factor
 from ehafdi.estimators.checks import check_estimator, validate_output
 from ehafdi.estimators.registry import (
     EstimatorInfo,
-    LoadError,
+    PluginLoadError,
     Registry,
     load_registry,
 )
@@ -13,7 +13,7 @@ __all__ = [
     "Estimator",
     "EstimatorConfig",
     "EstimatorInfo",
-    "LoadError",
+    "PluginLoadError",
     "Registry",
     "check_estimator",
     "decimation_factor",

@@ -25,12 +25,16 @@ residual array on the estimator's time base) do the bookkeeping so that ``run`` 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import importlib
+import importlib.util
 import math
 import sys
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
 from typing import Any, ClassVar
 
 import numpy as np
@@ -248,7 +252,38 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
-_PLUGIN_PREFIX = "ehafdi_plugin_"  # registry._import_file's module names: prefix, 10 hex, "_", stem
+_PLUGIN_PREFIX = "ehafdi_plugin_"  # import_plugin_file's module names: prefix, 10 hex, "_", stem
+_DIR_MODULES: dict[tuple[str, float], ModuleType] = {}
+
+
+def import_plugin_file(stem: str, path: Path) -> ModuleType:
+    """Import a plugin file (or a package's ``__init__.py``) from a plugin directory, once.
+
+    The module is named ``ehafdi_plugin_<10 hex of the path>_<stem>`` and put in
+    :data:`sys.modules` before it runs (dataclasses and pickle look classes up by module name);
+    a file imported before and not modified since is not run again.
+    """
+    resolved = path.resolve()
+    key = (str(resolved), resolved.stat().st_mtime)
+    if key in _DIR_MODULES:
+        return _DIR_MODULES[key]
+    digest = hashlib.sha1(str(resolved).encode()).hexdigest()[:10]
+    modname = f"{_PLUGIN_PREFIX}{digest}_{stem}"
+    search = [str(resolved.parent)] if resolved.name == "__init__.py" else None
+    spec = importlib.util.spec_from_file_location(
+        modname, resolved, submodule_search_locations=search
+    )
+    if spec is None or spec.loader is None:  # pragma: no cover - only for odd file systems
+        raise ImportError(f"cannot import {resolved}")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[modname] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[modname]
+        raise
+    _DIR_MODULES[key] = module
+    return module
 
 
 def _where(cls: type) -> tuple[str, str, str | None]:
@@ -264,11 +299,7 @@ def _resolve(where: tuple[str, str, str | None]) -> Any:
     module, qualname, path = where
     top = module.split(".")[0]
     if top not in sys.modules and path is not None:
-        from pathlib import Path
-
-        from ehafdi.estimators.registry import _import_file
-
-        _import_file(top[len(_PLUGIN_PREFIX) + 11 :], Path(path))
+        import_plugin_file(top[len(_PLUGIN_PREFIX) + 11 :], Path(path))
     obj: Any = importlib.import_module(module)
     for part in qualname.split("."):
         obj = getattr(obj, part)

@@ -18,11 +18,8 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import hashlib
-import importlib.util
 import math
 import os
-import sys
 import sysconfig
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -31,14 +28,14 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from ehafdi.errors import PluginError
-from ehafdi.estimators.base import Estimator, EstimatorConfig
+from ehafdi.errors import PluginError, PluginLoadError
+from ehafdi.estimators.base import Estimator, EstimatorConfig, import_plugin_file
 
 __all__ = [
     "ENTRY_POINT_GROUP",
     "ENV_VAR",
     "EstimatorInfo",
-    "LoadError",
+    "PluginLoadError",
     "Registry",
     "load_registry",
     "plugin_dirs_from_env",
@@ -83,21 +80,6 @@ class EstimatorInfo:
             "config": _config_defaults(self.cls),
             "presets": sorted(getattr(self.cls.Config, "PRESETS", {"default": {}})),
         }
-
-
-@dataclass(frozen=True)
-class LoadError:
-    """A plugin that could not be loaded: its name, where it is, and why."""
-
-    plugin: str
-    origin: str
-    message: str
-
-    def __str__(self) -> str:
-        return f"plugin {self.plugin!r} ({self.origin}) failed to load: {self.message}"
-
-    def as_dict(self) -> dict[str, str]:
-        return {"plugin": self.plugin, "origin": self.origin, "error": self.message}
 
 
 def _config_defaults(cls: type[Estimator]) -> dict[str, Any]:
@@ -169,7 +151,7 @@ class Registry:
     def __init__(self) -> None:
         self._entries: dict[str, EstimatorInfo] = {}
         self._owners: dict[str, str] = {}
-        self.errors: list[LoadError] = []
+        self.errors: list[PluginLoadError] = []
         self._plugin = "<direct>"
         self._origin = "<direct>"
 
@@ -205,7 +187,7 @@ class Registry:
         return cls
 
     def load_plugin(self, plugin: str, origin: str, register: Callable[[Registry], Any]) -> bool:
-        """Call one plugin's ``register(self)``; on failure record a :class:`LoadError`.
+        """Call one plugin's ``register(self)``; on failure record a :class:`~ehafdi.errors.PluginLoadError`.
 
         What the plugin had added before failing is removed again, so a plugin is in the
         registry entirely or not at all. Returns True when it loaded.
@@ -216,7 +198,7 @@ class Registry:
             register(self)
         except (Exception, SystemExit) as exc:  # a plugin's bug must not stop the others
             self._entries, self._owners = entries, owners
-            self.errors.append(LoadError(plugin, origin, _describe(exc)))
+            self.errors.append(PluginLoadError(plugin, origin, _describe(exc)))
             return False
         finally:
             self._plugin = self._origin = "<direct>"
@@ -306,7 +288,6 @@ def _describe(exc: BaseException) -> str:
 # Directory plugins --------------------------------------------------------------------------------
 # Loaded modules are kept by (path, mtime) so that repeated load_registry() calls in one process
 # return the same class objects (pickling to forked workers and isinstance checks rely on it).
-_DIR_MODULES: dict[tuple[str, float], ModuleType] = {}
 
 
 def plugin_dirs_from_env(environ: dict[str, str] | None = None) -> list[str]:
@@ -327,31 +308,6 @@ def _dir_plugin_files(directory: Path) -> list[tuple[str, Path]]:
     return found
 
 
-def _import_file(stem: str, path: Path) -> ModuleType:
-    resolved = path.resolve()
-    key = (str(resolved), resolved.stat().st_mtime)
-    if key in _DIR_MODULES:
-        return _DIR_MODULES[key]
-    digest = hashlib.sha1(str(resolved).encode()).hexdigest()[:10]
-    modname = f"ehafdi_plugin_{digest}_{stem}"
-    search = [str(resolved.parent)] if resolved.name == "__init__.py" else None
-    spec = importlib.util.spec_from_file_location(
-        modname, resolved, submodule_search_locations=search
-    )
-    if spec is None or spec.loader is None:  # pragma: no cover - only for odd file systems
-        raise ImportError(f"cannot import {resolved}")
-    module = importlib.util.module_from_spec(spec)
-    # In sys.modules before executing: dataclasses and pickle look classes up by module name.
-    sys.modules[modname] = module
-    try:
-        spec.loader.exec_module(module)
-    except BaseException:
-        del sys.modules[modname]
-        raise
-    _DIR_MODULES[key] = module
-    return module
-
-
 def _register_of(module: ModuleType) -> Callable[[Registry], Any]:
     register = getattr(module, "register", None)
     if not callable(register):
@@ -367,10 +323,10 @@ def _load_dir(registry: Registry, directory: str | os.PathLike[str], source: str
     for stem, file in _dir_plugin_files(path):
         origin = str(file.resolve())
         try:
-            module = _import_file(stem, file)
+            module = import_plugin_file(stem, file)
             register = _register_of(module)
         except (Exception, SystemExit) as exc:
-            registry.errors.append(LoadError(stem, origin, _describe(exc)))
+            registry.errors.append(PluginLoadError(stem, origin, _describe(exc)))
             continue
         registry.load_plugin(stem, origin, register)
 
@@ -409,7 +365,7 @@ def _load_entry_points(registry: Registry) -> None:
             obj = ep.load()
             register = obj if callable(obj) else _register_of(obj)
         except (Exception, SystemExit) as exc:
-            registry.errors.append(LoadError(ep.name, origin, _describe(exc)))
+            registry.errors.append(PluginLoadError(ep.name, origin, _describe(exc)))
             continue
         registry.load_plugin(ep.name, origin, register)
 

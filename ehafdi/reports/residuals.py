@@ -10,10 +10,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ehafdi.errors import ConfigError
-from ehafdi.estimators.registry import Registry
-from ehafdi.study.residuals import ResidualStudy
+
+if TYPE_CHECKING:  # types only: reports draw what a study returned, they run no study
+    from ehafdi.estimators.registry import Registry
+    from ehafdi.study.residuals import ResidualStudy
 
 __all__ = ["check_plot_path", "estimator_rows", "plot_residual_grid", "stats_rows"]
 
@@ -90,7 +93,7 @@ def plot_residual_grid(
     Parameters
     ----------
     study
-        What :func:`ehafdi.study.residuals.residual_study` returned.
+        What :meth:`ehafdi.Session.residuals` returned.
     path
         Output image (``.png``, ``.svg``, ``.pdf``).
     run

@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ehafdi.errors import ConfigError
-from ehafdi.scenario.spec import Scenario
+
+if TYPE_CHECKING:
+    from ehafdi.scenario.spec import Scenario
 
 __all__ = ["Equilibrium", "equilibrium"]
 

@@ -33,7 +33,7 @@ PLANT_MODEL_VERSION = 1
 
 
 def _validate_section(section: str, spec: object) -> None:
-    from ehafdi.scenario.validate import validate_section
+    from ehafdi.scenario.checks import validate_section
 
     validate_section(section, spec)
 
@@ -165,7 +165,7 @@ class Scenario:
                 raise _config_error(
                     f"{name}: expected a {cls.__name__}, got {type(getattr(self, name)).__name__}"
                 )
-        from ehafdi.scenario.validate import validate_scenario
+        from ehafdi.scenario.checks import validate_scenario
 
         validate_scenario(self)
 

@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -41,7 +39,6 @@ __all__ = [
     "logic_study",
     "paper_logic",
     "reference_seed",
-    "run_dmatrix",
     "select_residuals",
 ]
 
@@ -295,42 +292,6 @@ def logic_study(
         return LogicStudy(paper_logic(), "paper Table 2")
     study = dmatrix_study(session, runs=runs, faults=faults, residuals=residuals)
     return LogicStudy(study.logic, "simulated D-matrix", study)
-
-
-def run_dmatrix(
-    scenario: Scenario | None = None,
-    *,
-    runs: int = DMATRIX_RUNS,
-    faults: Mapping[str, float] | Sequence[FaultCase] | None = None,
-    residuals: Sequence[str] | None = None,
-    cache_dir: str | Path | None = None,
-    executor: Executor | None = None,
-    jobs: int | None = None,
-    scheduler: str | None = None,
-    registry: Any = None,
-    plugin_dirs: Sequence[str] = (),
-    rule: DMatrixRule | None = None,
-    progress: Any = None,
-    chunk_runs: int | None = None,
-) -> DMatrixStudy:
-    """:func:`dmatrix_study` on a :class:`~ehafdi.session.Session` made of these arguments.
-
-    Kept for scripts written before the Session; ``Session(...).dmatrix(...)`` is the same.
-    """
-    from ehafdi.session import Session
-
-    with Session(
-        scenario,
-        registry=registry,
-        plugin_dirs=plugin_dirs,
-        cache_dir=cache_dir,
-        chunk_runs=chunk_runs,
-        jobs=jobs,
-        scheduler=scheduler,
-        executor=executor,
-        progress=progress,
-    ) as s:
-        return s.dmatrix(runs=runs, faults=faults, residuals=residuals, rule=rule)
 
 
 def _nf_spread(w: np.ndarray, cols: Sequence[str]) -> dict[str, dict[str, float]]:

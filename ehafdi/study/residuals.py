@@ -34,7 +34,6 @@ __all__ = [
     "check_registered",
     "estimator_configs",
     "residual_stats",
-    "residual_study",
     "residuals_study",
     "resolve_estimators",
     "run_estimators",
@@ -438,37 +437,6 @@ def residuals_study(
         samples=window,
         stats=stats,
     )
-
-
-def residual_study(
-    scenario: Scenario,
-    case: FaultCase,
-    *,
-    estimators: Sequence[str] | None = None,
-    runs: int | Sequence[int] = 1,
-    seed: int | None = None,
-    configs: Mapping[str, EstimatorConfig] | None = None,
-    registry: Registry | None = None,
-    plugin_dirs: Sequence[str] = (),
-    progress: Progress | None = None,
-    cache_dir: str | Path | None = None,
-) -> ResidualStudy:
-    """:func:`residuals_study` on a :class:`~ehafdi.session.Session` made of these arguments.
-
-    Kept for scripts written before the Session; ``Session(scenario, ...).residuals(...)`` is
-    the same study.
-    """
-    from ehafdi.session import Session
-
-    with Session(
-        scenario,
-        registry=registry,
-        plugin_dirs=plugin_dirs,
-        cache_dir=cache_dir,
-        jobs=1,
-        progress=progress,
-    ) as s:
-        return s.residuals(case, runs, estimators=estimators, configs=configs, seed=seed)
 
 
 def check_out_path(path: str | Path, what: str = "path") -> Path:

@@ -41,7 +41,6 @@ from ehafdi.analysis.roc import (
     shift_and_sigma,
 )
 from ehafdi.errors import ConfigError, HypothesisError
-from ehafdi.progress import Progress
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
 from ehafdi.signals import SignalSet
 
@@ -58,11 +57,9 @@ __all__ = [
     "RocStudy",
     "default_magnitudes",
     "expand_fas",
-    "residual_roc",
     "residual_roc_of",
     "residual_sweep_counts",
     "roc_of",
-    "roc_study",
 ]
 
 PAPER_MAGNITUDES: dict[str, tuple[float, ...]] = {
@@ -715,70 +712,4 @@ def residual_roc_of(
         windows={"sample": tuple(window), "run": (onset, onset + deadline)},
         estimator=est.fingerprint(),
         timings={"residuals": t_res, "rates": time.perf_counter() - t0},
-    )
-
-
-def roc_study(
-    hyp: Any,
-    *,
-    scenario: Scenario | None = None,
-    options: RocOptions | None = None,
-    registry: Any = None,
-    bank: Any = None,
-    executor: Any = None,
-    progress: Progress | None = None,
-) -> RocStudy:
-    """:func:`roc_of` on a :class:`~ehafdi.session.Session` made of these arguments.
-
-    Kept for scripts written before the Session; ``Session(...).roc(hyp, options)`` is the same.
-    ``executor`` ``None`` computes missing chunks in this process, as before.
-    """
-    from ehafdi.session import Session
-
-    s = Session(
-        scenario,
-        registry=registry,
-        bank=bank,
-        executor=executor,
-        jobs=1 if executor is None else None,
-        progress=progress,
-    )
-    return s.roc(hyp, options)
-
-
-def residual_roc(
-    residual: str,
-    faults: Sequence[FaultCase],
-    *,
-    scenario: Scenario | None = None,
-    runs: int | None = None,
-    window: tuple[float, float] | None = None,
-    deadline: float | None = None,
-    n_thresholds: int = 201,
-    level: float = 0.95,
-    registry: Any = None,
-    bank: Any = None,
-    executor: Any = None,
-    progress: Progress | None = None,
-) -> ResidualRoc:
-    """:func:`residual_roc_of` on a :class:`~ehafdi.session.Session` made of these arguments."""
-    from ehafdi.session import Session
-
-    s = Session(
-        scenario,
-        registry=registry,
-        bank=bank,
-        executor=executor,
-        jobs=1 if executor is None else None,
-        progress=progress,
-    )
-    return residual_roc_of(
-        s,
-        residual,
-        faults,
-        runs=runs,
-        window=window,
-        deadline=deadline,
-        n_thresholds=n_thresholds,
-        level=level,
     )

@@ -145,15 +145,14 @@ def _close(a, b, scale, rtol, what):
 def test_float32_keeps_dmatrix_and_dh1_roc_within_tolerance(tmp_path, monkeypatch):
     from ehafdi.estimators.registry import load_registry
     from ehafdi.scenario import Scenario
-    from ehafdi.study.dmatrix import run_dmatrix
-    from ehafdi.study.roc import RocOptions, roc_study
+    from ehafdi.session import Session
 
     reg = load_registry()
     # the D-matrix at 10 runs per case (7 blocks × E1–E3), once per storage
     dm = {}
     for st in ("float64", "float32"):
         monkeypatch.setenv("EHAFDI_BANK_STORAGE", st)
-        dm[st] = run_dmatrix(runs=10, cache_dir=tmp_path / "dm", registry=reg).dmatrix
+        dm[st] = Session(cache_dir=tmp_path / "dm", registry=reg).dmatrix(runs=10).dmatrix
     a, b = dm["float64"], dm["float32"]
     np.testing.assert_array_equal(a.matrix, b.matrix)
     assert a.non_isolable == b.non_isolable
@@ -174,14 +173,8 @@ def test_float32_keeps_dmatrix_and_dh1_roc_within_tolerance(tmp_path, monkeypatc
     runs = 20
     roc = {}
     for st in ("float64", "float32"):
-        bank = ResidualBank(tmp_path / "roc", storage=st)
-        roc[st] = roc_study(
-            ROOT / "hypotheses" / "dh1.hyp",
-            scenario=Scenario(),
-            options=RocOptions(runs=runs),
-            registry=reg,
-            bank=bank,
-        )
+        session = Session(Scenario(), registry=reg, cache_dir=tmp_path / "roc", storage=st)
+        roc[st] = session.roc(ROOT / "hypotheses" / "dh1.hyp", runs=runs)
     n_win = 4000  # samples in the per-sample window [8 s, 12 s) at 1 kHz
     for ga, gb in zip(roc["float64"].grids, roc["float32"].grids, strict=True):
         pairs = [("P_D", ga.detection, gb.detection)]

@@ -68,13 +68,10 @@ def test_warm_cache_recomputes_nothing_and_gives_the_same_numbers(short_toml, ca
     assert doc2["timings"]["runs_computed"] == 0
     doc1.pop("timings"), doc2.pop("timings")
     assert doc1 == doc2
-    from ehafdi.study.dmatrix import run_dmatrix
+    from ehafdi.session import Session
 
-    st = run_dmatrix(
-        __import__("ehafdi.scenario", fromlist=["load_scenario"]).load_scenario(short_toml),
-        runs=3,
-        cache_dir=cache,
-    )
+    # the library reads the same bank (a Session on the same scenario file and cache)
+    st = Session(short_toml, cache_dir=cache, jobs=1).dmatrix(runs=3)
     assert st.timings["chunks_computed"] == 0
 
 
@@ -215,9 +212,10 @@ def test_default_scenario_reproduces_table2_structure(tmp_path):
     Prints the number of cells agreeing with Table 2 (recorded in docs/dmatrix.md).
     """
     from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2, agreement
-    from ehafdi.study.dmatrix import DMATRIX_RUNS, run_dmatrix
+    from ehafdi.session import Session
+    from ehafdi.study.dmatrix import DMATRIX_RUNS
 
-    st = run_dmatrix(Scenario(), runs=DMATRIX_RUNS, cache_dir=tmp_path, jobs=2)
+    st = Session(Scenario(), cache_dir=tmp_path, jobs=2).dmatrix(runs=DMATRIX_RUNS)
     dm = st.dmatrix
     assert dm.residuals == PAPER_RESIDUALS
     row = {f: dict(zip(dm.residuals, map(int, dm.matrix[i]), strict=True))

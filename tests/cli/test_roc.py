@@ -18,7 +18,8 @@ from ehafdi.analysis.roc import Acceptance, monotonicity
 from ehafdi.hypotheses import compile_hypothesis, load_hyp
 from ehafdi.scenario import NF, FaultCase, Scenario
 from ehafdi.signals import SignalSet
-from ehafdi.study.roc import RocOptions, expand_fas, roc_study
+from ehafdi.session import Session
+from ehafdi.study.roc import RocOptions, expand_fas
 
 HYP = "hypotheses"
 RATE = 1000.0
@@ -64,7 +65,7 @@ class FakeBank:
 
 
 def _study(path, runs=24, **kw):
-    return roc_study(f"{HYP}/{path}", options=RocOptions(runs=runs, **kw), bank=FakeBank())
+    return Session(bank=FakeBank(), jobs=1).roc(f"{HYP}/{path}", RocOptions(runs=runs, **kw))
 
 
 @pytest.fixture(scope="module")
@@ -305,17 +306,13 @@ def test_bad_input_is_one_line_exit_2(tmp_path, args, needle, roc_cli):
 def real_bank(tmp_path_factory):
     import os
 
-    from ehafdi.bank import ResidualBank, make_executor
-
     cache = os.environ.get("EHAFDI_TEST_CACHE") or tmp_path_factory.mktemp("bank")
-    ex = make_executor(None)
-    yield ResidualBank(cache), ex
-    ex.shutdown()
+    with Session(cache_dir=cache) as session:
+        yield session
 
 
 def _real(real_bank, path, runs=400, **kw):
-    bank, ex = real_bank
-    return roc_study(path, options=RocOptions(runs=runs, **kw), bank=bank, executor=ex)
+    return real_bank.roc(path, RocOptions(runs=runs, **kw))
 
 
 def _monotone(st):

@@ -170,14 +170,14 @@ def test_parameter_faults_move_rx3o_as_the_model_predicts(sims):
 
 
 def test_residuals_are_produced_next_to_the_builtins():
-    from ehafdi.study.residuals import residual_study
+    from ehafdi.session import Session
 
     reg = load_registry(env=False)
     if "O3" not in reg:
         reg = load_registry([SRC], env=False)
     t = dataclasses.replace(SC.timing, t_end=3.0, steady_start=2.0)
     sc = dataclasses.replace(SC, timing=t, faults=dataclasses.replace(SC.faults, onset=1, full=2))
-    study = residual_study(sc, FaultCase("F1", 0.09), estimators=["E3", "O3"], registry=reg)
+    study = Session(sc, registry=reg, jobs=1).residuals("F1=0.09", estimators=["E3", "O3"])
     assert study.fault.names == ("Rx3", "K3", "Rx3o")
     assert study.origins["O3"] != study.origins["E3"]
     assert study.stat("Rx3o").estimator == "O3" and study.stat("Rx3o").shift > 0
