@@ -17,8 +17,8 @@ import pytest
 from ehafdi.analysis.roc import Acceptance, monotonicity
 from ehafdi.hypotheses import compile_hypothesis, load_hyp
 from ehafdi.scenario import NF, FaultCase, Scenario
-from ehafdi.signals import SignalSet
 from ehafdi.session import Session
+from ehafdi.signals import SignalSet
 from ehafdi.study.roc import RocOptions, expand_fas
 
 HYP = "hypotheses"
