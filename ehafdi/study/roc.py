@@ -18,7 +18,6 @@ per-run deadline to the end of the run.
 from __future__ import annotations
 
 import math
-import re
 import threading
 import time
 from collections.abc import Mapping, Sequence
@@ -41,6 +40,7 @@ from ehafdi.analysis.roc import (
     shift_and_sigma,
 )
 from ehafdi.errors import ConfigError, HypothesisError
+from ehafdi.hypotheses import query
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
 from ehafdi.signals import SignalSet
 
@@ -255,25 +255,6 @@ def _augment_unknown_residual(exc: HypothesisError, registry: Any) -> Hypothesis
     )
 
 
-def _consec_n(expression: str, residual: str, threshold: str) -> int | None:
-    """n of ``consec(residual > threshold, n)`` (or 1 for a bare ``residual > threshold``).
-
-    Only these two literal forms on the raw residual have the white-Gaussian ceiling; anything
-    else (``mean(residual, 30) > T``, ``abs(...)``) gets none.
-    """
-    r, t = re.escape(residual), re.escape(threshold)
-    m = re.search(rf"consec\(\s*{r}\s*>\s*(?:{t}|T)\s*,\s*(\d+)\s*\)", expression)
-    if m:
-        return int(m.group(1))
-    for m in re.finditer(rf"\b{r}\s*>\s*(?:{t}|T)\b", expression):
-        before = expression[: m.start()].rstrip()
-        # an argument of a function call (``f(Rx3 > T, ...)``, ``f(x, Rx3 > T)``) is not bare
-        if before.endswith(",") or re.search(r"\w\s*\($", before):
-            continue
-        return 1
-    return None
-
-
 def _compile_sweep_meanwhile(
     compiled: Any, grid: Mapping[str, Any], scenario: Scenario, parallel: bool
 ) -> threading.Thread | None:
@@ -468,11 +449,12 @@ def roc_of(
     t0 = time.perf_counter()
     sample_win, run_win, onset_idx = _window_slices(sets[0], window, onset, deadline)
     axes = tuple(grid)
-    # the ceiling's residual: the one compared with the first swept threshold (Tx3 → Rx3)
-    residual = "R" + axes[0][1:]
+    # the ceiling: a top-level consec(R > T, n) (or R > T) test on the residual the first swept
+    # threshold is compared with (asked of the checked tree, not of the text)
+    residual = query.residual_of(compiled, axes[0])
     n_consec = None
-    if residual in compiled.residuals:
-        n_consec = _consec_n(hyp.expression, residual, axes[0])
+    if residual is not None:
+        n_consec = query.consec_length(compiled, residual, axes[0], sets[0].rate)
     counts: dict[str, tuple[SweepCounts, SweepCounts]] = {}
     ceiling_data: dict[str, np.ndarray] = {}
     progress = session.progress
@@ -690,7 +672,7 @@ def residual_roc_of(
     maxima = np.concatenate([s[residual][:, run_win].max(axis=1) for s in sets])
     q = np.linspace(0.0, 1.0, n_thresholds)
     grid = np.unique(np.concatenate([np.quantile(pooled, q), np.quantile(maxima, q)]))
-    name = "T" + residual[1:] if residual.startswith("R") else "T" + residual
+    name = query.threshold_name(residual)
     rates: dict[str, dict[str, Any]] = {}
     for c, s in zip(cases, sets, strict=True):
         sc = residual_sweep_counts(s[residual], grid, sample_win, s.dt, name)
