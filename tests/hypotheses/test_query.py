@@ -37,7 +37,7 @@ def h(text: str):
 def test_shipped_files_get_the_old_answer_where_the_old_naming_applied(path):
     f = load_hyp(path)
     c = f.compile(RESIDUALS)
-    first = tuple(f.sweeps)[0]
+    first = next(iter(f.sweeps))
     res = q.residual_of(c, first)
     got = None if res is None else q.consec_length(c, res, first, 1000.0)
     old_res = "R" + first[1:]  # the old string rule: Tx3 → Rx3
