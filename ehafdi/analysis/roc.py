@@ -2,7 +2,7 @@
 
 The input is what :meth:`Hypothesis.sweep` returns for one fault case — per run and per grid
 point, the number of alarm samples inside a window and the index of the first alarm — wrapped
-with its window in a :class:`SweepCounts`. Two rates come out of it, always named:
+with its window in a :class:`~ehafdi.hypotheses.sweep.Sweep` (the one sweep-result type). Two rates come out of it, always named:
 
 * **per-sample** (the paper's): each run's fraction of the window's samples on which the
   hypothesis holds, averaged over runs; its interval is computed over runs
@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -32,16 +32,19 @@ from ehafdi.analysis.delays import DelayStats, delay_stats
 from ehafdi.analysis.intervals import Interval, binomial_interval, run_mean_interval
 from ehafdi.errors import ConfigError
 
+if TYPE_CHECKING:
+    from ehafdi.hypotheses.sweep import Sweep
+
 __all__ = [
     "RATES",
     "Acceptance",
     "CaseRates",
     "GridRoc",
     "Recommendation",
-    "SweepCounts",
     "auc",
     "best_point",
     "case_rates",
+    "check_sweep",
     "consec_gaussian_roc",
     "max_rate",
     "monotonicity",
@@ -50,87 +53,77 @@ __all__ = [
     "per_sample_rate",
     "recommend",
     "shift_and_sigma",
+    "sweep_counts",
 ]
 
 RATES = ("sample", "run")
 """The two rate definitions: ``"sample"`` (time fraction) and ``"run"`` (≥ 1 alarm per run)."""
 
 
-@dataclass(frozen=True, eq=False)
-class SweepCounts:
-    """One fault case's sweep counts over a threshold grid, with the window they cover.
+def sweep_counts(
+    axes: Sequence[str],
+    values: Sequence[np.ndarray],
+    alarms: np.ndarray,
+    first: np.ndarray,
+    window: slice | tuple[int, int],
+    dt: float,
+) -> Sweep:
+    """A :class:`~ehafdi.hypotheses.sweep.Sweep` from counts made elsewhere (e.g. a sort of one
+    residual), checked like every sweep the rates read.
 
-    Attributes
+    Parameters
     ----------
-    axes
-        Swept threshold names, in grid order.
-    values
-        One ascending array of threshold values per axis.
+    axes, values
+        Swept threshold names and one ascending array of values each.
     alarms
         Int array ``(n_runs, *grid)``: alarm samples inside ``window``.
     first
-        Int array ``(n_runs, *grid)``: absolute sample index of the first alarm inside
-        ``window``, ``-1`` if none.
+        Int array ``(n_runs, *grid)``: absolute index of the first alarm in ``window``, -1 if none.
     window
-        Absolute sample slice ``[start, stop)`` the counts cover.
+        Absolute sample range ``[start, stop)`` the counts cover.
     dt
         Sample period [s].
     """
+    from ehafdi.hypotheses.sweep import Sweep
 
-    axes: tuple[str, ...]
-    values: tuple[np.ndarray, ...]
-    alarms: np.ndarray
-    first: np.ndarray
-    window: slice
-    dt: float
+    start, stop = (window.start, window.stop) if isinstance(window, slice) else window
+    alarms = np.asarray(alarms)
+    n = 0 if start is None or stop is None else int(stop) - int(start)
+    out = Sweep(
+        axes=tuple(axes),
+        values=tuple(np.asarray(v, float) for v in values),
+        alarms=alarms,
+        defined=np.full(alarms.shape, max(n, 0), dtype=np.int64),  # every sample is defined
+        first=np.asarray(first),
+        direct=(),
+        window=(start, stop),  # type: ignore[arg-type]
+        dt=float(dt),
+    )
+    check_sweep(out)
+    return out
 
-    def __post_init__(self) -> None:
-        grid = tuple(len(v) for v in self.values)
-        if len(self.axes) != len(self.values):
+
+def check_sweep(sweep: Sweep) -> tuple[int, int]:
+    """The sweep's window ``(start, stop)``; ConfigError when its shapes or window are wrong."""
+    grid = tuple(len(v) for v in sweep.values)
+    if len(sweep.axes) != len(sweep.values):
+        raise ConfigError(f"sweep has {len(sweep.axes)} axes but {len(sweep.values)} value arrays")
+    for name in ("alarms", "first"):
+        arr = np.asarray(getattr(sweep, name))
+        if arr.ndim != 1 + len(grid) or arr.shape[1:] != grid:
             raise ConfigError(
-                f"sweep has {len(self.axes)} axes but {len(self.values)} value arrays"
+                f"sweep {name} has shape {arr.shape}, expected (runs, {', '.join(map(str, grid))})"
             )
-        for name in ("alarms", "first"):
-            arr = np.asarray(getattr(self, name))
-            if arr.ndim != 1 + len(grid) or arr.shape[1:] != grid:
-                raise ConfigError(
-                    f"sweep {name} has shape {arr.shape}, expected (runs, {', '.join(map(str, grid))})"
-                )
-            object.__setattr__(self, name, arr)
-        start, stop = self.window.start, self.window.stop
-        if start is None or stop is None or stop <= start:
-            raise ConfigError(
-                f"sweep window must be a non-empty slice [start, stop), got {self.window}"
-            )
-
-    @classmethod
-    def from_sweep(cls, sweep: Any, window: slice, dt: float) -> SweepCounts:
-        """Wrap a :class:`ehafdi.hypotheses` ``Sweep`` computed over ``window`` (runs axis first)."""
-        return cls(
-            axes=tuple(sweep.axes),
-            values=tuple(np.asarray(v, float) for v in sweep.values),
-            alarms=np.asarray(sweep.alarms),
-            first=np.asarray(sweep.first),
-            window=window,
-            dt=float(dt),
+    start, stop = sweep.window
+    if start is None or stop is None or stop <= start:
+        raise ConfigError(
+            f"sweep window must be a non-empty range [start, stop), got {sweep.window}"
         )
-
-    @property
-    def n_runs(self) -> int:
-        return int(self.alarms.shape[0])
-
-    @property
-    def n_window(self) -> int:
-        """Samples in the window."""
-        return int(self.window.stop - self.window.start)
-
-    @property
-    def grid_shape(self) -> tuple[int, ...]:
-        return tuple(len(v) for v in self.values)
+    return int(start), int(stop)
 
 
 def per_sample_rate(
-    counts: SweepCounts, *, level: float = 0.95, method: str = "t", seed: int = 0
+    counts: Sweep, *, level: float = 0.95, method: str = "t", seed: int = 0
 ) -> Interval:
     """Per-sample rate: mean over runs of each run's alarm fraction of the window's samples.
 
@@ -138,26 +131,28 @@ def per_sample_rate(
     alarm, as the hypothesis language defines. The interval is over runs (``"t"`` or
     ``"bootstrap"``), never over samples as if they were independent.
     """
-    fractions = counts.alarms / counts.n_window
+    start, stop = check_sweep(counts)
+    fractions = np.asarray(counts.alarms) / (stop - start)
     return run_mean_interval(fractions, level=level, method=method, seed=seed)
 
 
 def per_run_rate(
-    counts: SweepCounts, stop: int | None = None, *, level: float = 0.95, method: str = "wilson"
+    counts: Sweep, stop: int | None = None, *, level: float = 0.95, method: str = "wilson"
 ) -> Interval:
-    """Per-run rate: fraction of runs with a first alarm in ``[counts.window.start, stop)``.
+    """Per-run rate: fraction of runs with a first alarm in ``[counts.window[0], stop)``.
 
     ``stop`` defaults to the window's end; a smaller ``stop`` gives the rate for a shorter
     window from the same sweep (first alarms are monotone in the window end).
     """
-    start = counts.window.start
-    stop = counts.window.stop if stop is None else int(stop)
-    if not (start < stop <= counts.window.stop):
+    start, end = check_sweep(counts)
+    stop = end if stop is None else int(stop)
+    if not (start < stop <= end):
         raise ConfigError(
-            f"per-run window end {stop} must lie in ({start}, {counts.window.stop}] (sample indices)"
+            f"per-run window end {stop} must lie in ({start}, {end}] (sample indices)"
         )
-    hit = (counts.first >= start) & (counts.first < stop)
-    return binomial_interval(hit.sum(axis=0), counts.n_runs, level=level, method=method)
+    first = np.asarray(counts.first)
+    hit = (first >= start) & (first < stop)
+    return binomial_interval(hit.sum(axis=0), first.shape[0], level=level, method=method)
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,8 +176,8 @@ class CaseRates:
 
 def case_rates(
     label: str,
-    sample_counts: SweepCounts,
-    run_counts: SweepCounts,
+    sample_counts: Sweep,
+    run_counts: Sweep,
     *,
     onset_index: int | None = None,
     run_stop: int | None = None,
@@ -201,11 +196,13 @@ def case_rates(
     onset_index
         Sample index of the fault onset: delays are measured from it.
     run_stop
-        End of the per-run window (exclusive); defaults to ``run_counts.window.stop``.
+        End of the per-run window (exclusive); defaults to the end of ``run_counts.window``.
     """
-    stop = run_counts.window.stop if run_stop is None else run_stop
+    stop = check_sweep(run_counts)[1] if run_stop is None else run_stop
     delays = None
     if onset_index is not None:
+        if run_counts.dt is None:
+            raise ConfigError("run_counts: a sweep without its sample period dt gives no delays")
         delays = delay_stats(run_counts.first, onset_index, stop, run_counts.dt)
     return CaseRates(
         label=label,

@@ -36,6 +36,14 @@ def _tree(hyp: Any) -> ast.Node:
     return tree
 
 
+def _strip(node: ast.Node) -> ast.Node:
+    """``node`` without the ``let`` bindings around it (a let is its body), when the language
+    has them."""
+    while type(node).__name__ == "Let":
+        node = node.body  # type: ignore[attr-defined]
+    return node
+
+
 def _first_seen(tree: ast.Node, cls: type, attr: str) -> tuple[str, ...]:
     out: list[str] = []
     for node in ast.walk(tree):
@@ -69,7 +77,7 @@ def conjuncts(hyp: Any) -> tuple[ast.Node, ...]:
     out: list[ast.Node] = []
     stack = [_tree(hyp)]
     while stack:
-        node = stack.pop()
+        node = _strip(stack.pop())
         if isinstance(node, ast.And):
             stack += [node.right, node.left]  # left first
         else:
@@ -79,9 +87,10 @@ def conjuncts(hyp: Any) -> tuple[ast.Node, ...]:
 
 def _exceeds(node: ast.Node) -> tuple[str, str] | None:
     """``(residual, threshold)`` when ``node`` is ``R > T`` (or ``T < R``) on the raw residual."""
+    node = _strip(node)
     if not isinstance(node, ast.Compare):
         return None
-    left, right = node.left, node.right
+    left, right = _strip(node.left), _strip(node.right)
     if node.op == ">" and isinstance(left, ast.Residual) and isinstance(right, ast.Threshold):
         return left.name, right.name
     if node.op == "<" and isinstance(left, ast.Threshold) and isinstance(right, ast.Residual):
@@ -95,7 +104,8 @@ def residual_of(hyp: Any, threshold: str) -> str | None:
     for node in ast.walk(_tree(hyp)):
         if not isinstance(node, ast.Compare):
             continue
-        for a, b in ((node.left, node.right), (node.right, node.left)):
+        sides = (_strip(node.left), _strip(node.right))
+        for a, b in (sides, sides[::-1]):
             if isinstance(a, ast.Residual) and isinstance(b, ast.Threshold) and b.name == threshold:
                 return a.name
     return None

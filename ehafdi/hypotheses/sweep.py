@@ -72,6 +72,9 @@ class Sweep:
         The ``(start, stop)`` sample indices counted.
     fixed
         The values of the thresholds that were not swept.
+    dt
+        Sample period [s] of the data swept, when the caller sets it (``dataclasses.replace``);
+        the ROC rates need it for delays.
     """
 
     axes: tuple[str, ...]
@@ -83,6 +86,7 @@ class Sweep:
     reasons: dict[str, str] = field(default_factory=dict)
     window: tuple[int, int] = (0, 0)
     fixed: dict[str, float] = field(default_factory=dict)
+    dt: float | None = None
 
 
 # --- the plan -------------------------------------------------------------------------------

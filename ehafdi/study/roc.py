@@ -31,16 +31,17 @@ from ehafdi.analysis.roc import (
     RATES,
     Acceptance,
     GridRoc,
-    SweepCounts,
     auc,
     case_rates,
     consec_gaussian_roc,
     per_run_rate,
     per_sample_rate,
     shift_and_sigma,
+    sweep_counts,
 )
 from ehafdi.errors import ConfigError, HypothesisError
 from ehafdi.hypotheses import query
+from ehafdi.hypotheses.sweep import Sweep
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
 from ehafdi.signals import SignalSet
 
@@ -455,7 +456,7 @@ def roc_of(
     n_consec = None
     if residual is not None:
         n_consec = query.consec_length(compiled, residual, axes[0], sets[0].rate)
-    counts: dict[str, tuple[SweepCounts, SweepCounts]] = {}
+    counts: dict[str, tuple[Sweep, Sweep]] = {}
     ceiling_data: dict[str, np.ndarray] = {}
     progress = session.progress
     for i, case in enumerate(all_cases):
@@ -473,16 +474,8 @@ def roc_of(
                 part, grid, window=slice(win.start - lo, win.stop - lo), rate=sig.rate
             )
             first = np.where(np.asarray(sw.first) >= 0, np.asarray(sw.first) + lo, -1)
-            per.append(
-                SweepCounts(
-                    tuple(sw.axes),
-                    tuple(np.asarray(v, float) for v in sw.values),
-                    np.asarray(sw.alarms),
-                    first,
-                    win,
-                    sig.dt,
-                )
-            )
+            # the same Sweep, its indices absolute in the case's residuals, with their period
+            per.append(replace(sw, first=first, window=(win.start, win.stop), dt=sig.dt))
         counts[case.label] = (per[0], per[1])
         if n_consec is not None:
             ceiling_data[case.label] = np.array(sig[residual][:, sample_win])
@@ -533,7 +526,7 @@ def roc_of(
 
 def residual_sweep_counts(
     values: np.ndarray, thresholds: np.ndarray, window: slice, dt: float, threshold: str = "T"
-) -> SweepCounts:
+) -> Sweep:
     """Sweep counts of ``values > T`` for every ``T`` at once (one sort per run).
 
     Parameters
@@ -547,7 +540,7 @@ def residual_sweep_counts(
 
     Returns
     -------
-    SweepCounts
+    Sweep
         One axis named ``threshold``.
     """
     x = np.asarray(values, float)[:, window]
@@ -563,7 +556,7 @@ def residual_sweep_counts(
         alarms[r] = n - np.searchsorted(xs[r], t, side="right")
         idx = np.searchsorted(runmax[r], t, side="right")
         first[r] = np.where(idx < n, window.start + idx, -1)
-    return SweepCounts((threshold,), (t,), alarms, first, window, dt)
+    return sweep_counts((threshold,), (t,), alarms, first, window, dt)
 
 
 @dataclass(frozen=True, eq=False)

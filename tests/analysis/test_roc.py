@@ -17,7 +17,6 @@ from ehafdi.analysis.intervals import binomial_interval
 from ehafdi.analysis.roc import (
     Acceptance,
     GridRoc,
-    SweepCounts,
     auc,
     case_rates,
     consec_gaussian_roc,
@@ -28,6 +27,7 @@ from ehafdi.analysis.roc import (
     per_sample_rate,
     recommend,
     shift_and_sigma,
+    sweep_counts,
 )
 from ehafdi.errors import ConfigError
 
@@ -56,7 +56,7 @@ def _direct_counts(r, g, tx_values, tg_values, window):
             for i in range(runs):
                 hits = np.flatnonzero(d[i])
                 first[i, a, b] = window.start + hits[0] if hits.size else -1
-    return SweepCounts(
+    return sweep_counts(
         axes=("Tx", "Tg"),
         values=(np.asarray(tx_values, float), np.asarray(tg_values, float)),
         alarms=alarms,
@@ -262,10 +262,10 @@ def test_gated_pair_test_stays_below_its_ceiling(synthetic):
 
 def test_sweep_counts_validate_shapes():
     with pytest.raises(ConfigError, match="shape"):
-        SweepCounts(("T",), (np.arange(3.0),), np.zeros((4, 2)), np.zeros((4, 3)), slice(0, 5), DT)
+        sweep_counts(("T",), (np.arange(3.0),), np.zeros((4, 2)), np.zeros((4, 3)), slice(0, 5), DT)
     with pytest.raises(ConfigError, match="window"):
-        SweepCounts(("T",), (np.arange(3.0),), np.zeros((4, 3)), np.zeros((4, 3)), slice(5, 5), DT)
-    c = SweepCounts(("T",), (np.arange(3.0),), np.zeros((4, 3)), -np.ones((4, 3)), slice(0, 5), DT)
+        sweep_counts(("T",), (np.arange(3.0),), np.zeros((4, 3)), np.zeros((4, 3)), slice(5, 5), DT)
+    c = sweep_counts(("T",), (np.arange(3.0),), np.zeros((4, 3)), -np.ones((4, 3)), slice(0, 5), DT)
     with pytest.raises(ConfigError, match="window end"):
         per_run_rate(c, 9)
     with pytest.raises(ConfigError):
