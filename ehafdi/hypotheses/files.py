@@ -37,11 +37,12 @@ from ehafdi.hypotheses import ast
 from ehafdi.hypotheses.check import check
 from ehafdi.hypotheses.compile import Hypothesis
 from ehafdi.hypotheses.parser import parse
+from ehafdi.paper import RESIDUALS
 from ehafdi.scenario.spec import FAULTS, NF, FaultCase
 
 __all__ = ["MAX_SWEEP_VALUES", "PAPER_RESIDUALS", "HypFile", "load_hyp", "parse_hyp"]
 
-PAPER_RESIDUALS = ("Rx1", "Rp1", "K1", "B1", "Rx2", "Rp2", "K2", "B2", "Rx3", "K3")
+PAPER_RESIDUALS = RESIDUALS  # defined once, in ehafdi.paper
 """The residuals of the paper's three dual EKFs (E1 | E2 | E3), the default names for checks."""
 
 MAX_SWEEP_VALUES = 100_000

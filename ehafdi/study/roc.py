@@ -42,6 +42,7 @@ from ehafdi.analysis.roc import (
 from ehafdi.errors import ConfigError, HypothesisError
 from ehafdi.hypotheses import query
 from ehafdi.hypotheses.sweep import Sweep
+from ehafdi.paper import ROC_MAGNITUDES
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
 from ehafdi.signals import SignalSet
 
@@ -63,11 +64,7 @@ __all__ = [
     "roc_of",
 ]
 
-PAPER_MAGNITUDES: dict[str, tuple[float, ...]] = {
-    "F1": (0.07, 0.09),  # Tables 4 and 5, Figures 7 and 8
-    "F2": (2.0,),  # Figure 12
-    "F4": (60.0,),  # Figure 13
-}
+PAPER_MAGNITUDES = ROC_MAGNITUDES  # ehafdi.paper holds the paper's numbers
 """The magnitudes the paper's joint ROCs use; other faults default to their smallest Table 1 one."""
 
 
