@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from ehafdi.cli._common import echo_json, stdout_console
+from ehafdi.cli._common import echo_json, make_session, stdout_console
 from ehafdi.cli.dmatrix import StudyOptions, run_study
 
 __all__ = ["register"]
@@ -45,9 +45,7 @@ def register(app: typer.Typer) -> None:
                     "--write-hyp needs the simulated D-matrix (thresholds come from the NF "
                     "spread); drop --paper"
                 )
-            from ehafdi.session import Session
-
-            result = Session().logic(paper=True)
+            result = make_session().logic(paper=True)
             header = None
         else:
             result = run_study(
@@ -73,6 +71,7 @@ def register(app: typer.Typer) -> None:
                 fas=[(c.fault, c.magnitude) for c in study.cases],
                 magnitudes={f: FAULTS[f].magnitudes for f in FAULTS},
                 header=header or "",
+                what="--write-hyp",
             )
             doc["hyp_files"] = [str(p) for p in paths]
         if as_json:

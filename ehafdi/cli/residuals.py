@@ -79,7 +79,7 @@ def register(app: typer.Typer) -> None:
         if out is not None:
             check_out_path(out, "--out")
         if plot is not None:
-            check_plot_path(plot)
+            check_plot_path(plot, "--plot")
         with ProgressBar(disable=as_json) as progress:
             session = make_session(
                 scenario=scenario, plugins=plugins, cache_dir=cache_dir, jobs=jobs,
@@ -97,7 +97,7 @@ def register(app: typer.Typer) -> None:
         if plot is not None:
             from ehafdi.reports.residuals import plot_residual_grid
 
-            doc["plot"] = str(plot_residual_grid(study, plot))
+            doc["plot"] = str(plot_residual_grid(study, plot, what="--plot"))
         if as_json:
             echo_json(doc, indent=2)
         else:

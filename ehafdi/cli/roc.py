@@ -210,9 +210,9 @@ def _outputs(study, rate: str, as_json: bool, csv_path: Path | None, plot: Path 
     if csv_path is not None:
         from ehafdi.reports.roc import write_csv
 
-        write_csv(study, csv_path)
+        write_csv(study, csv_path, "--csv")
     if plot is not None:
-        plot_roc(study, plot, rate)
+        plot_roc(study, plot, rate, "--plot")
     if as_json:
         echo_json(study_json(study))
         return
@@ -236,9 +236,9 @@ def _residual_outputs(
     from ehafdi.reports.roc import plot_residual_roc, residual_roc_json, write_residual_csv
 
     if csv_path is not None:
-        write_residual_csv(roc, csv_path)
+        write_residual_csv(roc, csv_path, "--csv")
     if plot is not None:
-        plot_residual_roc(roc, plot, rate)
+        plot_residual_roc(roc, plot, rate, "--plot")
     if as_json:
         echo_json(residual_roc_json(roc))
         return

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import csv
 import math
-import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -208,9 +207,11 @@ _SWEEP_K = (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0)  # thresholds at |μ| + k·�
 
 
 def threshold_name(residual: str) -> str:
-    """The paper's naming: Rx3 → Tx3, Rp1 → Tp1, K1 → TK1, B1 → TB1."""
-    m = re.fullmatch(r"R([A-Za-z0-9_]+)", residual)
-    return f"T{m.group(1)}" if m else f"T{residual}"
+    """The paper's naming: Rx3 → Tx3, Rp1 → Tp1, K1 → TK1, B1 → TB1 (the hypothesis language's
+    rule for a bare ``T``, :func:`ehafdi.hypotheses.query.threshold_name`)."""
+    from ehafdi.hypotheses.query import threshold_name as name
+
+    return name(residual)
 
 
 def _round_sig(v: float, sig: int = 3) -> float:
@@ -277,15 +278,21 @@ def write_hyp_skeletons(
     fas: Sequence[tuple[str, float]] = (),
     magnitudes: Mapping[str, Sequence[float]] | None = None,
     header: str = "",
+    what: str = "directory",
 ) -> list[Path]:
-    """One ``iso_<faults>.hyp`` per group that has a rule; returns the paths written."""
+    """One ``iso_<faults>.hyp`` per group that has a rule; returns the paths written.
+
+    ``what`` names the folder in errors (the parameter, or the option that set it).
+    """
     d = Path(directory)
     if d.exists() and not d.is_dir():
-        raise ConfigError(f"--write-hyp {d}: exists and is not a folder")
+        raise ConfigError(f"{what} {d}: exists and is not a folder", param=what)
     try:
         d.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ConfigError(f"--write-hyp {d}: cannot create the folder ({exc.strerror})") from None
+        raise ConfigError(
+            f"{what} {d}: cannot create the folder ({exc.strerror})", param=what
+        ) from None
     out = []
     for g in logic.groups:
         if g.best is None:
@@ -295,6 +302,6 @@ def write_hyp_skeletons(
         try:
             p.write_text(text)
         except OSError as exc:
-            raise ConfigError(f"--write-hyp: cannot write {p} ({exc.strerror})") from None
+            raise ConfigError(f"{what}: cannot write {p} ({exc.strerror})", param=what) from None
         out.append(p)
     return out

@@ -69,11 +69,13 @@ def estimator_rows(registry: Registry) -> tuple[tuple[str, ...], list[tuple[str,
     return ESTIMATOR_HEADERS, rows
 
 
-def check_plot_path(path: str | Path) -> Path:
+def check_plot_path(path: str | Path, what: str = "path") -> Path:
     """The plot file name as a Path; ConfigError unless it ends in .png, .svg or .pdf."""
     p = Path(path)
     if p.suffix.lower() not in (".png", ".svg", ".pdf"):
-        raise ConfigError(f"--plot {str(path)!r}: expected a .png, .svg or .pdf file name")
+        raise ConfigError(
+            f"{what} {str(path)!r}: expected a .png, .svg or .pdf file name", param=what
+        )
     return p
 
 
@@ -84,6 +86,7 @@ def plot_residual_grid(
     run: int = 0,
     residuals: Sequence[str] | None = None,
     dpi: int = 120,
+    what: str = "path",
 ) -> Path:
     """Plot every residual against time in a grid, one row per estimator, like Figures 3 and 4.
 
@@ -109,7 +112,7 @@ def plot_residual_grid(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    p = check_plot_path(path)
+    p = check_plot_path(path, what)
     names = list(residuals) if residuals is not None else list(study.fault.names)
     for n in names:
         if n not in study.fault:
@@ -151,5 +154,7 @@ def plot_residual_grid(
     try:
         fig.savefig(p, dpi=dpi)
     except OSError as exc:
-        raise ConfigError(f"--plot {str(path)!r}: cannot write: {exc.strerror or exc}") from None
+        raise ConfigError(
+            f"{what} {str(path)!r}: cannot write: {exc.strerror or exc}", param=what
+        ) from None
     return p

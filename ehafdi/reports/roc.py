@@ -349,7 +349,7 @@ def study_json(study: Any) -> dict[str, Any]:
     return _nan_to_none(out)
 
 
-def write_csv(study: Any, path: str | Path) -> None:
+def write_csv(study: Any, path: str | Path, what: str = "path") -> None:
     """One row per (target, rate, grid point): thresholds, P_D and P_FA with bounds, per FAS case."""
     g0 = study.grids[0]
     fas_labels = list(g0.false_alarm)
@@ -361,7 +361,7 @@ def write_csv(study: Any, path: str | Path) -> None:
     try:
         fh = open(path, "w", newline="")
     except OSError as exc:
-        raise ConfigError(f"--csv {path}: cannot write ({exc.strerror})") from None
+        raise ConfigError(f"{what} {path}: cannot write ({exc.strerror})", param=what) from None
     with fh:
         w = csv.writer(fh)
         w.writerow(head)
@@ -395,16 +395,16 @@ def _figure(n_panels: int):
     return plt, fig, axs.ravel()
 
 
-def _save(plt: Any, fig: Any, path: str | Path) -> None:
+def _save(plt: Any, fig: Any, path: str | Path, what: str = "path") -> None:
     try:
         fig.savefig(path, dpi=110, bbox_inches="tight")
     except OSError as exc:
-        raise ConfigError(f"--plot {path}: cannot write ({exc.strerror})") from None
+        raise ConfigError(f"{what} {path}: cannot write ({exc.strerror})", param=what) from None
     finally:
         plt.close(fig)
 
 
-def plot_roc(study: Any, path: str | Path, rate: str = "sample") -> None:
+def plot_roc(study: Any, path: str | Path, rate: str = "sample", what: str = "path") -> None:
     """Joint ROC plots (Figures 7–9, 12, 13): one panel per target magnitude.
 
     P_FA (maximum over the FAS) on x, P_D on y, one line per value of the second threshold,
@@ -486,7 +486,7 @@ def plot_roc(study: Any, path: str | Path, rate: str = "sample") -> None:
         ax.legend(fontsize=6, loc="lower right")
     for ax in axs[len(study.grids) :]:
         ax.set_visible(False)
-    _save(plt, fig, path)
+    _save(plt, fig, path, what)
 
 
 def residual_roc_json(roc: Any) -> dict[str, Any]:
@@ -509,12 +509,12 @@ def residual_roc_json(roc: Any) -> dict[str, Any]:
     )
 
 
-def write_residual_csv(roc: Any, path: str | Path) -> None:
+def write_residual_csv(roc: Any, path: str | Path, what: str = "path") -> None:
     """One row per (magnitude, threshold): P_FA and P_D per sample and per run."""
     try:
         fh = open(path, "w", newline="")
     except OSError as exc:
-        raise ConfigError(f"--csv {path}: cannot write ({exc.strerror})") from None
+        raise ConfigError(f"{what} {path}: cannot write ({exc.strerror})", param=what) from None
     with fh:
         w = csv.writer(fh)
         w.writerow(
@@ -535,7 +535,7 @@ def write_residual_csv(roc: Any, path: str | Path) -> None:
                 )
 
 
-def plot_residual_roc(roc: Any, path: str | Path, rate: str = "sample") -> None:
+def plot_residual_roc(roc: Any, path: str | Path, rate: str = "sample", what: str = "path") -> None:
     """Single-residual ROC (Figures 5, 6): a curve per magnitude, thresholds along the lines."""
     plt, fig, axs = _figure(1)
     ax = axs[0]
@@ -561,4 +561,4 @@ def plot_residual_roc(roc: Any, path: str | Path, rate: str = "sample") -> None:
     ax.set_ylabel("P_D")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
-    _save(plt, fig, path)
+    _save(plt, fig, path, what)

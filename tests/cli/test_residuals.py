@@ -175,3 +175,21 @@ def test_scenario_file_sets_the_window_and_length(plugins, tmp_path, cli):
     doc = json.loads(out)
     assert doc["window"] == {"start": 3.0, "end": 4.0} and doc["samples"] == 4000
     assert doc["residuals"]["Rdx"]["shift"] == pytest.approx(0.09, abs=1e-12)  # default F1=0.09
+
+
+def test_a_repeated_command_is_read_from_the_bank(plugins, tmp_path, cli):
+    bank = tmp_path / "bank"
+    args = ["residuals", "--fault", "F4=60", "--estimators", "Dx", "--plugins", str(plugins)]
+    args += ["--runs", "3", "--json", "--cache-dir", str(bank)]
+    code, out1, _ = cli(*args)
+    assert code == 0
+    chunks = sorted(bank.rglob("*.chunk"))
+    assert len(chunks) == 2  # F4 and NF, one chunk of 8 runs each
+    stamps = [p.stat().st_mtime_ns for p in chunks]
+    code, out2, _ = cli(*args)
+    assert code == 0 and out2 == out1
+    assert sorted(bank.rglob("*.chunk")) == chunks
+    assert [p.stat().st_mtime_ns for p in chunks] == stamps  # read, not written again
+    code, info, _ = cli("bank", "info", "--cache-dir", str(bank), "--json")
+    cases = sorted(e["case"] for e in json.loads(info)["entries"])
+    assert cases == ["F4=+60", "NF"]
