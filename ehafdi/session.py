@@ -24,7 +24,10 @@ Attributes: ``scenario``, ``registry`` (loaded on first use), ``bank`` (made on 
 ``progress``, ``jobs``, ``scheduler``; ``parallel`` (whether missing chunks run in other
 processes). Methods:
 
-* ``with_scenario(scenario)``: a session sharing registry, bank, executor and progress.
+* ``with_scenario(scenario)``: a session sharing registry, bank, executor and progress;
+  ``with_seed(seed)``: the same with ``monte_carlo.seed`` replaced.
+* ``fault(fault, param="fault")``: a :class:`~ehafdi.scenario.FaultCase` validated against the
+  scenario (text such as ``"F1=0.09"`` accepted).
 * ``estimators(names=None, configs=None)``: estimator instances on the session's scenario.
 * ``compute(requests)``: :class:`ehafdi.bank.Request` list → residual SignalSets, through the bank
   on the session's executor (the one entry point studies use to get runs).

@@ -6,18 +6,17 @@ from pathlib import Path
 
 import typer
 
-from ehafdi.cli._common import echo_json, split_names, stderr_console
+from ehafdi.cli._common import echo_json, make_session, split_names, stderr_console
 
 __all__ = ["register"]
 
 
 def _known(residuals: str | None, plugin_dirs: list[Path]) -> tuple[str, ...]:
     """``--residuals`` if given, else every residual a registered estimator produces."""
-    from ehafdi.session import Session
     from ehafdi.study.hyp import known_residuals
 
     names = None if residuals is None else split_names(residuals, "--residuals", "Rx1,Rp1")
-    return known_residuals(Session(plugin_dirs=plugin_dirs), names)
+    return known_residuals(make_session(plugins=plugin_dirs), names)
 
 
 def register(app: typer.Typer) -> None:
