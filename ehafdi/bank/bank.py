@@ -38,6 +38,7 @@ import numpy as np
 
 from ehafdi.bank.cache import Chunk, ChunkHeader, ChunkStore, resolve_cache_dir
 from ehafdi.bank.executors import InlineExecutor
+from ehafdi.bank.validate import check_residuals, expected_chunk
 from ehafdi.errors import ConfigError, ExecutorError, PluginError
 from ehafdi.estimators.base import Estimator
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
@@ -583,7 +584,7 @@ class ResidualBank:
                 for r in head.runs
             ]
 
-        ch = self.store.read_chunk(key, c, sink)
+        ch = self.store.read_chunk(key, c, sink, expected_chunk(plan["req"].scenario, est))
         if ch is None:
             return False
         out = plan["out"]
@@ -627,7 +628,7 @@ class ResidualBank:
             nonlocal done
             for ests, res in zip(task.parts.values(), result, strict=True):
                 for (est, key, _), (names, values, dt, t0) in zip(ests, res, strict=True):
-                    _check_output(est, names, values, len(task.runs))
+                    check_residuals(est, names, values, dt, t0, task.runs, task.scenario)
                     # stored (and memoised) at the bank's storage dtype: a warm read gives the same
                     values = np.ascontiguousarray(values, dtype=self.storage)
                     # each chunk is written as soon as it exists: a killed build keeps it
