@@ -5,11 +5,29 @@ usual ones: ``jobs=1`` runs chunks in the calling process; ``jobs=N`` a pool of 
 processes (``spawn`` start, each with ``cores // N`` numba threads so that workers × threads ≈
 cores); ``scheduler="tcp://host:8786"`` a Dask distributed client (the optional ``dask`` extra).
 A chunk is a pure function of its arguments, so every executor gives the same bits.
+
+Worker processes never outlive their parent (:class:`LocalPool`). On Linux each worker asks the
+kernel for SIGKILL when its parent dies (``prctl(PR_SET_PDEATHSIG)``, set in the worker
+initializer, and only for workers spawned by the main thread: the kernel ties the signal to the
+spawning *thread*); on every platform a watchdog thread in each worker blocks on a pipe whose only
+writer is the parent, and ends the worker when it reads end-of-file (the parent exited, was killed,
+or shut the pool down). SIGTERM to the parent ends it by default, and its workers with it. Workers
+ignore SIGINT (it is blocked while they are spawned and ignored from their initializer on), so a
+Ctrl-C on the terminal's process group reaches only the parent; the parent's KeyboardInterrupt
+(or SystemExit) propagates, and :meth:`LocalPool.shutdown` called while it does cancels what is
+pending and terminates the workers at once instead of waiting for running chunks (whose results
+nobody would use). A Dask scheduler that cannot be reached within the stated timeout is one
+:class:`~ehafdi.errors.ExecutorError` after that timeout (the client is connected in a helper
+thread and discarded quietly).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
+import sys
+import threading
 from collections.abc import Callable
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from typing import Any
@@ -19,6 +37,7 @@ from ehafdi.errors import ConfigError, ExecutorError
 __all__ = [
     "DaskExecutor",
     "InlineExecutor",
+    "LocalPool",
     "available_cores",
     "local_pool",
     "make_executor",
@@ -55,31 +74,140 @@ class InlineExecutor(Executor):
         self._shutdown = True
 
 
-def _init_worker(numba_threads: int) -> None:
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+ORPHAN_EXIT = 75
+"""Exit status of a worker whose parent is gone (EX_TEMPFAIL: nothing of its work is kept)."""
+
+
+def _set_parent_death_signal(sig: int = signal.SIGKILL) -> bool:
+    """Ask Linux to send ``sig`` to this process when its parent (thread) dies; ``False`` elsewhere."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
+    except (OSError, AttributeError):  # pragma: no cover - no libc prctl
+        return False
+
+
+def _watch_parent(lifeline: Any) -> None:
+    # the parent never sends: recv returns only with end-of-file, when the parent's end closed
+    with contextlib.suppress(EOFError, OSError):
+        lifeline.recv()
+    os._exit(ORPHAN_EXIT)
+
+
+def _init_worker(numba_threads: int, parent: int, lifeline: Any, pdeathsig: bool) -> None:
+    # Ctrl-C is the parent's to handle: a worker's KeyboardInterrupt would only print a traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):  # blocked while spawning (LocalPool._spawn_process)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    if pdeathsig:
+        _set_parent_death_signal()
+    if os.getppid() != parent:  # the parent died before the death signal was armed
+        os._exit(ORPHAN_EXIT)
+    if lifeline is not None:  # portable fallback, and the only guard where prctl is missing
+        threading.Thread(
+            target=_watch_parent, args=(lifeline,), name="ehafdi-parent-watch", daemon=True
+        ).start()
     # numba reads NUMBA_NUM_THREADS at import; set it before any kernel module is imported
     os.environ["NUMBA_NUM_THREADS"] = str(numba_threads)
-    import sys
-
     if "numba" in sys.modules:  # already imported (e.g. fork start): cap the pool instead
         sys.modules["numba"].set_num_threads(numba_threads)
 
 
-def local_pool(workers: int, *, cores: int | None = None) -> ProcessPoolExecutor:
+class LocalPool(ProcessPoolExecutor):
+    """A ``spawn`` process pool whose workers never outlive it or its process.
+
+    Parameters
+    ----------
+    workers
+        Worker processes.
+    numba_threads
+        numba threads per worker.
+    pdeathsig
+        Arm Linux's parent-death signal in workers spawned by the main thread (default). Off,
+        only the watchdog pipe ends orphaned workers (a worker holding the GIL in compiled code
+        then lives until that call returns); tests turn it off to check the watchdog alone.
+
+    ``shutdown(wait=True)`` is the usual orderly shutdown. ``shutdown`` with
+    ``cancel_futures=True``, or called while a KeyboardInterrupt or SystemExit propagates (the
+    ``finally`` of a caller that was interrupted), cancels pending calls and terminates the
+    workers without waiting for running ones: their results would be thrown away anyway.
+    """
+
+    def __init__(self, workers: int, numba_threads: int = 1, *, pdeathsig: bool = True) -> None:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        # one pipe, the parent keeps the only writer; each worker's watchdog holds a reader
+        self._lifeline_r, self._lifeline_w = ctx.Pipe(duplex=False)
+        self._pdeathsig = pdeathsig
+        self._init_base = (max(1, int(numba_threads)), os.getpid(), self._lifeline_r)
+        super().__init__(
+            max_workers=workers,
+            mp_context=ctx,
+            initializer=_init_worker,
+            initargs=(*self._init_base, pdeathsig),
+        )
+
+    def _spawn_process(self) -> None:
+        # the parent-death signal fires when the spawning *thread* ends: arm it only for the
+        # main thread's workers (the main thread lasts as long as the process)
+        main = threading.current_thread() is threading.main_thread()
+        self._initargs = (*self._init_base, self._pdeathsig and main)
+        # SIGINT blocked across the spawn: the child inherits the mask, so a Ctrl-C while it
+        # starts up is held (and dropped once its initializer ignores SIGINT)
+        mask = getattr(signal, "pthread_sigmask", None)
+        old = mask(signal.SIG_BLOCK, {signal.SIGINT}) if mask else None
+        try:
+            super()._spawn_process()  # type: ignore[misc]
+        finally:
+            if mask:
+                mask(signal.SIG_SETMASK, old)
+
+    def worker_pids(self) -> list[int]:
+        """Process ids of the workers started so far (for tests and diagnostics)."""
+        return list((getattr(self, "_processes", None) or {}).keys())
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        exc = sys.exc_info()[1]
+        if not (cancel_futures or isinstance(exc, KeyboardInterrupt | SystemExit)):
+            super().shutdown(wait=wait)
+            if wait:
+                self._close_lifeline()
+            return
+        procs = list((getattr(self, "_processes", None) or {}).values())
+        super().shutdown(wait=False, cancel_futures=True)
+        self._close_lifeline()  # idle workers' watchdogs end them; busy ones get SIGTERM
+        for p in procs:
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                p.terminate()
+        for p in procs:
+            with contextlib.suppress(OSError, ValueError, AttributeError, AssertionError):
+                p.join(timeout=1.0)  # SIGTERM's default action: gone in milliseconds
+                if p.is_alive():
+                    p.kill()
+                    p.join(timeout=1.0)
+
+    def _close_lifeline(self) -> None:
+        for end in (self._lifeline_w, self._lifeline_r):
+            with contextlib.suppress(OSError):
+                end.close()
+
+
+def local_pool(workers: int, *, cores: int | None = None, pdeathsig: bool = True) -> LocalPool:
     """A process pool of ``workers`` processes, each with ``max(1, cores // workers)`` numba threads.
 
     ``spawn`` start: a forked child would inherit numba's thread pool state from the parent.
+    The workers end with their parent (:class:`LocalPool`).
     """
-    import multiprocessing
-
-    if workers < 1:
-        raise ConfigError(f"--jobs must be a positive number of workers, got {workers}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"jobs must be a positive number of workers, got {workers!r}")
     cores = cores or available_cores()
-    return ProcessPoolExecutor(
-        max_workers=workers,
-        mp_context=multiprocessing.get_context("spawn"),
-        initializer=_init_worker,
-        initargs=(max(1, cores // workers),),
-    )
+    return LocalPool(workers, max(1, cores // workers), pdeathsig=pdeathsig)
 
 
 class DaskExecutor(Executor):
@@ -139,11 +267,66 @@ def _dask_executor(address: str, timeout: float = 5.0) -> DaskExecutor:
             f"--scheduler {address}: Dask is not installed; install it with pip install "
             f"'ehafdi[dask]'"
         ) from None
-    try:
-        client = Client(address, timeout=timeout, set_as_default=False)
-    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+    # Client(timeout=t) can take about twice t to fail (connect, then the handshake, then a
+    # close), and a half-made client's __del__ prints a traceback at exit: connect in a helper
+    # thread, wait exactly `timeout`, and discard a client that fails or comes too late quietly
+    state: dict[str, Any] = {}
+    lock = threading.Lock()
+
+    def connect() -> None:
+        client = Client.__new__(Client)
+        try:
+            client.__init__(address, timeout=timeout, set_as_default=False)
+        except BaseException as exc:  # any failure (even a MemoryError from a garbled reply)
+            _discard_client(client)
+            with lock:
+                state["error"] = exc
+            return
+        with lock:
+            if state.get("abandoned"):
+                _discard_client(client)
+            else:
+                state["client"] = client
+
+    worker = threading.Thread(target=connect, name="ehafdi-dask-connect", daemon=True)
+    worker.start()
+    worker.join(timeout)
+    with lock:
+        client = state.get("client")
+        exc = state.get("error")
+        if client is None:
+            state["abandoned"] = True
+    if client is not None:
+        return DaskExecutor(client)
+    if exc is None:
         raise ExecutorError(
-            f"cannot reach Dask scheduler at {address!r} within {timeout:g} s "
-            f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no answer'})"
-        ) from None
-    return DaskExecutor(client)
+            f"cannot reach Dask scheduler at {address!r} within {timeout:g} s (no answer)"
+        )
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    why = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    if len(why) > 160:  # one line: a scheduler's error text is not echoed whole
+        why = why[:157] + "..."
+    if isinstance(exc, OSError | TimeoutError):
+        raise ExecutorError(
+            f"cannot reach Dask scheduler at {address!r} within {timeout:g} s ({why})"
+        )
+    if isinstance(exc, ValueError | TypeError):
+        raise ExecutorError(
+            f"--scheduler {address!r} is not a Dask scheduler address, e.g. tcp://host:8786 ({why})"
+        )
+    raise ExecutorError(
+        f"cannot use Dask scheduler at {address!r}: it answered, but not as a "
+        f"Dask scheduler ({why})"
+    )
+
+
+def _discard_client(client: Any) -> None:
+    """Close a Dask client that failed or is not wanted, briefly and without a word."""
+    with contextlib.suppress(BaseException):
+        client.close(timeout=1)
+    with contextlib.suppress(BaseException):
+        client._loop_runner.stop()
+    # Client.__del__ closes again unless the loop was never set: a second close of a half-made
+    # client waits 10 s and prints a traceback from the garbage collector
+    with contextlib.suppress(BaseException):
+        client._Client__loop = None
