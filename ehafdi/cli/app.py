@@ -70,3 +70,10 @@ def main() -> None:
             f"[red]error:[/red] {escape(exc.render())}"
         )
         sys.exit(2)
+    except KeyboardInterrupt:  # outside typer's own handler
+        sys.stderr.write("interrupted\n")
+        sys.exit(130)
+    except SystemExit as exc:
+        if exc.code == 130:  # typer's exit for a KeyboardInterrupt: one line instead of none
+            sys.stderr.write("interrupted\n")
+        raise
