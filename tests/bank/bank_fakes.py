@@ -51,3 +51,56 @@ class CurrentResidual(Estimator):
     def run(self, measurements: SignalSet) -> SignalSet:
         i = measurements["i_cm"]
         return SignalSet(self.residuals, (i - i[..., :1])[:, None, :], measurements.dt)
+
+
+def busy(flag_dir: str, seconds: float, hold_gil: bool) -> int:
+    """Mark ``flag_dir/started-<pid>``, then keep busy for ``seconds``; returns the pid.
+
+    ``hold_gil``: one C-level loop that never releases the GIL (as a compiled kernel does), so
+    that only a signal can end the process early; else sleeps (the GIL free for a watchdog).
+    """
+    import os
+    import time
+    from pathlib import Path
+
+    Path(flag_dir, f"started-{os.getpid()}").touch()
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if hold_gil:
+            sum(range(30_000_000))  # builtin sum over a range: C loop, GIL held throughout
+        else:
+            time.sleep(0.05)
+    return os.getpid()
+
+
+@dataclass(frozen=True)
+class BadConfig(EstimatorConfig):
+    mode: str = "nan"
+
+
+class BadResidual(Estimator):
+    """Rbad = x_m with one defect chosen by ``config.mode``:
+
+    "nan"/"inf" put one non-finite value at run 1, sample 5; "short" drops the last sample;
+    "wide" returns two residual rows for one declared; "names" returns another name.
+    """
+
+    name = "FAKEBAD"
+    consumes = ("x_m",)
+    residuals = ("Rbad",)
+    Config = BadConfig
+
+    def run(self, measurements: SignalSet) -> SignalSet:
+        x = np.array(measurements["x_m"], dtype=np.float64)[:, None, :]
+        mode = self.config.mode
+        if mode in ("nan", "inf"):
+            x[min(1, x.shape[0] - 1), 0, 5] = np.nan if mode == "nan" else -np.inf
+        elif mode == "short":
+            x = x[..., :-1]
+        elif mode == "unbatched":
+            return SignalSet(self.residuals, x[0], measurements.dt)
+        elif mode == "names":
+            return SignalSet(("Rother",), x, measurements.dt)
+        elif mode == "slow":  # a wrong sample period: twice the measurements'
+            return SignalSet(self.residuals, x, 2 * measurements.dt)
+        return SignalSet(self.residuals, x, measurements.dt)
