@@ -225,10 +225,15 @@ class DaskExecutor(Executor):
         return self._executor.submit(fn, *args, **kwargs)
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        # interrupted (a KeyboardInterrupt or SystemExit in flight): do not wait for the cluster
+        stop = cancel_futures or isinstance(sys.exc_info()[1], KeyboardInterrupt | SystemExit)
         try:
-            self._executor.shutdown(wait=wait and not cancel_futures)
+            self._executor.shutdown(wait=wait and not stop)
         finally:
-            self.client.close()
+            if stop:
+                self.client.close(timeout=2)
+            else:
+                self.client.close()
 
 
 def make_executor(jobs: int | None = None, scheduler: str | None = None) -> Executor:
@@ -267,6 +272,7 @@ def _dask_executor(address: str, timeout: float = 5.0) -> DaskExecutor:
             f"--scheduler {address}: Dask is not installed; install it with pip install "
             f"'ehafdi[dask]'"
         ) from None
+    _check_address(address)
     # Client(timeout=t) can take about twice t to fail (connect, then the handshake, then a
     # close), and a half-made client's __del__ prints a traceback at exit: connect in a helper
     # thread, wait exactly `timeout`, and discard a client that fails or comes too late quietly
@@ -310,14 +316,30 @@ def _dask_executor(address: str, timeout: float = 5.0) -> DaskExecutor:
         raise ExecutorError(
             f"cannot reach Dask scheduler at {address!r} within {timeout:g} s ({why})"
         )
-    if isinstance(exc, ValueError | TypeError):
-        raise ExecutorError(
-            f"--scheduler {address!r} is not a Dask scheduler address, e.g. tcp://host:8786 ({why})"
-        )
     raise ExecutorError(
-        f"cannot use Dask scheduler at {address!r}: it answered, but not as a "
-        f"Dask scheduler ({why})"
+        f"cannot use Dask scheduler at {address!r}: it answered, but not as a Dask scheduler "
+        f"({why})"
     )
+
+
+def _check_address(address: str) -> None:
+    """Raise :class:`ExecutorError` unless ``address`` parses as a Dask address with a host."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+    from distributed.comm.registry import get_backend
+
+    try:
+        scheme, loc = parse_address(address)
+        get_backend(scheme)
+        if scheme in ("tcp", "tls"):
+            host, _port = parse_host_port(loc, 8786)
+            if not host:
+                raise ValueError("no host")
+    except (ValueError, TypeError) as exc:
+        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ExecutorError(
+            f"--scheduler {address!r} is not a Dask scheduler address, e.g. tcp://host:8786 "
+            f"({why[:120]})"
+        ) from None
 
 
 def _discard_client(client: Any) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -42,12 +43,69 @@ def _closed_port() -> int:
 
 
 def test_unreachable_scheduler_is_one_clear_error():
+    pytest.importorskip("distributed")
+    from ehafdi.bank.executors import _dask_executor
+
     addr = f"tcp://127.0.0.1:{_closed_port()}"
     t = time.perf_counter()
     with pytest.raises(ExecutorError, match="cannot reach Dask scheduler") as err:
+        _dask_executor(addr, timeout=1.0)
+    took = time.perf_counter() - t
+    assert addr in str(err.value) and "within 1 s" in str(err.value)
+    assert "\n" not in str(err.value)
+    # the stated timeout is honoured: the connection is abandoned at 1 s (Dask's own Client
+    # took about twice its timeout); 1 s of slack for a loaded 2-core machine
+    assert 1.0 <= took < 2.0, took
+
+
+CHILD = """
+import socket, sys, threading
+from ehafdi.bank import make_executor
+from ehafdi.errors import ExecutorError
+
+def garbage_server():
+    # answers like no Dask scheduler would: a frame length of 2^64 - 1 bytes
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+    def serve():
+        while True:
+            conn, _ = srv.accept()
+            conn.sendall(b"\\xff" * 64)
+    threading.Thread(target=serve, daemon=True).start()
+    return srv.getsockname()[1]
+
+def closed_port():
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+for addr in [f"tcp://127.0.0.1:{closed_port()}", f"tcp://127.0.0.1:{garbage_server()}",
+             "foo://bar", "tcp://"]:
+    try:
         make_executor(scheduler=addr)
-    assert addr in str(err.value) and "\n" not in str(err.value)
-    assert time.perf_counter() - t < 30
+    except ExecutorError as exc:
+        print(exc)
+    else:
+        print("connected?", addr)
+"""
+
+
+def test_failed_scheduler_connections_leave_no_traceback_at_exit():
+    # Dask's half-made Client used to print an 'Exception ignored in Client.__del__' traceback
+    # (after a 10 s close) when the garbage collector or the interpreter's exit reached it
+    pytest.importorskip("distributed")
+    r = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert len(lines) == 4, r.stdout
+    assert "cannot reach Dask scheduler" in lines[0]
+    assert "answered, but not as a Dask scheduler" in lines[1], lines[1]
+    assert all("is not a Dask scheduler address" in ln for ln in lines[2:]), lines
+    assert all(len(ln) <= 300 for ln in lines)  # no scheduler text echoed whole
+    assert "Traceback" not in r.stderr and "Exception ignored" not in r.stderr, r.stderr
 
 
 def test_dask_local_cluster_matches_local(tmp_path, monkeypatch):
