@@ -42,6 +42,7 @@ import numpy as np
 
 from ehafdi.bank.cache import Chunk, ChunkHeader, ChunkStore, resolve_cache_dir
 from ehafdi.bank.executors import InlineExecutor
+from ehafdi.bank.validate import check_residuals, expected_chunk
 from ehafdi.errors import ConfigError, EhafdiError, ExecutorError, PluginError
 from ehafdi.estimators.base import Estimator
 from ehafdi.estimators.checks import validate_output
@@ -598,7 +599,7 @@ class ResidualBank:
                 for r in head.runs
             ]
 
-        ch = self.store.read_chunk(key, c, sink)
+        ch = self.store.read_chunk(key, c, sink, expected_chunk(plan["req"].scenario, est))
         if ch is None:
             return False
         out = plan["out"]
@@ -642,7 +643,7 @@ class ResidualBank:
             nonlocal done
             for ests, res in zip(task.parts.values(), result, strict=True):
                 for (est, key, _), (names, values, dt, t0) in zip(ests, res, strict=True):
-                    _check_output(est, names, values, len(task.runs))
+                    check_residuals(est, names, values, dt, t0, task.runs, task.scenario)
                     # stored (and memoised) at the bank's storage dtype: a warm read gives the same
                     values = np.ascontiguousarray(values, dtype=self.storage)
                     # each chunk is written as soon as it exists: a killed build keeps it

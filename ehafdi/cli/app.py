@@ -72,6 +72,13 @@ def main() -> None:
     except EhafdiError as exc:
         _print_error(exc)
         sys.exit(2)
+    except KeyboardInterrupt:  # outside typer's own handler
+        sys.stderr.write("interrupted\n")
+        sys.exit(130)
+    except SystemExit as exc:
+        if exc.code == 130:  # typer's exit for a KeyboardInterrupt: one line instead of none
+            sys.stderr.write("interrupted\n")
+        raise
 
 
 def _print_error(exc: EhafdiError) -> None:
