@@ -176,3 +176,33 @@ def test_orderly_shutdown_still_waits_for_running_calls(tmp_path):
         pool.shutdown()  # no exception in flight: the usual orderly shutdown
     assert [f.result(timeout=0) in {w.pid for w in workers} for f in running] == [True] * 3
     assert _wait_gone(workers, 5.0) == []
+
+
+def test_workers_spawned_by_a_thread_outlive_that_thread(tmp_path):
+    # the parent-death signal is tied to the spawning thread: armed for a worker spawned by a
+    # short-lived thread it would kill the worker when that thread ends (the pool arms it only
+    # for the main thread's workers; the others rely on the watchdog)
+    import threading
+
+    from bank_fakes import busy
+
+    from ehafdi.bank.executors import local_pool
+
+    pool = local_pool(2)
+    first: list = []
+
+    def spawn_and_wait() -> None:
+        # the workers start (and arm whatever they arm) while this thread lives, then it ends
+        futures = [pool.submit(busy, str(tmp_path), 0.5, False) for _ in range(2)]
+        first.extend(f.result(timeout=120) for f in futures)
+
+    try:
+        t = threading.Thread(target=spawn_and_wait)
+        t.start()
+        t.join()
+        assert len(first) == 2 and set(first) <= set(pool.worker_pids())
+        time.sleep(0.5)  # a death signal tied to the thread would have been delivered by now
+        later = [pool.submit(busy, str(tmp_path), 0.0, False) for _ in range(4)]
+        assert all(f.result(timeout=60) in pool.worker_pids() for f in later)
+    finally:
+        pool.shutdown()
