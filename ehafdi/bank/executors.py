@@ -79,10 +79,15 @@ ORPHAN_EXIT = 75
 """Exit status of a worker whose parent is gone (EX_TEMPFAIL: nothing of its work is kept)."""
 
 
-def _set_parent_death_signal(sig: int = signal.SIGKILL) -> bool:
-    """Ask Linux to send ``sig`` to this process when its parent (thread) dies; ``False`` elsewhere."""
+def _set_parent_death_signal() -> bool:
+    """Ask Linux for SIGKILL when this process's parent (thread) dies; ``False`` elsewhere.
+
+    SIGKILL: a worker holds nothing to clean up (the parent writes every chunk), and only a
+    signal that cannot be caught ends a worker busy in compiled code that holds the GIL.
+    """
     if not sys.platform.startswith("linux"):
         return False
+    sig = signal.SIGKILL
     try:
         import ctypes
 
