@@ -151,9 +151,42 @@ def hyp_naive_values(tree, signals, thresholds, rate=None):
     """
     from ehafdi.hypotheses import ast
 
+    import math
+
     names = [n.name for n in ast.walk(tree) if isinstance(n, ast.Residual)]
     length = len(signals[names[0]])
     memo = {}
+    series = {}  # id(node) -> list over all samples, for the recursive functions
+
+    def recursion(node):
+        """cusum / ewma / latch over the whole run, one plain loop from sample 0 (the note's
+        formulas: g = max(0, g + (x - nu)), z = lam x + (1 - lam) z, both from 0 and skipping
+        undefined samples; latch true from the first true b on, else b itself)."""
+        if id(node) in series:
+            return series[id(node)]
+        out = []
+        state = False if node.func == "latch" else 0.0
+        for j in range(length):
+            v = value(node.args[0], j)
+            if node.func == "latch":
+                if state or v is True:
+                    state = True
+                    out.append(True)
+                else:
+                    out.append(v)
+                continue
+            if v is None:
+                out.append(None)
+                continue
+            p = value(node.args[1], j)
+            if node.func == "cusum":
+                t = state + (v - p)
+                state = 0.0 if t < 0.0 else t  # max(0, t), a NaN kept
+            else:
+                state = p * v + (1.0 - p) * state
+            out.append(state)
+        series[id(node)] = out
+        return out
 
     def window(node):
         w = node.args[1]
@@ -172,6 +205,8 @@ def hyp_naive_values(tree, signals, thresholds, rate=None):
             return node.value
         if isinstance(node, ast.Threshold):
             return float(thresholds[node.name])
+        if isinstance(node, ast.Let):
+            return value(node.body, k)
         if isinstance(node, ast.Neg):
             v = value(node.operand, k)
             return None if v is None else -v
@@ -214,6 +249,17 @@ def hyp_naive_values(tree, signals, thresholds, rate=None):
         if node.func == "abs":
             v = value(node.args[0], k)
             return None if v is None else abs(v)
+        if node.func in ("cusum", "ewma", "latch"):
+            return recursion(node)[k]
+        if node.func == "rise":
+            if k == 0:
+                return None
+            now, before = value(node.args[0], k), value(node.args[0], k - 1)
+            if now is False or before is True:  # b[k] & ~b[k-1], Kleene
+                return False
+            if now is None or before is None:
+                return None
+            return True
         n = window(node)
         if k < n - 1:
             return None
@@ -224,8 +270,33 @@ def hyp_naive_values(tree, signals, thresholds, rate=None):
             if any(v is None for v in vals):
                 return None
             return True
+        if node.func == "once":
+            if any(v is True for v in vals):
+                return True
+            if any(v is None for v in vals):
+                return None
+            return False
         if any(v is None for v in vals):
             return None
+        if node.func == "glr":
+            best = None
+            for m in range(1, n + 1):  # s_m = x[k] + ... + x[k-m+1], newest first
+                s = 0.0
+                for j in range(k, k - m, -1):
+                    s = s + vals[j - (k - n + 1)]
+                g = s * s / (2.0 * m)
+                if best is None or g > best:
+                    best = g
+            return best
+        if node.func == "std":
+            s = 0.0
+            for v in vals:
+                s = s + v
+            mu = s / n
+            q = 0.0
+            for v in vals:
+                q = q + (v - mu) * (v - mu)
+            return math.sqrt(q / n)
         if node.func == "count":
             return float(len([v for v in vals if v is True]))
         if node.func == "mean":

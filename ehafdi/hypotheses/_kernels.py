@@ -254,3 +254,118 @@ def grid_cuts(grid, s, right, nan_cut, out):
             for j in range(g):
                 c += grid[j] < v
         out[i] = c
+
+
+@nb.njit(cache=True, nogil=True)
+def cusum(d, und, w, out):
+    """Page's one-sided CUSUM over rows of d = x - nu: g = max(0, g + d[k]), g = 0 at the start.
+
+    ``und`` (rows, w) marks undefined samples of the first ``w``: they are skipped (out is 0
+    there, g carries over). ``0.0 if v < 0.0 else v`` is the max: a NaN propagates (and then
+    compares false in every threshold test), the same rule in the stream and the naive loop.
+    """
+    rows, m = d.shape
+    for r in range(rows):
+        g = 0.0
+        dr = d[r]
+        orow = out[r]
+        for k in range(m):
+            if k < w and und[r, k]:
+                orow[k] = 0.0
+                continue
+            v = g + dr[k]
+            g = 0.0 if v < 0.0 else v
+            orow[k] = g
+
+
+@nb.njit(cache=True, nogil=True)
+def ewma(x, lam, und, w, out):
+    """z = lam * x[k] + (1 - lam) * z over rows, z = 0 at the start; lam has x's shape.
+
+    Undefined samples (``und`` over the first ``w``) are skipped like :func:`cusum`'s. No fma
+    (numba does not contract without fastmath), so the stream's Python floats give the same bits.
+    """
+    rows, m = x.shape
+    for r in range(rows):
+        z = 0.0
+        xr = x[r]
+        lr = lam[r]
+        orow = out[r]
+        for k in range(m):
+            if k < w and und[r, k]:
+                orow[k] = 0.0
+                continue
+            a = lr[k]
+            z = a * xr[k] + (1.0 - a) * z
+            orow[k] = z
+
+
+@nb.njit(cache=True, nogil=True)
+def window_glr(x, n, out):
+    """out[r, k] = max over m = 1..n of s_m * s_m / (2 m), s_m = x[k] + ... + x[k-m+1] added
+    newest first, for k >= n-1; else 0. A later m replaces the best only when strictly larger."""
+    rows, m_ = x.shape
+    for r in range(rows):
+        xr = x[r]
+        orow = out[r]
+        for k in range(m_):
+            if k < n - 1:
+                orow[k] = 0.0
+                continue
+            s = 0.0
+            best = 0.0
+            for m in range(1, n + 1):
+                s += xr[k - m + 1]
+                v = s * s / (2.0 * m)
+                if m == 1 or v > best:
+                    best = v
+            orow[k] = best
+
+
+@nb.njit(cache=True, nogil=True)
+def window_std(x, n, out):
+    """out[r, k] = the population standard deviation of x[r, k-n+1..k] for k >= n-1; else 0.
+
+    Two passes, both oldest first: the mean (summed from 0.0, divided by n), then the mean
+    square deviation; sqrt is IEEE (correctly rounded), like Python's math.sqrt.
+    """
+    rows, m = x.shape
+    for r in range(rows):
+        xr = x[r]
+        orow = out[r]
+        for k in range(m):
+            if k < n - 1:
+                orow[k] = 0.0
+                continue
+            s = 0.0
+            for i in range(k - n + 1, k + 1):
+                s += xr[i]
+            mu = s / n
+            q = 0.0
+            for i in range(k - n + 1, k + 1):
+                dd = xr[i] - mu
+                q += dd * dd
+            orow[k] = np.sqrt(q / n)
+
+
+@nb.njit(cache=True, nogil=True)
+def window_any(b, n, out):
+    """out[r, k] = b true at some sample k-n+1..k (false for k < n-1): the last true's age < n."""
+    rows, m = b.shape
+    for r in range(rows):
+        last = -n  # index of the latest true sample; -n: none yet
+        for k in range(m):
+            if b[r, k]:
+                last = k
+            out[r, k] = k >= n - 1 and k - last < n
+
+
+@nb.njit(cache=True, nogil=True)
+def running_any(b, out):
+    """out[r, k] = b true at some sample 0..k (latch)."""
+    rows, m = b.shape
+    for r in range(rows):
+        on = False
+        for k in range(m):
+            on = on or b[r, k]
+            out[r, k] = on

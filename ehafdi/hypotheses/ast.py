@@ -8,10 +8,11 @@ frozen: a pass builds a new tree, it never edits one.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
-from ehafdi.errors import Span
+from ehafdi.errors import HypothesisError, Span
 
 __all__ = [
     "And",
@@ -19,6 +20,8 @@ __all__ = [
     "Call",
     "Compare",
     "Duration",
+    "Let",
+    "LetDef",
     "Name",
     "Neg",
     "Node",
@@ -30,6 +33,7 @@ __all__ = [
     "Window",
     "children",
     "dump",
+    "resolve_window",
     "walk",
 ]
 
@@ -84,9 +88,65 @@ class Window(Node):
 
     def resolve(self, rate: float | None) -> int:
         """The window length in samples (``rate`` in Hz is needed for a duration)."""
-        from ehafdi.hypotheses.check import resolve_window
-
         return resolve_window(self, rate)
+
+
+def resolve_window(window: Window, rate: float | None) -> int:
+    """The length of ``window`` in samples; a duration is converted with ``rate`` (Hz).
+
+    Raises
+    ------
+    HypothesisError
+        When a duration has no rate, or is not a whole number (≥ 1) of samples at that rate.
+    """
+    if window.samples is not None:
+        return window.samples
+    if rate is None:
+        raise HypothesisError(
+            f"window {window.text} is a duration: it needs the residuals' sample rate (pass rate=...)",
+            window.span,
+        )
+    if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
+        raise HypothesisError(f"sample rate must be a positive number of Hz, got {rate!r}")
+    exact = window.seconds * rate
+    if not math.isfinite(exact) or exact > 2.0**62:
+        raise HypothesisError(
+            f"window {window.text} is {exact:g} samples at {rate:g} Hz; far longer than any run",
+            window.span,
+        )
+    n = round(exact)
+    # a duration must land on a whole sample count; 1e-9 relative absorbs decimal-to-binary rounding
+    if n < 1 or abs(exact - n) > 1e-9 * max(1.0, abs(exact)):
+        raise HypothesisError(
+            f"window {window.text} is {exact:g} samples at {rate:g} Hz; "
+            "expected a whole number of samples (at least 1)",
+            window.span,
+        )
+    return n
+
+
+@dataclass(frozen=True, eq=False)
+class Let(Node):
+    """A use of a named sub-expression (``let z3 = Rx3 / 0.05`` in a ``.hyp`` file).
+
+    ``span`` is the use; ``body`` is the checked definition, one node shared by every use (so an
+    evaluator computes it once); ``definition`` is the span of the name in its ``let`` line.
+    """
+
+    name: str
+    body: Node
+    definition: Span
+
+
+@dataclass(frozen=True, eq=False)
+class LetDef:
+    """A raw ``let NAME = expression`` definition: the name, where it is written, its raw AST."""
+
+    name: str
+    span: Span
+    body: Node
+    source: str | None = None  # the text ``span`` and the body's spans refer to, if not the file's
+    filename: str | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,6 +196,8 @@ def children(node: Node) -> tuple[Node, ...]:
     """The direct sub-nodes of ``node``, left to right."""
     if isinstance(node, (Neg, Not)):
         return (node.operand,)
+    if isinstance(node, Let):
+        return (node.body,)
     if isinstance(node, (Arith, Compare, And, Or)):
         return (node.left, node.right)
     if isinstance(node, Call):
@@ -168,6 +230,8 @@ def _label(node: Node) -> str:
         return f"{type(node).__name__} {node.op}"
     if isinstance(node, Call):
         return f"Call {node.func}"
+    if isinstance(node, Let):
+        return f"Let {node.name} (defined at {node.definition.line}:{node.definition.column})"
     return type(node).__name__
 
 

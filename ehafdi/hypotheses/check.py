@@ -16,12 +16,12 @@ Rules (the language is fixed by issue 4):
 from __future__ import annotations
 
 import difflib
-import math
 from collections.abc import Collection
 
 from ehafdi.errors import HypothesisError, Span
 from ehafdi.hypotheses import ast
-from ehafdi.hypotheses.primitives import BOOL, FUNCTIONS, NUM, WINDOW
+from ehafdi.hypotheses.ast import resolve_window
+from ehafdi.hypotheses.primitives import BOOL, FUNCTIONS, NUM, PARAM, WINDOW, in_range, range_text
 
 __all__ = ["check", "kind_of", "resolve_window", "threshold_for"]
 
@@ -41,10 +41,16 @@ def kind_of(node: ast.Node) -> str:
         return FUNCTIONS[node.func].result
     if isinstance(node, ast.Window):
         return WINDOW
+    if isinstance(node, ast.Let):
+        return kind_of(node.body)
     return NUM
 
 
 def _describe(node: ast.Node) -> str:
+    if isinstance(node, ast.Let):
+        d = node.definition
+        what = "a decision" if kind_of(node) == BOOL else "a number"
+        return f"{node.name} ({what}, defined by the let at {d.line}:{d.column})"
     if isinstance(node, ast.Residual):
         return f"residual {node.name} (a number)"
     if isinstance(node, ast.Threshold):
@@ -54,41 +60,88 @@ def _describe(node: ast.Node) -> str:
     return "a decision" if kind_of(node) == BOOL else "a number"
 
 
-def resolve_window(window: ast.Window, rate: float | None) -> int:
-    """The length of ``window`` in samples; a duration is converted with ``rate`` (Hz).
-
-    Raises
-    ------
-    HypothesisError
-        When a duration has no rate, or is not a whole number (≥ 1) of samples at that rate.
-    """
-    if window.samples is not None:
-        return window.samples
-    if rate is None:
-        raise HypothesisError(
-            f"window {window.text} is a duration: it needs the residuals' sample rate (pass rate=...)",
-            window.span,
-        )
-    if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
-        raise HypothesisError(f"sample rate must be a positive number of Hz, got {rate!r}")
-    exact = window.seconds * rate
-    n = round(exact)
-    # a duration must land on a whole sample count; 1e-9 relative absorbs decimal-to-binary rounding
-    if n < 1 or abs(exact - n) > 1e-9 * max(1.0, abs(exact)):
-        raise HypothesisError(
-            f"window {window.text} is {exact:g} samples at {rate:g} Hz; "
-            "expected a whole number of samples (at least 1)",
-            window.span,
-        )
-    return n
-
-
 class _Checker:
-    def __init__(self, residuals: Collection[str] | None, text: str, filename: str | None):
+    def __init__(
+        self,
+        residuals: Collection[str] | None,
+        text: str,
+        filename: str | None,
+        lets: Collection[ast.LetDef] = (),
+    ):
         self.residuals = None if residuals is None else tuple(residuals)
         self.known = None if residuals is None else set(residuals)
         self.text = text
         self.filename = filename
+        self.lets: dict[str, ast.LetDef] = {}
+        self.let_bodies: dict[str, ast.Node] = {}  # checked once, shared by every use
+        self.let_stack: list[str] = []  # lets being checked, outermost first (recursion guard)
+        for d in lets:
+            self.let_name(d)
+            if d.name in self.lets:
+                first = self.lets[d.name].span
+                raise self.error(
+                    f"a second let for {d.name} (the first is at {first.line}:{first.column})",
+                    d.span,
+                )
+            self.lets[d.name] = d
+
+    def let_name(self, d: ast.LetDef) -> None:
+        name = d.name
+        if name in FUNCTIONS:
+            raise self.error(f"let {name} shadows the function {FUNCTIONS[name].signature}", d.span)
+        if name.startswith("T"):
+            raise self.error(
+                f"let {name}: a name starting with T is a threshold; name the let otherwise "
+                f"(e.g. z{name[1:] or '1'})",
+                d.span,
+            )
+        if self.known is not None and name in self.known:
+            raise self.error(
+                f"let {name} shadows the residual {name}; give the sub-expression another name",
+                d.span,
+            )
+
+    def let_use(self, node: ast.Name) -> ast.Let:
+        d = self.lets[node.id]
+        where = f"defined at {d.span.line}:{d.span.column}"
+        if node.id in self.let_stack:
+            chain = " -> ".join([*self.let_stack[self.let_stack.index(node.id) :], node.id])
+            raise self.error(
+                f"let {node.id} refers to itself ({chain}; {where}); a let cannot be recursive",
+                node.span,
+            )
+        body = self.let_bodies.get(node.id)
+        if body is None:
+            self.let_stack.append(node.id)
+            outer = self.text, self.filename
+            if d.source is not None:  # an inline let: its errors are located in its own text
+                self.text, self.filename = d.source, d.filename
+            try:
+                body = self.visit(d.body, None)
+            finally:
+                self.let_stack.pop()
+                self.text, self.filename = outer
+            self.let_bodies[node.id] = body
+        return ast.Let(node.span, node.id, body, d.span)
+
+    def check_lets(self) -> None:
+        """Check every let, used or not (an error in an unused definition is still an error)."""
+        for name, d in self.lets.items():
+            if name not in self.let_bodies:
+                self.let_use(ast.Name(d.span, name))
+
+    def residuals_of(self, node: ast.Node, seen: frozenset[str] = frozenset()) -> set[str]:
+        """Residual names in a raw subtree, looking through lets (for a bare T)."""
+        out: set[str] = set()
+        for n in ast.walk(node):
+            if not isinstance(n, ast.Name) or n.id == "T":
+                continue
+            if n.id in self.lets:
+                if n.id not in seen:
+                    out |= self.residuals_of(self.lets[n.id].body, seen | {n.id})
+            elif self.is_residual(n.id):
+                out.add(n.id)
+        return out
 
     def error(self, message: str, span: Span) -> HypothesisError:
         return HypothesisError(message, span, self.text, self.filename)
@@ -105,6 +158,8 @@ class _Checker:
             raise self.error(
                 f"{name} is a function: call it as {FUNCTIONS[name].signature}", node.span
             )
+        if name in self.lets:
+            return self.let_use(node)
         if self.is_residual(name):
             return ast.Residual(node.span, name)
         if name == "T":
@@ -127,13 +182,7 @@ class _Checker:
                 "here it is not in a comparison",
                 node.span,
             )
-        names = sorted(
-            {
-                n.id
-                for n in ast.walk(compare)
-                if isinstance(n, ast.Name) and n.id != "T" and self.is_residual(n.id)
-            }
-        )
+        names = sorted(self.residuals_of(compare))
         if len(names) != 1:
             found = "involves no residual" if not names else "involves " + ", ".join(names)
             hint = f" (e.g. {threshold_for(names[0])})" if names else ""
@@ -145,6 +194,39 @@ class _Checker:
         return ast.Threshold(node.span, threshold_for(names[0]), bare=True)
 
     # --- windows ---------------------------------------------------------------------------
+    def param(self, node: ast.Node, prim, i: int) -> ast.Node:
+        """A :data:`PARAM` argument: a literal number (a leading '-' allowed) or a threshold."""
+        name = prim.params[i]
+        bounds = dict(prim.ranges).get(name)
+        allowed = f" ({range_text(name, bounds)})" if bounds else ""
+        expected = (
+            f"{prim.name}() argument {i + 1} ({name}) must be a constant: a number{allowed} or a "
+            f"threshold name (e.g. T{name})"
+        )
+        value = node
+        if isinstance(node, ast.Neg) and isinstance(node.operand, ast.Number):
+            value = ast.Number(node.span, -node.operand.value, "-" + node.operand.text)
+        if isinstance(value, ast.Number):
+            if bounds and not in_range(value.value, bounds):
+                raise self.error(
+                    f"{prim.name}() argument {i + 1} ({name}) is {value.text}; expected "
+                    f"{range_text(name, bounds)}",
+                    node.span,
+                )
+            return value
+        if isinstance(node, ast.Name):
+            if node.id == "T":
+                raise self.error(
+                    f"{expected}; a bare T names the threshold of a comparison, so name this one",
+                    node.span,
+                )
+            if node.id.startswith("T") and node.id not in self.lets and not self.is_residual(
+                node.id
+            ):
+                return ast.Threshold(node.span, node.id)
+        got = "a signal" if not isinstance(node, ast.Name) else f"{node.id!r}"
+        raise self.error(f"{expected}, got {got}", node.span)
+
     def window(self, node: ast.Node, func: str) -> ast.Window:
         expected = "expected a positive whole number of samples or a duration (e.g. 30 or 30ms)"
         if isinstance(node, ast.Number):
@@ -220,6 +302,9 @@ class _Checker:
             if kind == WINDOW:
                 args.append(self.window(arg, prim.name))
                 continue
+            if kind == PARAM:
+                args.append(self.param(arg, prim, i))
+                continue
             # a decision argument starts a new context: a bare T inside it binds to its own compare
             checked = self.visit(arg, compare if kind == NUM else None)
             if kind_of(checked) != kind:
@@ -250,6 +335,7 @@ def check(
     residuals: Collection[str] | None,
     text: str,
     filename: str | None = None,
+    lets: Collection[ast.LetDef] = (),
 ) -> ast.Node:
     """Stage 3: resolve names, check kinds and windows; return the checked AST.
 
@@ -262,14 +348,19 @@ def check(
         does not start with ``T`` as a residual.
     text, filename
         The source, for error messages.
+    lets
+        Named sub-expressions (``let`` lines of a ``.hyp`` file), raw; a use of a name becomes
+        an :class:`~ehafdi.hypotheses.ast.Let` node holding the checked definition, shared by
+        every use. A let may use earlier or later lets, never itself (directly or not).
 
     Raises
     ------
     HypothesisError
         The first problem found, located in ``text``.
     """
-    checker = _Checker(residuals, text, filename)
+    checker = _Checker(residuals, text, filename, lets)
     tree = checker.visit(raw, None)
+    checker.check_lets()
     if kind_of(tree) != BOOL:
         raise checker.error(
             "the expression must be a decision (a comparison such as Rx3 > T, or a combination "

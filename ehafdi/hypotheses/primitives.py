@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["BOOL", "FUNCTIONS", "NUM", "WINDOW", "Primitive"]
+__all__ = ["BOOL", "FUNCTIONS", "NUM", "PARAM", "WINDOW", "Primitive"]
 
 NUM = "number"
 """A numeric signal (residual, constant, or anything computed from them)."""
@@ -17,6 +17,9 @@ BOOL = "decision"
 """A three-valued decision signal (true, false, undefined), e.g. a comparison."""
 WINDOW = "window"
 """A literal window: a positive whole number of samples (``30``) or a duration (``30ms``, ``0.5s``)."""
+PARAM = "parameter"
+"""A constant parameter: a literal number (``0.5``, ``-1``) or a threshold name (``Tnu``), so a
+sweep can move it; never a signal. Its admissible range is :attr:`Primitive.ranges`."""
 
 
 @dataclass(frozen=True)
@@ -39,6 +42,14 @@ class Primitive:
         When the result is undefined.
     example
         An expression using it.
+    ranges
+        For each :data:`PARAM` parameter with a restricted range: name → ``(low, low_open, high,
+        high_open)``, e.g. ``(0, True, 1, False)`` for 0 < λ ≤ 1. Checked on literals by the
+        checker and on threshold values before every evaluation.
+    state
+        True when the value at k depends on every earlier sample (a recursion such as cusum),
+        not only on a bounded trailing window: such a hypothesis cannot be evaluated on a run
+        cut short at its start.
     """
 
     name: str
@@ -48,11 +59,23 @@ class Primitive:
     summary: str
     undefined: str
     example: str
+    ranges: tuple[tuple[str, tuple[float, bool, float, bool]], ...] = ()
+    state: bool = False
 
     @property
     def window(self) -> bool:
         """True for a window function (its last parameter is a window)."""
         return bool(self.kinds) and self.kinds[-1] == WINDOW
+
+    @property
+    def lookback(self) -> str:
+        """How far back the value at k reads its argument: ``"window"`` (n - 1 samples),
+        ``"one"`` (the previous sample), ``"state"`` (every earlier sample) or ``"none"``."""
+        if self.state:
+            return "state"
+        if self.window:
+            return "window"
+        return "one" if self.name == "rise" else "none"
 
     @property
     def signature(self) -> str:
@@ -120,6 +143,82 @@ FUNCTIONS: dict[str, Primitive] = {
             _WARM,
             "count(Rx3 > T, 10) >= 3",
         ),
+        Primitive(
+            "cusum",
+            ("x", "nu"),
+            (NUM, PARAM),
+            NUM,
+            "Page's one-sided CUSUM g[k] = max(0, g[k'] + (x[k] - nu)), g[k'] the value at the "
+            "latest earlier sample where x is defined (0 before the first); x - nu is formed "
+            "first. Two-sided: cusum(x, nu) > h | cusum(-x, nu) > h.",
+            "exactly where x[k] is undefined (the recursion skips those samples)",
+            "cusum(Rx1 / 0.05, 0.25) > Tz1",
+            state=True,
+        ),
+        Primitive(
+            "ewma",
+            ("x", "lam"),
+            (NUM, PARAM),
+            NUM,
+            "z[k] = lam * x[k] + (1 - lam) * z[k'], z[k'] as in cusum (0 before the first "
+            "defined sample), 0 < lam <= 1.",
+            "exactly where x[k] is undefined (the recursion skips those samples)",
+            "ewma(Rx3, 0.1) > T",
+            ranges=(("lam", (0.0, True, 1.0, False)),),
+            state=True,
+        ),
+        Primitive(
+            "glr",
+            ("x", "n"),
+            (NUM, WINDOW),
+            NUM,
+            "the GLR statistic of a mean change of unknown size in unit-variance noise: the "
+            "largest over m = 1..n of s_m * s_m / (2m), s_m = x[k] + x[k-1] + ... + x[k-m+1] "
+            "summed newest first (ties keep the smaller m).",
+            _WARM,
+            "glr(Rx1 / 0.05, 200) > T",
+        ),
+        Primitive(
+            "std",
+            ("x", "n"),
+            (NUM, WINDOW),
+            NUM,
+            "the population (ddof 0) standard deviation of x[k-n+1..k]: m = mean(x, n), then "
+            "sqrt(((x[k-n+1] - m)^2 + ... + (x[k] - m)^2) / n), summed oldest first.",
+            _WARM,
+            "std(Rp2, 100) > T",
+        ),
+        Primitive(
+            "once",
+            ("b", "n"),
+            (BOOL, WINDOW),
+            BOOL,
+            "b held at some sample of k-n+1..k (Kleene or over the window: true as soon as one "
+            "sample is true).",
+            "for k < n-1; otherwise when no sample in the window is true and one is undefined",
+            "once(Rx3 > T, 50)",
+        ),
+        Primitive(
+            "rise",
+            ("b",),
+            (BOOL,),
+            BOOL,
+            "b[k] & ~b[k-1] in Kleene logic: b true now and false at the previous sample.",
+            "at k = 0; otherwise when neither b[k] is false nor b[k-1] is true and one of them "
+            "is undefined",
+            "rise(Rx3 > T)",
+        ),
+        Primitive(
+            "latch",
+            ("b",),
+            (BOOL,),
+            BOOL,
+            "true from the first sample at which b is true to the end of the run (a permanent "
+            "alarm); before that, b[k] itself.",
+            "before b is first true, where b[k] is undefined",
+            "latch(cusum(Rx1 / 0.05, 0.25) > T)",
+            state=True,
+        ),
     )
 }
 
@@ -134,9 +233,27 @@ def function_table_markdown() -> str:
         "|---|---|---|---|---|---|",
     ]
     for p in FUNCTIONS.values():
-        args = ", ".join(f"{name}: {kind}" for name, kind in zip(p.params, p.kinds, strict=True))
+        ranges = dict(p.ranges)
+        args = ", ".join(
+            f"{name}: {kind}" + (f" ({range_text(name, ranges[name])})" if name in ranges else "")
+            for name, kind in zip(p.params, p.kinds, strict=True)
+        )
         lines.append(
             f"| `{p.signature}` | {args} | {p.result} | {p.summary} | {p.undefined} | "
             f"`{p.example}` |"
         )
     return "\n".join(lines)
+
+
+def range_text(name: str, bounds: tuple[float, bool, float, bool]) -> str:
+    """``0 < lam <= 1`` for ``("lam", (0, True, 1, False))``."""
+    lo, lo_open, hi, hi_open = bounds
+    return f"{lo:g} {'<' if lo_open else '<='} {name} {'<' if hi_open else '<='} {hi:g}"
+
+
+def in_range(value: float, bounds: tuple[float, bool, float, bool]) -> bool:
+    """Whether ``value`` lies in ``bounds`` (NaN never does)."""
+    lo, lo_open, hi, hi_open = bounds
+    above = value > lo if lo_open else value >= lo
+    below = value < hi if hi_open else value <= hi
+    return bool(above and below)

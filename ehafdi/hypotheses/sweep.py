@@ -36,7 +36,7 @@ import numpy as np
 
 from ehafdi.errors import HypothesisError
 from ehafdi.hypotheses import ast
-from ehafdi.hypotheses.compile import Batch, _check_threads, prepare_signals, run_blocks
+from ehafdi.hypotheses.batch import Batch, check_threads, prepare_signals, run_blocks
 
 __all__ = ["Plan", "Sweep", "plan", "sweep"]
 
@@ -100,11 +100,27 @@ def _has_residual(node: ast.Node) -> bool:
     return any(isinstance(n, ast.Residual) for n in ast.walk(node))
 
 
+def _strip(node: ast.Node) -> ast.Node:
+    """``node`` with any let uses around it removed (a let is its body)."""
+    while isinstance(node, ast.Let):
+        node = node.body
+    return node
+
+
+def _has_warmup(node: ast.Node) -> bool:
+    """True when ``node`` may be undefined at some sample (a window or rise inside it)."""
+    return any(
+        isinstance(n, ast.Call) and n.func not in ("abs", "cusum", "ewma", "latch")
+        for n in ast.walk(node)
+    )
+
+
 def _polarity(tree: ast.Node, t: str) -> tuple[int | None, str | None]:
     """+1 if the decision only gets truer as ``t`` decreases, -1 as it increases; else a reason."""
     found: set[int] = set()
 
     def visit(node: ast.Node, pol: int) -> None:
+        node = _strip(node)
         if t not in _thresholds_in(node):
             return
         if isinstance(node, ast.Not):
@@ -112,8 +128,17 @@ def _polarity(tree: ast.Node, t: str) -> tuple[int | None, str | None]:
         elif isinstance(node, (ast.And, ast.Or)):
             visit(node.left, pol)
             visit(node.right, pol)
-        elif isinstance(node, ast.Call) and node.func == "consec":
-            visit(node.args[0], pol)  # a windowed and keeps the direction of its argument
+        elif isinstance(node, ast.Call) and node.func in ("consec", "once"):
+            visit(node.args[0], pol)  # a windowed and / or keeps the direction of its argument
+        elif isinstance(node, ast.Call) and node.func == "latch":
+            if _has_warmup(node.args[0]):
+                raise _NotOnePass(
+                    f"{t} is inside latch() of a decision with a warm-up (latch reaches back "
+                    "into samples where its argument may be undefined)"
+                )
+            visit(node.args[0], pol)  # a running or keeps the direction of its argument
+        elif isinstance(node, ast.Call) and node.func == "rise":
+            raise _NotOnePass(f"{t} is inside rise(), which is not monotone in a threshold")
         elif isinstance(node, ast.Compare):
             in_left, in_right = t in _thresholds_in(node.left), t in _thresholds_in(node.right)
             if in_left and in_right:
@@ -123,6 +148,7 @@ def _polarity(tree: ast.Node, t: str) -> tuple[int | None, str | None]:
                 if in_left
                 else (node.right, node.left, _FLIP[node.op])
             )  # now "side op other", side holds t
+            side = _strip(side)
             if isinstance(side, ast.Threshold):
                 # t op S: 't > S' grows truer as t increases
                 found.add(-pol if op in (">", ">=") else pol)
@@ -146,6 +172,7 @@ def _polarity(tree: ast.Node, t: str) -> tuple[int | None, str | None]:
 
 def _conjuncts(node: ast.Node, neg: bool = False) -> list[tuple[ast.Node, bool]]:
     """The top-level conjunction as (node, negated) leaves, pushing ~ through & and |."""
+    node = _strip(node)
     if isinstance(node, ast.Not):
         return _conjuncts(node.operand, not neg)
     if (isinstance(node, ast.And) and not neg) or (isinstance(node, ast.Or) and neg):
@@ -216,6 +243,7 @@ class _Cuts:
 
     def cut(self, node: ast.Node):
         """('const', bool array) or ('cut', int32 array, prefix: bool)."""
+        node = _strip(node)
         if self.t not in _thresholds_in(node):
             return ("const", self.const(node))
         if isinstance(node, ast.Not):
@@ -227,17 +255,23 @@ class _Cuts:
             return self.combine(
                 isinstance(node, ast.And), self.cut(node.left), self.cut(node.right)
             )
-        if isinstance(node, ast.Call) and node.func == "consec":
+        if isinstance(node, ast.Call) and node.func in ("consec", "once", "latch"):
             inner = self.cut(node.args[0])
             if inner[0] == "const":  # the argument does not depend on t after all
                 return ("const", self.const(node))
             _, c, prefix = inner
+            largest = (node.func != "consec") == prefix
+            if node.func == "latch":
+                # a running or from sample 0 (its argument has no warm-up: all cuts are valid)
+                acc = np.maximum if largest else np.minimum
+                return ("cut", acc.accumulate(c, axis=-1).astype(np.int32), prefix)
             n = self.batch.windows[id(node.args[1])]
             out = np.empty_like(c)
-            # Kleene and over the window = the window's smallest prefix cut (largest suffix cut)
+            # Kleene and over the window = the window's smallest prefix cut (largest suffix
+            # cut); Kleene or (once) = the largest prefix cut (smallest suffix cut)
             from ehafdi.hypotheses import _kernels
 
-            _kernels.window_extreme(c, n, not prefix, out)
+            _kernels.window_extreme(c, n, largest, out)
             return ("cut", out, prefix)
         if isinstance(node, ast.Compare):
             return self.compare(node)
@@ -266,6 +300,7 @@ class _Cuts:
         side, other, op = (
             (node.left, node.right, node.op) if in_left else (node.right, node.left, _FLIP[node.op])
         )  # "side op other", side holds t
+        side = _strip(side)
         if isinstance(side, ast.Threshold):
             s = np.asarray(self.const(other), dtype=np.float64)
             # "t op S" at grid index j is "g[j] op S": g[j] < S for j < searchsorted(g, S, left)
@@ -341,6 +376,8 @@ def _check_grid(hyp, grid: Mapping[str, Any], fixed: Mapping[str, float] | None)
             v = np.asarray(grid[name], dtype=np.float64)
         except (TypeError, ValueError):
             raise HypothesisError(f"grid values of {name} must be numbers") from None
+        if v.ndim == 1 and v.size and np.isfinite(v).all():
+            hyp.check_params(name, v)
         if v.ndim != 1 or v.size == 0 or not np.isfinite(v).all() or np.any(np.diff(v) <= 0):
             raise HypothesisError(
                 f"grid values of {name} must be a non-empty, strictly ascending list of finite numbers"
@@ -414,14 +451,15 @@ def sweep(
     k0, k1, _ = window.indices(n)
     k1 = max(k0, k1)
     window_abs = (k0, k1)
-    windows = hyp.resolve_windows(rate)
+    windows = hyp.fit_windows(n, rate)
     warm = min(hyp.warmup(rate), n)
     the_plan = plan(hyp.tree, axes)
     rows = math.prod(lead)
     flat = {k: np.broadcast_to(v, (*lead, n)).reshape(rows, n) for k, v in arrays.items()}
     # A decision at sample k reads samples k − warm … k only (trailing windows), so a window past
     # the warm-up needs the samples from k0 − warm on: evaluate only those, shift indices back.
-    lo = k0 - warm if k0 > warm else 0
+    # (not so for a recursion such as cusum: its value at k depends on every earlier sample)
+    lo = k0 - warm if k0 > warm and not hyp.stateful else 0
     if lo:
         flat = {k: v[:, lo:k1] for k, v in flat.items()}
         n, k0, k1 = k1 - lo, k0 - lo, k1 - lo
@@ -490,7 +528,7 @@ def _main(
     """Samples k0..k1-1 (all past the warm-up): one-pass cuts and joint counting."""
     from ehafdi.hypotheses import _kernels
 
-    threads = _check_threads(threads)
+    threads = check_threads(threads)
 
     direct = the_plan.direct
     onepass = the_plan.onepass

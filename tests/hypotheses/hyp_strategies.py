@@ -19,6 +19,8 @@ _leaf_num = st.one_of(
 
 
 _CMP = st.sampled_from((">", ">=", "<", "<="))
+_NU = st.sampled_from(("0", "0.5", "-0.25", "1"))  # cusum's nu: any real
+_LAM = st.sampled_from(("1", "0.5", "0.25"))  # ewma's lam: 0 < lam <= 1
 
 
 def _level(depth: int, thresholds: bool):
@@ -41,6 +43,14 @@ def _level(depth: int, thresholds: bool):
         st.tuples(num_in, st.sampled_from("+-*/"), num_in).map(lambda t: f"({t[0]} {t[1]} {t[2]})"),
         num_in.map(lambda x: f"-{x}"),
         st.tuples(dec_in, _window).map(lambda t: f"count({t[0]}, {t[1]})"),
+        # the sequential detectors (issue 13): recursions over every earlier sample, and windows
+        st.tuples(num_in, st.one_of(_NU, st.sampled_from(THRESHOLDS)) if thresholds else _NU).map(
+            lambda t: f"cusum({t[0]}, {t[1]})"
+        ),
+        st.tuples(num_in, _LAM).map(lambda t: f"ewma({t[0]}, {t[1]})"),
+        st.tuples(st.sampled_from(("glr", "std")), num_in, _window).map(
+            lambda t: f"{t[0]}({t[1]}, {t[2]})"
+        ),
     )
     dec = st.one_of(
         st.tuples(plain_in, _CMP, rhs).map(lambda t: f"{t[0]} {t[1]} {t[2]}"),
@@ -52,6 +62,9 @@ def _level(depth: int, thresholds: bool):
         dec_in.map(lambda b: f"~({b})"),
         st.tuples(dec_in, st.sampled_from("&|"), dec_in).map(lambda t: f"({t[0]} {t[1]} {t[2]})"),
         st.tuples(dec_in, _window).map(lambda t: f"consec({t[0]}, {t[1]})"),
+        st.tuples(dec_in, _window).map(lambda t: f"once({t[0]}, {t[1]})"),
+        dec_in.map(lambda b: f"rise({b})"),
+        dec_in.map(lambda b: f"latch({b})"),
     )
     return num, dec
 

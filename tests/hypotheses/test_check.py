@@ -17,7 +17,7 @@ ERRORS = [
     (
         "foo(Rx3) > T",
         "foo",
-        "unknown function 'foo'; known functions: abs, consec, count, max, mean, min",
+        "unknown function 'foo'; known functions: abs, consec, count, cusum, ewma, glr, latch, max, mean, min, once, rise, std",
     ),
     ("consec(Rx3, 2)", "Rx3", "consec() argument 1 (b) must be a decision"),
     ("mean(Rx3 > T, 3) > 0", "Rx3 > T", "mean() argument 1 (x) must be a number, got a decision"),
@@ -84,9 +84,10 @@ def test_residuals_none_accepts_any_non_T_name():
 
 
 def test_function_table_kinds_drive_the_checker():
-    # every window function rejects a non-literal window, every decision parameter a number
+    # every window function rejects a non-literal window, every decision parameter a number,
+    # every constant parameter a signal
     for prim in FUNCTIONS.values():
-        args = ["Rx3 > 0" if k == "decision" else "Rx3" for k in prim.kinds]
+        args = [{"decision": "Rx3 > 0", "parameter": "0.5"}.get(k, "Rx3") for k in prim.kinds]
         if prim.window:
             args[-1] = "3"
         text = f"{prim.name}({', '.join(args)})"
@@ -94,7 +95,9 @@ def test_function_table_kinds_drive_the_checker():
         compile_hypothesis(text, RES)  # the well-typed call compiles
         for i, kind in enumerate(prim.kinds):
             bad = list(args)
-            bad[i] = {"decision": "Rx3", "number": "Rx3 > 0", "window": "Rx3"}[kind]
+            bad[i] = {"decision": "Rx3", "number": "Rx3 > 0", "window": "Rx3", "parameter": "Rx3"}[
+                kind
+            ]
             text = f"{prim.name}({', '.join(bad)})"
             text = text if prim.result == "decision" else text + " > 0"
             with pytest.raises(HypothesisError):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ehafdi.hypotheses import FUNCTIONS, compile_hypothesis
-from ehafdi.hypotheses.primitives import BOOL, NUM, WINDOW, function_table_markdown
+from ehafdi.hypotheses.primitives import BOOL, NUM, PARAM, WINDOW, function_table_markdown
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "hypotheses.md"
 
@@ -24,7 +24,7 @@ def test_grammar_and_docs_mention_every_function():
         assert f"`{prim.signature}`" in text
         assert prim.name == name and len(prim.params) == len(prim.kinds)
         assert prim.result in (NUM, BOOL)
-        assert all(k in (NUM, BOOL, WINDOW) for k in prim.kinds)
+        assert all(k in (NUM, BOOL, WINDOW, PARAM) for k in prim.kinds)
         assert WINDOW not in prim.kinds[:-1]  # a window is always the last argument
 
 
