@@ -20,6 +20,9 @@ The format, one statement per line (``#`` starts a comment anywhere)::
 - ``magnitudes F = m1, m2, ...`` (optional, one line per fault) and ``fas NF, F2 = 5, ...``
   (optional: the false-alarm set, fault codes F1..F5 and NF).
 - ``note TEXT`` (optional): a label, e.g. why a variant departs from the paper.
+- ``let NAME = expression`` (optional, any number, anywhere in the file, one line each): a named
+  sub-expression the expression (or another let) uses by name, e.g. ``let z1 = Rx1 / 0.05``. A let
+  may not shadow a residual or a function, start with ``T`` (thresholds), or use itself.
 
 Errors name ``file:line:col`` and draw carets under the offending text.
 """
@@ -45,7 +48,11 @@ PAPER_RESIDUALS = ("Rx1", "Rp1", "K1", "B1", "Rx2", "Rp2", "K2", "B2", "Rx3", "K
 """The residuals of the paper's three dual EKFs (E1 | E2 | E3), the default names for checks."""
 
 MAX_SWEEP_VALUES = 100_000
-_KEYWORDS = ("hypothesis", "sweep", "magnitudes", "fas", "note")
+MAX_NUMBER_CHARS = 40
+"""Longest number literal accepted (a double has 17 significant digits; longer literals are typos
+or attacks on the decimal and int conversions)."""
+_KEYWORDS = ("hypothesis", "let", "sweep", "magnitudes", "fas", "note")
+_LET = re.compile(r"let(?P<s1>\s+)(?P<name>[A-Za-z_][A-Za-z0-9_]*)(?P<s2>\s*)=(?P<body>.*)$")
 _TOKEN = re.compile(
     r"(?P<space>[ \t]+)"
     r"|(?P<dots>\.\.)"
@@ -71,6 +78,8 @@ class HypFile:
     expression_source: str = ""  # the file text with everything but the expression blanked
     sweep_spans: dict[str, Span] = field(default_factory=dict)
     expression_span: Span | None = None
+    lets: tuple[ast.LetDef, ...] = ()
+    let_texts: dict[str, str] = field(default_factory=dict)
 
     def compile(self, residuals: Collection[str] | None = PAPER_RESIDUALS) -> Hypothesis:
         """Check names against ``residuals`` and compile; also check the sweeps cover the thresholds.
@@ -82,7 +91,7 @@ class HypFile:
         """
         text = self.expression_source
         try:
-            tree = check(parse(text, self.path), residuals, text, self.path)
+            tree = check(parse(text, self.path), residuals, text, self.path, self.lets)
         except HypothesisError as err:
             raise HypothesisError(err.message, err.span, self.source, self.path) from None
         hyp = Hypothesis(text, tree, self.path)
@@ -140,13 +149,17 @@ class _Lines:
 def _decimal(tok: tuple[str, str, Span], lines: _Lines) -> Decimal:
     kind, text, span = tok
     if kind != "num":
-        raise lines.error(f"expected a number, got {text!r}", span)
+        raise lines.error(f"expected a number, got {_short(text)!r}", span)
+    if len(text) > MAX_NUMBER_CHARS:
+        raise lines.error(
+            f"number {_short(text)} has {len(text)} characters (at most {MAX_NUMBER_CHARS})", span
+        )
     try:
         value = Decimal(text)
     except InvalidOperation:  # the token regex only admits decimal literals; kept for clarity
         raise lines.error(f"bad number {text!r}", span) from None
-    if not value.is_finite() or abs(value) > Decimal("1e300"):
-        raise lines.error(f"number {text} is out of range", span)
+    if not value.is_finite() or abs(value) > Decimal("1e300") or 0 < abs(value) < Decimal("1e-300"):
+        raise lines.error(f"number {text} is out of range (expected 1e-300 <= |x| <= 1e300)", span)
     return value
 
 
@@ -181,11 +194,15 @@ def _sweep_values(toks, lines: _Lines, name: str, eol: Span) -> tuple[float, ...
             raise lines.error(
                 f"the range end {toks[2][1]} is below its start {toks[0][1]}", toks[2][2]
             )
-        count = int((b - a) / s) + 1  # decimal arithmetic: 0 .. 0.15 step 0.005 has 31 values
-        if count > MAX_SWEEP_VALUES:
+        # decimal arithmetic: 0 .. 0.15 step 0.005 has 31 values; |a|, |b|, s in [1e-300, 1e300]
+        # keep the quotient below 1e601, inside the decimal context's exponent range
+        quotient = (b - a) / s
+        if quotient >= MAX_SWEEP_VALUES:
             raise lines.error(
-                f"the range has {count} values (at most {MAX_SWEEP_VALUES})", toks[4][2]
+                f"the range has more than {MAX_SWEEP_VALUES} values (at most {MAX_SWEEP_VALUES})",
+                toks[4][2],
             )
+        count = int(quotient) + 1
         return tuple(float(a + i * s) for i in range(count))
     values = _number_list(toks, lines, "sweep values")
     if len(set(values)) != len(values):
@@ -219,6 +236,8 @@ def parse_hyp(source: str, path: str | None = None) -> HypFile:
     magnitudes: dict[str, tuple[float, ...]] = {}
     fas: tuple[FaultCase, ...] | None = None
     expr_lines: list[tuple[int, int]] = []  # (start offset of content, end offset) per line
+    let_lines: list[tuple[str, Span, int, int]] = []  # name, its span, body start and end
+    let_texts: dict[str, str] = {}
     in_expression = False
 
     offset = 0
@@ -247,6 +266,25 @@ def parse_hyp(source: str, path: str | None = None) -> HypFile:
                 f"{', '.join(_KEYWORDS)}",
                 lines.span(line_offset, len(word) or 1, lineno, 1),
             )
+        if word == "let":  # NAME = expression, the expression parsed like the hypothesis's
+            m = _LET.match(text)
+            if m is None:
+                raise lines.error(
+                    "expected 'let NAME = expression'",
+                    lines.span(line_offset, len(text), lineno, 1),
+                )
+            name_col = m.start("name")
+            lname = m.group("name")
+            lspan = lines.span(line_offset + name_col, len(lname), lineno, name_col + 1)
+            if lname in let_texts:
+                raise lines.error(f"a second let for {lname}", lspan)
+            body_start = line_offset + m.start("body")
+            body_end = line_offset + len(text)
+            if not m.group("body").strip():
+                raise lines.error(f"let {lname} = needs an expression", lspan)
+            let_lines.append((lname, lspan, body_start, body_end))
+            let_texts[lname] = " ".join(m.group("body").split())
+            continue
         if word == "note":  # free text: not tokenized
             if name is None:
                 raise lines.error(
@@ -333,12 +371,18 @@ def parse_hyp(source: str, path: str | None = None) -> HypFile:
         )
     # the expression source: the file with everything but the expression lines blanked, so every
     # lark position is a file position
-    chars = [c if c == "\n" else " " for c in source]
+    blank = [c if c == "\n" else " " for c in source]
+    chars = list(blank)
     for start, end in expr_lines:
         chars[start:end] = source[start:end]
     expression_source = "".join(chars)
+    lets = []
     try:
         parse(expression_source, path)
+        for lname, lspan, start, end in let_lines:
+            chars = list(blank)
+            chars[start:end] = source[start:end]
+            lets.append(ast.LetDef(lname, lspan, parse("".join(chars), path)))
     except HypothesisError as err:
         raise HypothesisError(err.message, err.span, source, path) from None
     expression = " ".join(" ".join(source[s:e].split()) for s, e in expr_lines)
@@ -355,7 +399,14 @@ def parse_hyp(source: str, path: str | None = None) -> HypFile:
         expression_source=expression_source,
         sweep_spans=sweep_spans,
         expression_span=head_span,
+        lets=tuple(lets),
+        let_texts=let_texts,
     )
+
+
+def _short(text: str) -> str:
+    """``text`` cut to 24 characters for a message (a 5000-digit literal is not echoed)."""
+    return text if len(text) <= 24 else text[:21] + "..."
 
 
 def _split_commas(toks, lines: _Lines, eol: Span) -> list[list]:

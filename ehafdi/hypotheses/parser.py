@@ -15,7 +15,11 @@ from importlib import resources
 from ehafdi.errors import HypothesisError, Span
 from ehafdi.hypotheses import ast
 
-__all__ = ["MAX_DEPTH", "build_parser", "parse", "parse_tree"]
+__all__ = ["MAX_DEPTH", "MAX_NUMBER_CHARS", "build_parser", "parse", "parse_tree"]
+
+MAX_NUMBER_CHARS = 40
+"""Longest number or duration literal accepted (a double has 17 significant digits; longer ones
+are typos, and would reach Python's 4300-digit limit on int conversion)."""
 
 MAX_DEPTH = 200
 """Deepest nesting accepted; deeper texts are rejected with a position (they would overflow the
@@ -86,6 +90,15 @@ def _describe(expected) -> str:
     return "; expected one of " + ", ".join(names)
 
 
+def _check_length(tok, what: str) -> None:
+    if len(tok) > MAX_NUMBER_CHARS:
+        short = str(tok)[:21] + "..."
+        raise HypothesisError(
+            f"{what} {short} has {len(tok)} characters (at most {MAX_NUMBER_CHARS})",
+            _span_of_token(tok),
+        )
+
+
 def _make_transformer():
     import lark
     from lark import v_args
@@ -94,6 +107,7 @@ def _make_transformer():
     class _ToAst(lark.Transformer):
         def number(self, meta, items):
             tok = items[0]
+            _check_length(tok, "number")
             value = float(tok)
             if not math.isfinite(value):
                 raise HypothesisError(
@@ -104,6 +118,7 @@ def _make_transformer():
 
         def duration(self, meta, items):
             tok = items[0]
+            _check_length(tok, "duration")
             text = str(tok)
             # the unit is the trailing letters: "ms" (milliseconds) or "s" (seconds)
             scale, digits = (1e-3, text[:-2]) if text.endswith("ms") else (1.0, text[:-1])
