@@ -388,7 +388,8 @@ def _check_grid(hyp, grid: Mapping[str, Any], fixed: Mapping[str, float] | None)
         raise HypothesisError(
             f"threshold(s) {', '.join(missing)} neither swept nor fixed (pass fixed={{...}})"
         )
-    fixed_values = hyp.check_thresholds({**fixed, **{a: 0.0 for a in axes}})
+    placeholders = {a: float(v[0]) for a, v in zip(axes, values, strict=True)}  # range-checked
+    fixed_values = hyp.check_thresholds({**fixed, **placeholders})
     return axes, tuple(values), {k: fixed_values[k] for k in fixed}
 
 
