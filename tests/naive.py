@@ -149,9 +149,9 @@ def hyp_naive_values(tree, signals, thresholds, rate=None):
     ``signals``: name → 1-D sequence (one run); returns a list of True / False / None (undefined).
     Windows are trailing: sample k uses k-n+1..k; a window not yet full is undefined; Kleene logic.
     """
-    from ehafdi.hypotheses import ast
-
     import math
+
+    from ehafdi.hypotheses import ast
 
     names = [n.name for n in ast.walk(tree) if isinstance(n, ast.Residual)]
     length = len(signals[names[0]])

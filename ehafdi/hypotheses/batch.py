@@ -374,7 +374,6 @@ class Batch:
             return self.mask(out, res), res
         raise TypeError(f"no batch kernel for {node.func}")  # a bug: the table and this disagree
 
-
     def _once(
         self, data: np.ndarray, und: np.ndarray | None, n: int
     ) -> tuple[np.ndarray, np.ndarray | None]:
@@ -455,9 +454,7 @@ class Batch:
         res[..., 0] = True
         if w > 1:
             # undefined unless b[k] is (defined) false or b[k-1] is true, and one is undefined
-            res[..., 1:] = (
-                (u[..., 1:w] | u[..., : w - 1]) & ~false[..., 1:w] & ~full[..., : w - 1]
-            )
+            res[..., 1:] = (u[..., 1:w] | u[..., : w - 1]) & ~false[..., 1:w] & ~full[..., : w - 1]
         return self.mask(out, res), res
 
 
@@ -487,5 +484,3 @@ def check_threads(threads: Any) -> int:
     if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
         raise HypothesisError(f"threads must be a whole number >= 1, got {threads!r}")
     return int(threads)
-
-

@@ -220,8 +220,10 @@ class _Checker:
                     f"{expected}; a bare T names the threshold of a comparison, so name this one",
                     node.span,
                 )
-            if node.id.startswith("T") and node.id not in self.lets and not self.is_residual(
-                node.id
+            if (
+                node.id.startswith("T")
+                and node.id not in self.lets
+                and not self.is_residual(node.id)
             ):
                 return ast.Threshold(node.span, node.id)
         got = "a signal" if not isinstance(node, ast.Name) else f"{node.id!r}"

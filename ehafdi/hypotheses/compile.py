@@ -303,7 +303,9 @@ class Hypothesis:
         See :func:`ehafdi.hypotheses.sweep.sweep` for the parameters and the returned
         :class:`~ehafdi.hypotheses.sweep.Sweep`.
         """
-        return run_sweep(self, signals, grid, fixed=fixed, window=window, rate=rate, threads=threads)
+        return run_sweep(
+            self, signals, grid, fixed=fixed, window=window, rate=rate, threads=threads
+        )
 
     def sweep_plan(self, names: tuple[str, ...] | list[str]) -> dict[str, str | None]:
         """For each swept threshold: None when it sweeps in one pass, else why it is direct."""

@@ -382,7 +382,8 @@ def parse_hyp(source: str, path: str | None = None) -> HypFile:
         for lname, lspan, start, end in let_lines:
             chars = list(blank)
             chars[start:end] = source[start:end]
-            lets.append(ast.LetDef(lname, lspan, parse("".join(chars), path)))
+            # cut after the body, so an unexpected end is placed at the end of the let line
+            lets.append(ast.LetDef(lname, lspan, parse("".join(chars[:end]), path)))
     except HypothesisError as err:
         raise HypothesisError(err.message, err.span, source, path) from None
     expression = " ".join(" ".join(source[s:e].split()) for s, e in expr_lines)

@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import math
 import operator
-from typing import Any
 from collections import deque
 from collections.abc import Mapping
+from typing import Any
 
 from ehafdi.errors import HypothesisError
 from ehafdi.hypotheses import ast

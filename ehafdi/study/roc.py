@@ -437,6 +437,11 @@ def roc_study(
             f"must be non-empty and end by the end of the run ({t_end:g} s)"
         )
 
+    # windows longer than the run are rejected before any simulation (issue 15)
+    compiled.check_windows(
+        round(t_end * scenario.timing.output_rate) + 1, scenario.timing.output_rate
+    )
+
     # --- residuals -------------------------------------------------------------------------
     classes = registry.for_residuals(compiled.residuals)
     estimators = [cls(scenario) for cls in classes]
@@ -477,7 +482,8 @@ def roc_study(
         for win in (sample_win, run_win):
             # a decision at sample k reads samples k - warmup .. k only (trailing windows), so
             # sweeping the slice from win.start - warmup gives the same decisions in the window
-            lo = max(0, win.start - warm)
+            # (a recursion such as cusum depends on every earlier sample: no slicing then)
+            lo = 0 if compiled.lookback(sig.rate) is None else max(0, win.start - warm)
             part = {k: v[:, lo : win.stop] for k, v in data.items()}
             sw = compiled.sweep(
                 part, grid, window=slice(win.start - lo, win.stop - lo), rate=sig.rate
