@@ -279,6 +279,24 @@ def cusum(d, und, w, out):
 
 
 @nb.njit(cache=True, nogil=True)
+def cusum_scalar(x, nu, und, w, out):
+    """:func:`cusum` of d = x - nu for a scalar nu, forming x[k] - nu in the loop (the same IEEE
+    subtraction as numpy's, so the same bits, without a temporary array)."""
+    rows, m = x.shape
+    for r in range(rows):
+        g = 0.0
+        xr = x[r]
+        orow = out[r]
+        for k in range(m):
+            if k < w and und[r, k]:
+                orow[k] = 0.0
+                continue
+            v = g + (xr[k] - nu)
+            g = 0.0 if v < 0.0 else v
+            orow[k] = g
+
+
+@nb.njit(cache=True, nogil=True)
 def ewma(x, lam, und, w, out):
     """z = lam * x[k] + (1 - lam) * z over rows, z = 0 at the start; lam has x's shape.
 

@@ -418,6 +418,11 @@ class Batch:
         data, und = self.value(node.args[0])  # a recursion needs all its input samples
         if node.func == "cusum":
             nu = self.value(node.args[1])[0]
+            if np.ndim(nu) == 0:  # the kernel forms x - nu itself: no temporary
+                x, u, w, shape, _ = self._with_und(data, und, np.float64)
+                out = np.empty_like(x)
+                k.cusum_scalar(x, float(nu), u, w, out)
+                return out.reshape(shape), und
             d = np.subtract(data, nu)  # x - nu first: the documented order of the recursion
             x, u, w, shape, _ = self._with_und(d, und, np.float64)
             out = np.empty_like(x)

@@ -43,6 +43,6 @@ def test_docs_expressions_compile():
     # every inline expression of the shipped-hypotheses table in the docs is valid
     text = DOC.read_text(encoding="utf-8")
     rows = re.findall(r"^\| `\w+\.hyp` \| [^|]+ \| `([^`]+)` \|", text, flags=re.M)
-    assert len(rows) == 6
+    assert len(rows) == 9
     for expr in rows:
         compile_hypothesis(expr, ("Rx1", "Rp1", "K1", "B1", "Rx2", "Rp2", "K2", "B2", "Rx3", "K3"))

@@ -322,3 +322,37 @@ def test_windows_longer_than_the_run_are_rejected_or_cost_nothing():
     assert not holds.any() and not defined.any()
     small = compile_hypothesis("glr(Ra, 30) > 1")
     assert small.check_windows(12_000)[id(small.windows[0])] == 30
+
+
+# --- the docs ------------------------------------------------------------------------------
+
+DOC = Path(__file__).resolve().parents[2] / "docs" / "hypotheses.md"
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "u"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return f"{v:g}"
+
+
+def test_docs_worked_examples():
+    # every row of the worked-examples table is what the evaluators give (stream, batch, naive)
+    text = DOC.read_text(encoding="utf-8")
+    block = text.split("<!-- worked-examples -->")[1].split("<!-- /worked-examples -->")[0]
+    rows = [r for r in block.strip().splitlines()[2:]]
+    assert len(rows) == 9
+    x = [1.0, 0.0, 2.0, -1.0, 3.0]
+    for row in rows:
+        cells = [c.strip() for c in row.strip().strip("|").split("|")]
+        expr, want = cells[0].strip("`"), cells[1:]
+        h = compile_hypothesis(expr if "(Rx1 >" in expr or "> 0.7" in expr else f"{expr} > 0")
+        node = h.tree if h.tree.__class__.__name__ == "Call" else h.tree.left
+        ref = naive.hyp_naive_values(node, {"Rx1": x}, {})
+        got_batch, got_stream = _numeric_values(h, node, {"Rx1": np.array(x)}, {})
+        if isinstance(ref[-1], bool):  # a decision: the batch gives data False where undefined
+            got_batch = [None if r is None else b for r, b in zip(ref, got_batch, strict=True)]
+            got_batch = [v if v is None else bool(v) for v in got_batch]
+        assert [_fmt(v) for v in ref] == want, (expr, ref)
+        assert got_stream == ref and [_fmt(v) for v in got_batch] == want, expr
