@@ -20,6 +20,13 @@ smallest CPU time of this process (``time.process_time``, summed over its thread
 calls, the floor and the evaluations called in turn within each repeat; the ratios use wall time.
 Part 2 is single-threaded (the loop calls ``evaluate3(..., threads=1)``) and uses the smallest CPU
 time, which other processes on a shared machine disturb less than wall time.
+3. ``--cusum`` (issue 13), instead of parts 1-2: the shipped ``hypotheses/cusum_f1.hyp``,
+   ``cusum(z1, 0.25) > Tc`` with ``let z1 = Rx1 / 0.05``, on R runs × N samples of N(0, 0.05²)
+   against the same read floor (target ≤ 5×), and a 50-point sweep of Tc over the per-run window
+   [6 s, 12 s) against a loop over the same 50 points calling ``evaluate3`` and reducing alarm
+   counts, defined counts and first alarms (target ≥ 100×; both single-threaded, CPU time; every
+   point of the loop is timed, none is scaled).
+
 Synthetic residuals with the nominal noise of the paper's residuals (Rx3 σ 0.05 V, Rp1 σ 2 ksc,
 B1 σ 150), seeded. Run: ``python bench/bench_hyp.py`` (defaults: 400 runs × 12 000 samples, the
 window [8 s, 12 s) at 1 kHz).
@@ -119,9 +126,13 @@ def main() -> None:
     ap.add_argument("--loop-points", type=int, default=10)
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--cold", action="store_true", help="only time a cold numba compile")
+    ap.add_argument("--cusum", action="store_true", help="time the CUSUM hypothesis (part 3)")
     args = ap.parse_args()
     if args.cold:
         cold_compile()
+        return
+    if args.cusum:
+        bench_cusum(args)
         return
 
     rng = np.random.default_rng(2024)
@@ -208,6 +219,59 @@ def main() -> None:
     print(f"  sweep (one pass)            {t_sweep:9.3f} s")
     print(f"  evaluate per grid point     {t_loop:9.1f} s    (timed on {len(pick)} points, scaled)")
     print(f"  speed-up                    {t_loop / t_sweep:9.0f} x   (target >= 100)")
+
+
+def bench_cusum(args) -> None:
+    """Part 3: the CUSUM hypothesis, evaluation against the read floor and its one-pass sweep."""
+    rng = np.random.default_rng(2026)
+    shape = (args.runs, args.samples)
+    data = {"Rx1": rng.normal(0.0, 0.05, shape)}
+    hyp = load_hyp(ROOT / "hypotheses" / "cusum_f1.hyp").compile()
+    th = {"Tc": 18.0}
+    small = {k: v[:2, :200] for k, v in data.items()}
+    hyp.evaluate(small, th)  # JIT / cache load outside the timings
+    grid = {"Tc": np.linspace(2.0, 100.0, 50)}
+    win = slice(6000, 12000) if args.samples >= 12_000 else slice(args.samples // 2, None)
+    hyp.sweep(small, grid, window=slice(100, 200))
+    pool = ThreadPoolExecutor(max_workers=args.threads) if args.threads > 1 else None
+    part = {}
+    for nt in sorted({1, args.threads}):
+        fns = [read_floor(data, nt, pool), lambda nt=nt: hyp.evaluate(data, th, threads=nt)]
+        part[nt] = best_wall_cpu(fns, args.repeats)
+    if pool is not None:
+        pool.shutdown()
+    t_sweep = best_of(lambda: hyp.sweep(data, grid, window=win, threads=1), args.repeats)
+
+    def loop() -> None:
+        for t in grid["Tc"]:
+            holds, defined = hyp.evaluate3(data, {"Tc": float(t)}, threads=1)
+            h = holds[:, win]
+            h.sum(axis=1), defined[:, win].sum(axis=1)
+            np.where(h.any(axis=1), h.argmax(axis=1), -1)
+
+    t_loop = best_of(loop, 1)
+    sw = hyp.sweep(data, grid, window=win)  # the sweep equals the loop
+    for i in (0, 10, 25, 49):
+        holds = hyp.evaluate(data, {"Tc": float(grid["Tc"][i])})
+        assert np.array_equal(sw.alarms[:, i], holds[:, win].sum(axis=1))
+    mb = sum(v.nbytes for v in data.values()) / 1e6
+    print(
+        f"machine: {platform.machine()} {platform.processor() or ''} "
+        f"{os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
+    )
+    print(f"CUSUM_F1 ({hyp.expression}) on {args.runs} runs x {args.samples} samples ({mb:.0f} MB)")
+    print("                                    wall         CPU   wall / read wall")
+    for nt, ((rw, rc), (ew, ec)) in part.items():
+        print(f" {nt} thread(s):")
+        print(f"  read inputs once (sum)      {rw * 1e3:7.1f} ms {rc * 1e3:8.1f} ms")
+        print(
+            f"  evaluate                    {ew * 1e3:7.1f} ms {ec * 1e3:8.1f} ms   {ew / rw:5.2f} x"
+            "   (target <= 5)"
+        )
+    print(f"CUSUM_F1 sweep, 50 values of Tc, window {win.start}..{win.stop or args.samples}")
+    print(f"  sweep (one pass, CPU)       {t_sweep:9.3f} s")
+    print(f"  evaluate per grid point     {t_loop:9.3f} s    (all 50 points)")
+    print(f"  speed-up                    {t_loop / t_sweep:9.1f} x   (target >= 100)")
 
 
 if __name__ == "__main__":

@@ -281,9 +281,50 @@ def cusum(d, und, w, out):
 @nb.njit(cache=True, nogil=True)
 def cusum_scalar(x, nu, und, w, out):
     """:func:`cusum` of d = x - nu for a scalar nu, forming x[k] - nu in the loop (the same IEEE
-    subtraction as numpy's, so the same bits, without a temporary array)."""
+    subtraction as numpy's, so the same bits, without a temporary array).
+
+    Past the first ``w`` samples, four rows advance together: four independent recursions in
+    flight hide the add-and-select latency of one (the same operations per row, so the same bits).
+    """
     rows, m = x.shape
-    for r in range(rows):
+    r = 0
+    while r < rows:
+        if r + 4 <= rows and w <= m:
+            g0 = g1 = g2 = g3 = 0.0
+            for k in range(w):  # the warm-up prefix, row by row (undefined samples skipped)
+                if not und[r, k]:
+                    v = g0 + (x[r, k] - nu)
+                    g0 = 0.0 if v < 0.0 else v
+                out[r, k] = g0 if not und[r, k] else 0.0
+                if not und[r + 1, k]:
+                    v = g1 + (x[r + 1, k] - nu)
+                    g1 = 0.0 if v < 0.0 else v
+                out[r + 1, k] = g1 if not und[r + 1, k] else 0.0
+                if not und[r + 2, k]:
+                    v = g2 + (x[r + 2, k] - nu)
+                    g2 = 0.0 if v < 0.0 else v
+                out[r + 2, k] = g2 if not und[r + 2, k] else 0.0
+                if not und[r + 3, k]:
+                    v = g3 + (x[r + 3, k] - nu)
+                    g3 = 0.0 if v < 0.0 else v
+                out[r + 3, k] = g3 if not und[r + 3, k] else 0.0
+            x0, x1, x2, x3 = x[r], x[r + 1], x[r + 2], x[r + 3]
+            o0, o1, o2, o3 = out[r], out[r + 1], out[r + 2], out[r + 3]
+            for k in range(w, m):
+                v0 = g0 + (x0[k] - nu)
+                v1 = g1 + (x1[k] - nu)
+                v2 = g2 + (x2[k] - nu)
+                v3 = g3 + (x3[k] - nu)
+                g0 = 0.0 if v0 < 0.0 else v0
+                g1 = 0.0 if v1 < 0.0 else v1
+                g2 = 0.0 if v2 < 0.0 else v2
+                g3 = 0.0 if v3 < 0.0 else v3
+                o0[k] = g0
+                o1[k] = g1
+                o2[k] = g2
+                o3[k] = g3
+            r += 4
+            continue
         g = 0.0
         xr = x[r]
         orow = out[r]
@@ -294,6 +335,7 @@ def cusum_scalar(x, nu, und, w, out):
             v = g + (xr[k] - nu)
             g = 0.0 if v < 0.0 else v
             orow[k] = g
+        r += 1
 
 
 @nb.njit(cache=True, nogil=True)

@@ -230,12 +230,17 @@ def plan(tree: ast.Node, swept: tuple[str, ...]) -> Plan:
 class _Cuts:
     """Cut evaluation of one threshold's factor (valid past the warm-up, where all is defined)."""
 
-    def __init__(self, batch: Batch, t: str, grid: np.ndarray, shape: tuple[int, int]):
+    def __init__(
+        self, batch: Batch, t: str, grid: np.ndarray, shape: tuple[int, int], lo: int = 0
+    ):
         self.batch = batch
         self.t = t
         self.grid = grid
         self.G = len(grid)
         self.shape = shape  # (rows, n_samples)
+        # cuts are needed from sample lo on (a factor with no window over t: only the counted
+        # samples); earlier entries are left 0 and never read
+        self.lo = lo
 
     def const(self, node: ast.Node) -> np.ndarray:
         data, _ = self.batch.value(node)
@@ -310,20 +315,31 @@ class _Cuts:
             else:  # g[j] > S for j >= searchsorted(g, S, right); >= uses left
                 right = op == ">"
                 prefix, nan_cut = False, self.G  # NaN compares false against every threshold
-            if len(self.grid) <= _LINEAR_CUTS:  # a linear count beats a binary search per sample
-                from ehafdi.hypotheses import _kernels
+            if self.lo and s.shape == self.shape:
+                c = np.zeros(self.shape, dtype=np.int32)
+                c[:, self.lo :] = self._grid_cuts(s[:, self.lo :], right, nan_cut)
+                return ("cut", c, prefix)
+            return ("cut", self._grid_cuts(s, right, nan_cut), prefix)
+        return self._count_compare(node, side, other, op)
 
-                flat = np.ascontiguousarray(s).reshape(-1)
-                c = np.empty(flat.shape, dtype=np.int32)
-                grid = np.ascontiguousarray(self.grid, dtype=np.float64)
-                _kernels.grid_cuts(grid, flat, right, nan_cut, c)
-                return ("cut", c.reshape(s.shape), prefix)
-            c = np.searchsorted(self.grid, s, side="right" if right else "left").astype(np.int32)
-            nan = np.isnan(s)
-            if nan.any():
-                c[nan] = nan_cut
-            return ("cut", c, prefix)
-        # side is count(b, n): "count op K" with K constant
+    def _grid_cuts(self, s: np.ndarray, right: bool, nan_cut: int) -> np.ndarray:
+        """The cut of ``s`` in the grid (int32, s's shape): how many grid values lie below."""
+        if len(self.grid) <= _LINEAR_CUTS:  # a linear count beats a binary search per sample
+            from ehafdi.hypotheses import _kernels
+
+            flat = np.ascontiguousarray(s).reshape(-1)
+            c = np.empty(flat.shape, dtype=np.int32)
+            grid = np.ascontiguousarray(self.grid, dtype=np.float64)
+            _kernels.grid_cuts(grid, flat, right, nan_cut, c)
+            return c.reshape(s.shape)
+        c = np.searchsorted(self.grid, s, side="right" if right else "left").astype(np.int32)
+        nan = np.isnan(s)
+        if nan.any():
+            c[nan] = nan_cut
+        return c
+
+    def _count_compare(self, node: ast.Compare, side: ast.Node, other: ast.Node, op: str):
+        """``count(b, n) op K`` with K constant, as a cut."""
         k_value = float(np.asarray(self.batch.value(other)[0]))
         n = self.batch.windows[id(side.args[1])]
         inner = self.cut(side.args[0])
@@ -535,6 +551,17 @@ def _main(
     onepass = the_plan.onepass
     dims = [len(grid_of[t]) for t in onepass]
     cells = math.prod(g + 1 for g in dims)
+    # a factor with no window or latch over its threshold has cuts that depend on their own
+    # sample only: they are computed on the counted samples k0..k1 alone
+    temporal = ("consec", "once", "latch", "count")
+    pointwise = {
+        t: not any(
+            isinstance(n, ast.Call) and n.func in temporal and t in _thresholds_in(n)
+            for node, _ in the_plan.factors[t]
+            for n in ast.walk(node)
+        )
+        for t in onepass
+    }
     # blocks of runs: bounded working memory, and at least two per thread to balance them
     chunk = max(1, min(_CHUNK_SAMPLES // n, -(-rows // (2 * threads))))
     for combo in itertools.product(*(range(len(grid_of[t])) for t in direct)):
@@ -562,7 +589,7 @@ def _main(
                 return
             cuts = np.empty((len(onepass), *sub), dtype=np.int32)
             for a, t in enumerate(onepass):
-                ev = _Cuts(batch, t, grid_of[t], sub)
+                ev = _Cuts(batch, t, grid_of[t], sub, lo=k0 if pointwise[t] else 0)
                 acc = None
                 for node, neg in the_plan.factors[t]:
                     cur = ev.cut(node)

@@ -356,3 +356,27 @@ def test_docs_worked_examples():
             got_batch = [v if v is None else bool(v) for v in got_batch]
         assert [_fmt(v) for v in ref] == want, (expr, ref)
         assert got_stream == ref and [_fmt(v) for v in got_batch] == want, expr
+
+
+@pytest.mark.parametrize("rows", [1, 4, 7, 9])
+def test_cusum_kernel_row_groups_equal_naive(rows):
+    # the scalar-nu kernel advances four rows at a time past the warm-up: every row, in a group
+    # or in the remainder, with or without an undefined prefix, gives the naive loop's bits
+    rng = np.random.default_rng(rows)
+    x = rng.normal(0.2, 1.0, (rows, 64))
+    x[:, 5] = np.nan  # a NaN propagates through max(0, .) in every implementation
+    for text in ("cusum(Ra, 0.25) > 0", "cusum(mean(Ra, 3) - Rb, -0.5) > 0"):
+        h = compile_hypothesis(text)
+        node = h.tree.left
+        sig = {"Ra": x, "Rb": x[::-1].copy()}
+        windows = h.resolve_windows(None)
+        data, und = Batch(sig, {}, windows, 64).value(node)
+        if und is not None:
+            und = np.broadcast_to(und, (rows, und.shape[-1]))
+        for r in range(rows):
+            ref = naive.hyp_naive_values(node, {k: v[r] for k, v in sig.items()}, {})
+            for k, v in enumerate(ref):
+                if v is None:
+                    assert und is not None and und[r, k]
+                else:
+                    assert _bits(data[r, k]) == _bits(v), (text, r, k)
