@@ -230,9 +230,7 @@ def plan(tree: ast.Node, swept: tuple[str, ...]) -> Plan:
 class _Cuts:
     """Cut evaluation of one threshold's factor (valid past the warm-up, where all is defined)."""
 
-    def __init__(
-        self, batch: Batch, t: str, grid: np.ndarray, shape: tuple[int, int], lo: int = 0
-    ):
+    def __init__(self, batch: Batch, t: str, grid: np.ndarray, shape: tuple[int, int], lo: int = 0):
         self.batch = batch
         self.t = t
         self.grid = grid
