@@ -437,9 +437,9 @@ def roc_study(
             f"must be non-empty and end by the end of the run ({t_end:g} s)"
         )
 
-    # windows longer than the run are rejected before any simulation (issue 15)
+    # windows longer than the run (n_out of plant/simulate.py) are rejected before any simulation
     compiled.check_windows(
-        round(t_end * scenario.timing.output_rate) + 1, scenario.timing.output_rate
+        round(t_end * scenario.timing.output_rate), scenario.timing.output_rate
     )
 
     # --- residuals -------------------------------------------------------------------------

@@ -98,3 +98,30 @@ def test_cli_error_exit_2(tmp_path, text, line, col, width, message):
     first, _src, carets = proc.stderr.rstrip("\n").split("\n")
     assert first.startswith(f"error: {path}:{line}:{col}: ") and message in first
     assert set(carets.strip()) == {"^"}
+
+
+@pytest.mark.parametrize(
+    ("window", "col", "what"),
+    [
+        ("99999s", 13, "window 99999s (99999000 samples at 1000 Hz)"),
+        ("1000000000", 13, "window 1000000000"),
+    ],
+)
+def test_roc_rejects_a_window_longer_than_the_run_up_front(tmp_path, window, col, what):
+    # checked against the run length (12 000 samples) before any simulation: no cache written
+    path = tmp_path / "w.hyp"
+    path.write_text(f"hypothesis W targets F1\n  mean(Rx3, {window}) > Tx3\nsweep Tx3 = 0.1\n")
+    cache = tmp_path / "cache"
+    proc = subprocess.run(
+        [sys.executable, "-c", ENTRY, "roc", "--hyp", str(path), "--runs", "2"]
+        + ["--fault", "F1=0.09", "--cache-dir", str(cache)],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=300,
+    )
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    first = proc.stderr.splitlines()[0]
+    assert first.startswith(f"error: {path}:2:{col}: {what}")
+    assert "longer than the run (12000 samples)" in first
+    assert not cache.exists() or not any(p.is_file() for p in cache.rglob("*"))
