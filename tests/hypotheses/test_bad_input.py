@@ -112,9 +112,19 @@ def test_roc_rejects_a_window_longer_than_the_run_up_front(tmp_path, window, col
     path = tmp_path / "w.hyp"
     path.write_text(f"hypothesis W targets F1\n  mean(Rx3, {window}) > Tx3\nsweep Tx3 = 0.1\n")
     cache = tmp_path / "cache"
+    args = [
+        "roc",
+        "--hyp",
+        str(path),
+        "--runs",
+        "2",
+        "--fault",
+        "F1=0.09",
+        "--cache-dir",
+        str(cache),
+    ]
     proc = subprocess.run(
-        [sys.executable, "-c", ENTRY, "roc", "--hyp", str(path), "--runs", "2"]
-        + ["--fault", "F1=0.09", "--cache-dir", str(cache)],
+        [sys.executable, "-c", ENTRY, *args],
         capture_output=True,
         text=True,
         check=False,
