@@ -429,3 +429,25 @@ def running_any(b, out):
         for k in range(m):
             on = on or b[r, k]
             out[r, k] = on
+
+
+@nb.njit(cache=True, nogil=True)
+def grid_cuts_rows(grid, s, k0, right, nan_cut, out):
+    """:func:`grid_cuts` of the columns k0.. of every row of a 2-D ``s`` (any strides) into the
+    same columns of ``out``; columns before k0 are left as they are."""
+    g = grid.size
+    rows, m = s.shape
+    for r in range(rows):
+        for k in range(k0, m):
+            v = s[r, k]
+            if v != v:
+                out[r, k] = nan_cut
+                continue
+            c = 0
+            if right:
+                for j in range(g):
+                    c += grid[j] <= v
+            else:
+                for j in range(g):
+                    c += grid[j] < v
+            out[r, k] = c

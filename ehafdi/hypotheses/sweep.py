@@ -313,9 +313,13 @@ class _Cuts:
             else:  # g[j] > S for j >= searchsorted(g, S, right); >= uses left
                 right = op == ">"
                 prefix, nan_cut = False, self.G  # NaN compares false against every threshold
-            if self.lo and s.shape == self.shape:
-                c = np.zeros(self.shape, dtype=np.int32)
-                c[:, self.lo :] = self._grid_cuts(s[:, self.lo :], right, nan_cut)
+            if self.lo and s.shape == self.shape and len(self.grid) <= _LINEAR_CUTS:
+                from ehafdi.hypotheses import _kernels
+
+                c = np.empty(self.shape, dtype=np.int32)
+                c[:, : self.lo] = 0  # never read (the factor is pointwise)
+                grid = np.ascontiguousarray(self.grid, dtype=np.float64)
+                _kernels.grid_cuts_rows(grid, s, self.lo, right, nan_cut, c)
                 return ("cut", c, prefix)
             return ("cut", self._grid_cuts(s, right, nan_cut), prefix)
         return self._count_compare(node, side, other, op)
@@ -574,7 +578,7 @@ def _main(
         def block(r0: int, r1: int, thresholds=thresholds, index=index) -> None:
             batch = Batch({k: v[r0:r1] for k, v in flat.items()}, thresholds, windows, n)
             sub = (r1 - r0, n)
-            psi = np.ones(sub, dtype=bool)
+            psi = np.ones(sub, dtype=bool) if the_plan.rest or not onepass else None
             for node, neg in the_plan.rest:
                 data = np.broadcast_to(batch.value(node)[0], sub)
                 psi &= ~data if neg else data
@@ -600,8 +604,11 @@ def _main(
                 if acc[0] == "const":  # the factor turned out not to depend on t
                     acc = ("cut", np.where(acc[1], G, 0).astype(np.int32), True)
                 _, c, prefix = acc
-                cuts[a] = c if prefix else G - c  # suffix [c, G) is prefix [0, G-c) reversed
-            cuts[0] = np.where(psi, cuts[0], 0)  # threshold-free conjuncts gate every grid point
+                # suffix [c, G) is prefix [0, G-c) reversed; only samples k0..k1 are counted
+                c = c[:, k0:k1]
+                cuts[a][:, k0:k1] = c if prefix else G - c
+            if psi is not None:  # threshold-free conjuncts gate every grid point
+                cuts[0][:, k0:k1] = np.where(psi[:, k0:k1], cuts[0][:, k0:k1], 0)
             hist = np.zeros((r1 - r0, cells), dtype=np.int64)
             firsts = np.full((r1 - r0, cells), n, dtype=np.int64)
             _kernels.joint_histogram(cuts, np.asarray(dims, dtype=np.int64), k0, k1, hist, firsts)
