@@ -434,20 +434,29 @@ def running_any(b, out):
 @nb.njit(cache=True, nogil=True)
 def grid_cuts_rows(grid, s, k0, right, nan_cut, out):
     """:func:`grid_cuts` of the columns k0.. of every row of a 2-D ``s`` (any strides) into the
-    same columns of ``out``; columns before k0 are left as they are."""
+    same columns of ``out``; columns before k0 are left as they are.
+
+    The cut walks from the previous sample's cut (``grid`` strictly ascending): the same count
+    of grid values below ``s``, in one or two comparisons per sample for a smooth statistic
+    such as a CUSUM, and never more than the grid size.
+    """
     g = grid.size
     rows, m = s.shape
     for r in range(rows):
+        c = 0
         for k in range(k0, m):
             v = s[r, k]
             if v != v:
                 out[r, k] = nan_cut
                 continue
-            c = 0
-            if right:
-                for j in range(g):
-                    c += grid[j] <= v
-            else:
-                for j in range(g):
-                    c += grid[j] < v
+            if right:  # c = #{j: grid[j] <= v}
+                while c < g and grid[c] <= v:
+                    c += 1
+                while c > 0 and not (grid[c - 1] <= v):
+                    c -= 1
+            else:  # c = #{j: grid[j] < v}
+                while c < g and grid[c] < v:
+                    c += 1
+                while c > 0 and not (grid[c - 1] < v):
+                    c -= 1
             out[r, k] = c

@@ -192,3 +192,11 @@ def test_grid_cuts_kernel_equals_searchsorted():
         ref = np.searchsorted(grid, s, side="right" if right else "left")
         ref[np.isnan(s)] = 99
         assert out.tolist() == ref.tolist()
+        # the 2-D walking kernel (strictly ascending grids, as sweeps have) from column 3 on
+        strict = np.unique(grid)
+        rows = np.concatenate([s, np.cumsum(rng.normal(0.0, 0.1, 314))]).reshape(2, -1)[:, ::1]
+        out2 = np.full(rows.shape, -7, dtype=np.int32)
+        _kernels.grid_cuts_rows(strict, rows[:, :], 3, right, 99, out2)
+        ref2 = np.searchsorted(strict, rows, side="right" if right else "left")
+        ref2[np.isnan(rows)] = 99
+        assert (out2[:, :3] == -7).all() and out2[:, 3:].tolist() == ref2[:, 3:].tolist()
