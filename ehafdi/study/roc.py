@@ -438,9 +438,7 @@ def roc_study(
         )
 
     # windows longer than the run (n_out of plant/simulate.py) are rejected before any simulation
-    compiled.check_windows(
-        round(t_end * scenario.timing.output_rate), scenario.timing.output_rate
-    )
+    compiled.check_windows(round(t_end * scenario.timing.output_rate), scenario.timing.output_rate)
 
     # --- residuals -------------------------------------------------------------------------
     classes = registry.for_residuals(compiled.residuals)
