@@ -5,6 +5,7 @@
     EhafdiError                 anything a user can cause; the CLI prints one line, exit code 2
     ├── ConfigError             a scenario / option value is wrong (names the key path and the value)
     ├── PluginError             an estimator plugin failed to load, register or run (names the plugin)
+    │   └── PluginLoadError     one plugin that could not be loaded (collected by the registry)
     ├── HypothesisError         a hypothesis text or .hyp file is wrong (carries a source span)
     ├── BankError               the residual bank cannot be read or written (names the path)
     └── ExecutorError           a Monte Carlo executor cannot be reached or failed (names the address)
@@ -15,6 +16,7 @@ Any other exception escaping to the CLI is a bug in ehafdi and keeps its traceba
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 __all__ = [
     "BankError",
@@ -23,6 +25,7 @@ __all__ = [
     "ExecutorError",
     "HypothesisError",
     "PluginError",
+    "PluginLoadError",
     "Span",
 ]
 
@@ -36,11 +39,64 @@ class EhafdiError(Exception):
 
 
 class ConfigError(EhafdiError, ValueError):
-    """A configuration value is wrong: unknown key, wrong type, non-physical value."""
+    """A configuration value is wrong: unknown key, wrong type, non-physical value.
+
+    Parameters
+    ----------
+    message
+        What is wrong and what was expected. When ``param`` is given the message starts with
+        it (``"runs 1: expected an integer >= 2"``).
+    param
+        The library parameter (or scenario key) the message names, if any; the CLI renames it to
+        its option with :meth:`for_option`.
+    """
+
+    def __init__(self, message: str, *, param: str | None = None) -> None:
+        super().__init__(message)
+        self.param = param
+
+    def __reduce__(self) -> tuple[Any, ...]:  # keep ``param`` across processes
+        return (_config_error, (str(self), self.param))
+
+    def for_option(self, option: str) -> ConfigError:
+        """The same error naming ``option`` (a CLI flag) where the message names ``param``."""
+        text = str(self)
+        if self.param and text.startswith(self.param):
+            text = option + text[len(self.param) :]
+        return ConfigError(text, param=self.param)
+
+
+def _config_error(message: str, param: str | None) -> ConfigError:
+    return ConfigError(message, param=param)
 
 
 class PluginError(EhafdiError):
     """An estimator plugin failed to import, register or produce valid residuals."""
+
+
+class PluginLoadError(PluginError):
+    """A plugin that could not be loaded: its name, where it is, and why.
+
+    The registry collects these (``Registry.errors``) instead of raising them, so that one broken
+    plugin does not hide the others; ``ehafdi estimators`` reports them.
+    """
+
+    def __init__(self, plugin: str, origin: str, message: str) -> None:
+        super().__init__(plugin, origin, message)
+        self.plugin, self.origin, self.message = plugin, origin, message
+
+    def __str__(self) -> str:
+        return f"plugin {self.plugin!r} ({self.origin}) failed to load: {self.message}"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, PluginLoadError) and self.as_dict() == other.as_dict()
+
+    def __hash__(self) -> int:
+        return hash((self.plugin, self.origin, self.message))
+
+    def as_dict(self) -> dict[str, str]:
+        """``{"plugin", "origin", "error"}`` (what ``ehafdi estimators --json`` prints)."""
+        return {"plugin": self.plugin, "origin": self.origin, "error": self.message}
 
 
 class BankError(EhafdiError):

@@ -18,53 +18,53 @@ per-run deadline to the end of the run.
 from __future__ import annotations
 
 import math
-import re
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ehafdi.analysis.roc import (
+    RATES,
     Acceptance,
     GridRoc,
-    SweepCounts,
     auc,
     case_rates,
     consec_gaussian_roc,
     per_run_rate,
     per_sample_rate,
     shift_and_sigma,
+    sweep_counts,
 )
 from ehafdi.errors import ConfigError, HypothesisError
+from ehafdi.hypotheses import query
+from ehafdi.hypotheses.sweep import Sweep
+from ehafdi.paper import ROC_MAGNITUDES
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
 from ehafdi.signals import SignalSet
 
+if TYPE_CHECKING:
+    from ehafdi.session import Session
+
 __all__ = [
     "PAPER_MAGNITUDES",
+    "RATES",
+    "Acceptance",
     "Ceiling",
-    "Progress",
     "ResidualRoc",
     "RocOptions",
     "RocStudy",
     "default_magnitudes",
     "expand_fas",
-    "residual_roc",
+    "residual_roc_of",
     "residual_sweep_counts",
-    "roc_study",
+    "roc_of",
 ]
 
-Progress = Callable[[str, int, int], None]
-"""``progress(what, done, total)``: the bank's runs while it builds, then one call per stage."""
-
-PAPER_MAGNITUDES: dict[str, tuple[float, ...]] = {
-    "F1": (0.07, 0.09),  # Tables 4 and 5, Figures 7 and 8
-    "F2": (2.0,),  # Figure 12
-    "F4": (60.0,),  # Figure 13
-}
+PAPER_MAGNITUDES = ROC_MAGNITUDES  # ehafdi.paper holds the paper's numbers
 """The magnitudes the paper's joint ROCs use; other faults default to their smallest Table 1 one."""
 
 
@@ -88,20 +88,23 @@ def expand_fas(fas: Sequence[FaultCase | str], targets: Sequence[str]) -> tuple[
     for item in fas:
         if isinstance(item, str):
             if item.strip().lower() != "all":
-                raise ConfigError(f"--fas {item!r}: expected NF, CODE=MAGNITUDE or all")
+                raise ConfigError(f"fas {item!r}: expected NF, CODE=MAGNITUDE or all", param="fas")
             cases = [NF] + [FaultCase(c, FAULTS[c].largest) for c in FAULTS if c not in targets]
         else:
             cases = [item]
         for c in cases:
             if c.fault in targets:
                 raise ConfigError(
-                    f"--fas {c.label}: {c.fault} is a target of the hypothesis "
-                    f"(targets: {', '.join(targets)}); a false-alarm case must be another fault or NF"
+                    f"fas {c.label}: {c.fault} is a target of the hypothesis "
+                    f"(targets: {', '.join(targets)}); a false-alarm case must be another fault or NF",
+                    param="fas",
                 )
             if c not in out:
                 out.append(c)
     if not out:
-        raise ConfigError("the false-alarm set is empty; expected NF, CODE=MAGNITUDE or all")
+        raise ConfigError(
+            "fas: the false-alarm set is empty; expected NF, CODE=MAGNITUDE or all", param="fas"
+        )
     return tuple(out)
 
 
@@ -230,7 +233,8 @@ def _validate_window(window: tuple[float, float], t_end: float, what: str) -> No
     if not (math.isfinite(t0) and math.isfinite(t1)) or not (0.0 <= t0 < t1 <= t_end + 1e-12):
         raise ConfigError(
             f"{what} [{t0:g} s, {t1:g} s) lies outside the run [0 s, {t_end:g} s]; "
-            f"expected 0 ≤ start < end ≤ {t_end:g} s"
+            f"expected 0 ≤ start < end ≤ {t_end:g} s",
+            param=what,
         )
 
 
@@ -249,35 +253,14 @@ def _augment_unknown_residual(exc: HypothesisError, registry: Any) -> Hypothesis
     )
 
 
-def _consec_n(expression: str, residual: str, threshold: str) -> int | None:
-    """n of ``consec(residual > threshold, n)`` (or 1 for a bare ``residual > threshold``).
-
-    Only these two literal forms on the raw residual have the white-Gaussian ceiling; anything
-    else (``mean(residual, 30) > T``, ``abs(...)``) gets none.
-    """
-    r, t = re.escape(residual), re.escape(threshold)
-    m = re.search(rf"consec\(\s*{r}\s*>\s*(?:{t}|T)\s*,\s*(\d+)\s*\)", expression)
-    if m:
-        return int(m.group(1))
-    for m in re.finditer(rf"\b{r}\s*>\s*(?:{t}|T)\b", expression):
-        before = expression[: m.start()].rstrip()
-        # an argument of a function call (``f(Rx3 > T, ...)``, ``f(x, Rx3 > T)``) is not bare
-        if before.endswith(",") or re.search(r"\w\s*\($", before):
-            continue
-        return 1
-    return None
-
-
 def _compile_sweep_meanwhile(
-    compiled: Any, grid: Mapping[str, Any], scenario: Scenario, executor: Any
+    compiled: Any, grid: Mapping[str, Any], scenario: Scenario, parallel: bool
 ) -> threading.Thread | None:
     """Compile the sweep's kernels in a thread of this process while worker processes build the
     bank (on a cold numba cache about 1.5 s, otherwise spent after the bank; on a warm one the
     thread only loads them, which the sweep would do anyway). ``None`` when the bank is
-    computed in this process."""
-    from ehafdi.bank import InlineExecutor
-
-    if executor is None or isinstance(executor, InlineExecutor):
+    computed in this process (``parallel`` false)."""
+    if not parallel:
         return None
     rate = scenario.timing.output_rate
 
@@ -310,34 +293,22 @@ def _window_slices(
     return sample_win, run_win, onset_idx
 
 
-def roc_study(
-    hyp: Any,
-    *,
-    scenario: Scenario | None = None,
-    options: RocOptions | None = None,
-    registry: Any = None,
-    bank: Any = None,
-    executor: Any = None,
-    progress: Progress | None = None,
+def roc_of(
+    session: Session, hyp: Any, options: RocOptions | None = None, **overrides: Any
 ) -> RocStudy:
     """Joint ROC of a hypothesis over its sweep grid, at each target magnitude, against the FAS.
 
     Parameters
     ----------
+    session
+        Scenario, registry, bank, executor and progress (``progress(stage, done, total)``:
+        ``"residuals"`` while the bank builds, then ``"sweep"`` per case, then ``"done"``).
     hyp
         A ``.hyp`` path or a loaded ``HypFile`` (:func:`ehafdi.hypotheses.load_hyp`).
-    scenario
-        Default: the paper's embedded scenario.
     options
         Overrides (:class:`RocOptions`).
-    registry
-        Estimator registry; default :func:`ehafdi.estimators.registry.load_registry`.
-    bank
-        A :class:`ehafdi.bank.ResidualBank` (default: one on the default cache directory).
-    executor
-        Where missing bank chunks are computed (``None``: in this process).
-    progress
-        ``progress(what, done, total)``.
+    **overrides
+        :class:`RocOptions` fields replacing those of ``options`` (``runs=100``).
 
     Returns
     -------
@@ -350,19 +321,31 @@ def roc_study(
         the run, a sweep with no values), a residual no registered estimator produces.
     """
     options = options or RocOptions()
-    scenario = scenario or Scenario()
+    if overrides:
+        known = {f.name for f in fields(RocOptions)}
+        bad = sorted(set(overrides) - known)
+        if bad:
+            raise ConfigError(
+                f"{bad[0]}: not a ROC option; expected one of {', '.join(sorted(known))}",
+                param=bad[0],
+            )
+        options = replace(options, **overrides)
+    if options.faults is not None:
+        options = replace(options, faults=tuple(session.fault(c, "faults") for c in options.faults))
+    if options.fas is not None:
+        options = replace(
+            options,
+            fas=tuple(
+                c if isinstance(c, str) and c.strip().lower() == "all" else session.fault(c, "fas")
+                for c in options.fas
+            ),
+        )
+    scenario = session.scenario
     if isinstance(hyp, str | Path):
         from ehafdi.hypotheses import load_hyp
 
         hyp = load_hyp(hyp)
-    if registry is None:
-        from ehafdi.estimators.registry import load_registry
-
-        registry = load_registry()
-    if bank is None:
-        from ehafdi.bank import ResidualBank
-
-        bank = ResidualBank()
+    registry = session.registry
     from ehafdi.scenario import validate_fault
 
     targets = tuple(hyp.targets)
@@ -377,8 +360,9 @@ def roc_study(
     for name, vals in options.sweeps.items():
         if name not in compiled.thresholds:
             raise ConfigError(
-                f"--sweep {name}: the hypothesis has no threshold {name!r} "
-                f"(thresholds: {', '.join(compiled.thresholds) or 'none'})"
+                f"sweeps {name}: the hypothesis has no threshold {name!r} "
+                f"(thresholds: {', '.join(compiled.thresholds) or 'none'})",
+                param="sweeps",
             )
         sweeps[name] = tuple(vals)
     grid: dict[str, np.ndarray] = {}
@@ -386,7 +370,7 @@ def roc_study(
         if name not in sweeps:
             raise ConfigError(
                 f"{path or hyp.name}: threshold {name} has no sweep values; "
-                f"expected a line 'sweep {name} = ...' or --sweep {name}=v1,v2,..."
+                f"expected a line 'sweep {name} = ...' or sweep values for {name} in the options"
             )
         vals = np.asarray(sweeps[name], float)
         if vals.size == 0:
@@ -410,12 +394,15 @@ def roc_study(
     else:
         cases = tuple(FaultCase(f, m) for f in targets for m in default_magnitudes(f))
     if not cases:
-        raise ConfigError("no target magnitude given; expected --fault CODE=m1,m2,...")
+        raise ConfigError(
+            "faults: no target magnitude given; expected cases such as F1=0.07", param="faults"
+        )
     for c in cases:
         if c.fault not in targets:
             raise ConfigError(
-                f"--fault {c.label}: hypothesis {hyp.name} does not target "
-                f"{c.fault or 'NF'} (targets: {', '.join(targets)})"
+                f"faults {c.label}: hypothesis {hyp.name} does not target "
+                f"{c.fault or 'NF'} (targets: {', '.join(targets)})",
+                param="faults",
             )
         validate_fault(c, scenario)
     fas_in = options.fas if options.fas is not None else (getattr(hyp, "fas", None) or (NF,))
@@ -425,16 +412,19 @@ def roc_study(
 
     runs = options.runs if options.runs is not None else scenario.monte_carlo.runs
     if not isinstance(runs, int) or isinstance(runs, bool) or runs < 2:
-        raise ConfigError(f"--runs must be an integer ≥ 2 (intervals need two runs), got {runs!r}")
+        raise ConfigError(
+            f"runs must be an integer ≥ 2 (intervals need two runs), got {runs!r}", param="runs"
+        )
     t_end = scenario.timing.t_end
     onset = scenario.faults.onset
     window = options.window or (scenario.timing.steady_start, t_end)
-    _validate_window(window, t_end, "--window")
+    _validate_window(window, t_end, "window")
     deadline = options.deadline if options.deadline is not None else t_end - onset
     if not (math.isfinite(deadline) and deadline > 0 and onset + deadline <= t_end + 1e-12):
         raise ConfigError(
-            f"--deadline {deadline:g} s: the detection window [{onset:g} s, {onset + deadline:g} s) "
-            f"must be non-empty and end by the end of the run ({t_end:g} s)"
+            f"deadline {deadline:g} s: the detection window [{onset:g} s, {onset + deadline:g} s) "
+            f"must be non-empty and end by the end of the run ({t_end:g} s)",
+            param="deadline",
         )
 
     # windows longer than the run (n_out of plant/simulate.py) are rejected before any simulation
@@ -449,12 +439,9 @@ def roc_study(
     # only the rows the hypothesis reads are read from the bank (and verified)
     wanted = list(compiled.residuals)
     requests = [Request(scenario, c, runs, estimators, residuals=wanted) for c in all_cases]
-    bank_progress = None
-    if progress is not None:
-        bank_progress = lambda done, total: progress("residuals", done, total)  # noqa: E731
     t0 = time.perf_counter()
-    warm = _compile_sweep_meanwhile(compiled, grid, scenario, executor)
-    sets = bank.residuals_many(requests, executor=executor, progress=bank_progress)
+    warm = _compile_sweep_meanwhile(compiled, grid, scenario, session.parallel)
+    sets = session.compute(requests)
     if warm is not None:
         warm.join()
     t_res = time.perf_counter() - t0
@@ -463,16 +450,17 @@ def roc_study(
     t0 = time.perf_counter()
     sample_win, run_win, onset_idx = _window_slices(sets[0], window, onset, deadline)
     axes = tuple(grid)
-    # the ceiling's residual: the one compared with the first swept threshold (Tx3 → Rx3)
-    residual = "R" + axes[0][1:]
+    # the ceiling: a top-level consec(R > T, n) (or R > T) test on the residual the first swept
+    # threshold is compared with (asked of the checked tree, not of the text)
+    residual = query.residual_of(compiled, axes[0])
     n_consec = None
-    if residual in compiled.residuals:
-        n_consec = _consec_n(hyp.expression, residual, axes[0])
-    counts: dict[str, tuple[SweepCounts, SweepCounts]] = {}
+    if residual is not None:
+        n_consec = query.consec_length(compiled, residual, axes[0], sets[0].rate)
+    counts: dict[str, tuple[Sweep, Sweep]] = {}
     ceiling_data: dict[str, np.ndarray] = {}
+    progress = session.progress
     for i, case in enumerate(all_cases):
-        if progress is not None:
-            progress("sweep", i, len(all_cases))
+        progress("sweep", i, len(all_cases))
         sig = sets[i]
         data = {name: sig[name] for name in compiled.residuals}
         warm = compiled.warmup(sig.rate)
@@ -487,16 +475,8 @@ def roc_study(
                 part, grid, window=slice(win.start - lo, win.stop - lo), rate=sig.rate
             )
             first = np.where(np.asarray(sw.first) >= 0, np.asarray(sw.first) + lo, -1)
-            per.append(
-                SweepCounts(
-                    tuple(sw.axes),
-                    tuple(np.asarray(v, float) for v in sw.values),
-                    np.asarray(sw.alarms),
-                    first,
-                    win,
-                    sig.dt,
-                )
-            )
+            # the same Sweep, its indices absolute in the case's residuals, with their period
+            per.append(replace(sw, first=first, window=(win.start, win.stop), dt=sig.dt))
         counts[case.label] = (per[0], per[1])
         if n_consec is not None:
             ceiling_data[case.label] = np.array(sig[residual][:, sample_win])
@@ -522,8 +502,7 @@ def roc_study(
             if sigma > 0:
                 ceilings[c.label] = Ceiling(residual, axes[0], n_consec, shifts, sigma)
     t_rates = time.perf_counter() - t0
-    if progress is not None:
-        progress("done", 1, 1)
+    progress("done", 1, 1)
 
     return RocStudy(
         name=hyp.name,
@@ -548,7 +527,7 @@ def roc_study(
 
 def residual_sweep_counts(
     values: np.ndarray, thresholds: np.ndarray, window: slice, dt: float, threshold: str = "T"
-) -> SweepCounts:
+) -> Sweep:
     """Sweep counts of ``values > T`` for every ``T`` at once (one sort per run).
 
     Parameters
@@ -562,7 +541,7 @@ def residual_sweep_counts(
 
     Returns
     -------
-    SweepCounts
+    Sweep
         One axis named ``threshold``.
     """
     x = np.asarray(values, float)[:, window]
@@ -578,7 +557,7 @@ def residual_sweep_counts(
         alarms[r] = n - np.searchsorted(xs[r], t, side="right")
         idx = np.searchsorted(runmax[r], t, side="right")
         first[r] = np.where(idx < n, window.start + idx, -1)
-    return SweepCounts((threshold,), (t,), alarms, first, window, dt)
+    return sweep_counts((threshold,), (t,), alarms, first, window, dt)
 
 
 @dataclass(frozen=True, eq=False)
@@ -611,20 +590,16 @@ class ResidualRoc:
     timings: Mapping[str, float]
 
 
-def residual_roc(
+def residual_roc_of(
+    session: Session,
     residual: str,
-    faults: Sequence[FaultCase],
+    faults: Sequence[FaultCase | str],
     *,
-    scenario: Scenario | None = None,
     runs: int | None = None,
     window: tuple[float, float] | None = None,
     deadline: float | None = None,
     n_thresholds: int = 201,
     level: float = 0.95,
-    registry: Any = None,
-    bank: Any = None,
-    executor: Any = None,
-    progress: Progress | None = None,
 ) -> ResidualRoc:
     """The ROC of one residual against NF (``residual > T``), a curve per fault magnitude.
 
@@ -633,19 +608,13 @@ def residual_roc(
     (resolving the per-run curves); the AUC is the trapezoid area of the
     per-sample curve closed with (0, 0) and (1, 1).
     """
-    scenario = scenario or Scenario()
-    if registry is None:
-        from ehafdi.estimators.registry import load_registry
-
-        registry = load_registry()
-    if bank is None:
-        from ehafdi.bank import ResidualBank
-
-        bank = ResidualBank()
+    scenario = session.scenario
+    registry = session.registry
     from ehafdi.bank import Request
     from ehafdi.errors import PluginError
     from ehafdi.scenario import validate_fault
 
+    faults = [session.fault(c, "faults") for c in faults]
     try:
         cls = registry.get(registry.owner_of(residual))
     except PluginError as exc:
@@ -653,37 +622,42 @@ def residual_roc(
             f"{i.cls.name} produces {', '.join(i.cls.residuals)}" for i in registry.entries()
         )
         raise ConfigError(
-            f"--residual {residual}: no registered estimator produces it ({listing or 'none'})"
+            f"residual {residual}: no registered estimator produces it ({listing or 'none'})",
+            param="residual",
         ) from exc
     if not faults:
-        raise ConfigError("--residual needs --fault CODE=m1,m2,... (the magnitudes to plot)")
+        raise ConfigError(
+            "faults: the single-residual ROC needs fault cases such as F1=0.07 (the magnitudes "
+            "to plot)",
+            param="faults",
+        )
     for c in faults:
         if c.is_nominal:
-            raise ConfigError("--fault NF: the single-residual ROC plots faults against NF")
+            raise ConfigError(
+                "faults NF: the single-residual ROC plots faults against NF", param="faults"
+            )
         validate_fault(c, scenario)
     if n_thresholds < 2:
-        raise ConfigError(f"need at least 2 thresholds, got {n_thresholds}")
+        raise ConfigError(
+            f"n_thresholds {n_thresholds}: expected at least 2 thresholds", param="n_thresholds"
+        )
     runs = runs if runs is not None else scenario.monte_carlo.runs
     if not isinstance(runs, int) or runs < 2:
-        raise ConfigError(f"--runs must be an integer ≥ 2, got {runs!r}")
+        raise ConfigError(f"runs must be an integer ≥ 2, got {runs!r}", param="runs")
     t_end, onset = scenario.timing.t_end, scenario.faults.onset
     window = window or (scenario.timing.steady_start, t_end)
-    _validate_window(window, t_end, "--window")
+    _validate_window(window, t_end, "window")
     deadline = deadline if deadline is not None else t_end - onset
     if not (deadline > 0 and onset + deadline <= t_end + 1e-12):
-        raise ConfigError(f"--deadline {deadline:g} s must end by the end of the run ({t_end:g} s)")
+        raise ConfigError(
+            f"deadline {deadline:g} s must end by the end of the run ({t_end:g} s)",
+            param="deadline",
+        )
 
     est = cls(scenario)
     cases = [NF, *faults]
     t0 = time.perf_counter()
-    bank_progress = None
-    if progress is not None:
-        bank_progress = lambda done, total: progress("residuals", done, total)  # noqa: E731
-    sets = bank.residuals_many(
-        [Request(scenario, c, runs, [est], residuals=[residual]) for c in cases],
-        executor=executor,
-        progress=bank_progress,
-    )
+    sets = session.compute([Request(scenario, c, runs, [est], residuals=[residual]) for c in cases])
     t_res = time.perf_counter() - t0
     t0 = time.perf_counter()
     sample_win, run_win, _ = _window_slices(sets[0], window, onset, deadline)
@@ -692,7 +666,7 @@ def residual_roc(
     maxima = np.concatenate([s[residual][:, run_win].max(axis=1) for s in sets])
     q = np.linspace(0.0, 1.0, n_thresholds)
     grid = np.unique(np.concatenate([np.quantile(pooled, q), np.quantile(maxima, q)]))
-    name = "T" + residual[1:] if residual.startswith("R") else "T" + residual
+    name = query.threshold_name(residual)
     rates: dict[str, dict[str, Any]] = {}
     for c, s in zip(cases, sets, strict=True):
         sc = residual_sweep_counts(s[residual], grid, sample_win, s.dt, name)

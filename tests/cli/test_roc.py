@@ -17,8 +17,9 @@ import pytest
 from ehafdi.analysis.roc import Acceptance, monotonicity
 from ehafdi.hypotheses import compile_hypothesis, load_hyp
 from ehafdi.scenario import NF, FaultCase, Scenario
+from ehafdi.session import Session
 from ehafdi.signals import SignalSet
-from ehafdi.study.roc import RocOptions, expand_fas, roc_study
+from ehafdi.study.roc import RocOptions, expand_fas
 
 HYP = "hypotheses"
 RATE = 1000.0
@@ -38,7 +39,7 @@ class FakeBank:
         self.requests = []
         self.t_end = t_end
 
-    def residuals_many(self, requests, *, executor=None, progress=None):
+    def residuals_many(self, requests, *, executor=None, progress=None, executor_factory=None):
         out = []
         for req in requests:
             self.requests.append(req)
@@ -58,13 +59,13 @@ class FakeBank:
                     s = SHIFT.get(name, {}).get(req.case.fault, 0.0) * req.case.magnitude
                     vals[i, j] = noise + s * ramp
             if progress:
-                progress(len(runs), len(runs))
+                progress("residuals", len(runs), len(runs))
             out.append(SignalSet(tuple(names), vals, 1.0 / RATE, 0.0))
         return out
 
 
 def _study(path, runs=24, **kw):
-    return roc_study(f"{HYP}/{path}", options=RocOptions(runs=runs, **kw), bank=FakeBank())
+    return Session(bank=FakeBank(), jobs=1).roc(f"{HYP}/{path}", RocOptions(runs=runs, **kw))
 
 
 @pytest.fixture(scope="module")
@@ -197,7 +198,7 @@ def roc_cli(cli, monkeypatch):
     """``roc_cli(*args)``: ``ehafdi roc *args`` in-process, on a :class:`FakeBank`."""
     import ehafdi.bank
 
-    monkeypatch.setattr(ehafdi.bank, "ResidualBank", lambda cache_dir=None: FakeBank())
+    monkeypatch.setattr(ehafdi.bank, "ResidualBank", lambda cache_dir=None, **kw: FakeBank())
     return lambda *args: cli("roc", *args)
 
 
@@ -305,17 +306,13 @@ def test_bad_input_is_one_line_exit_2(tmp_path, args, needle, roc_cli):
 def real_bank(tmp_path_factory):
     import os
 
-    from ehafdi.bank import ResidualBank, make_executor
-
     cache = os.environ.get("EHAFDI_TEST_CACHE") or tmp_path_factory.mktemp("bank")
-    ex = make_executor(None)
-    yield ResidualBank(cache), ex
-    ex.shutdown()
+    with Session(cache_dir=cache) as session:
+        yield session
 
 
 def _real(real_bank, path, runs=400, **kw):
-    bank, ex = real_bank
-    return roc_study(path, options=RocOptions(runs=runs, **kw), bank=bank, executor=ex)
+    return real_bank.roc(path, RocOptions(runs=runs, **kw))
 
 
 def _monotone(st):
