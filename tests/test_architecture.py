@@ -22,10 +22,7 @@ ROOT = Path(__file__).resolve().parents[1] / "ehafdi"
 # Circles that another branch removes (hypotheses/ belongs to the sequential-detector work, which
 # breaks both). The lead empties this set when that branch is merged; a circle not listed here
 # fails, and a listed one that no longer exists fails too (so the list cannot go stale).
-KNOWN_CIRCLES: set[frozenset[str]] = {
-    frozenset({"ehafdi.hypotheses.ast", "ehafdi.hypotheses.check"}),
-    frozenset({"ehafdi.hypotheses.compile", "ehafdi.hypotheses.sweep"}),
-}
+KNOWN_CIRCLES: set[frozenset[str]] = set()  # hypotheses' two circles are broken (issue 13's branch)
 
 # layer → the ehafdi layers it may import (besides itself). ``session`` is ehafdi/session.py.
 CLI_MAY_IMPORT = {"study", "reports", "scenario", "errors", "session"}

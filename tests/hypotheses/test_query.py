@@ -45,10 +45,15 @@ def test_shipped_files_get_the_old_answer_where_the_old_naming_applied(path):
         assert got == _regex_consec_n(f.expression, old_res, first)
         if got is not None:
             assert res == old_res
-    else:
+    elif path.name == "f5.hyp":
         # F5's "B1 > T": the old rule looked for a residual "RB1" and found none; the tree
         # knows TB1 is compared with B1, a bare single-sample test
-        assert (path.name, res, got) == ("f5.hyp", "B1", 1)
+        assert (res, got) == ("B1", 1)
+    else:
+        # the sequential hypotheses (issue 13) compare their thresholds with a statistic
+        # (cusum(...) > Tc), never with a residual: no residual, no consec length
+        assert path.name in ("cusum_f1.hyp", "cusum_f24.hyp", "glr_f1.hyp")
+        assert (res, got) == (None, None)
 
 
 def test_consec_length_reads_the_window_and_resolves_durations():
