@@ -1,0 +1,86 @@
+"""Figures against independent references: scipy's Wilson interval, ``ehafdi roc``'s per-run P_FA
+(the sweep code path), hand-computed minimum magnitudes and alarms per hour."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from ehafdi.analysis.roc import SweepCounts, per_run_rate
+from ehafdi.hypotheses import compile_hypothesis
+from ehafdi.system import (
+    false_alarms_per_hour,
+    min_magnitude,
+    mode_outcomes,
+    mode_result,
+    system_from_toml,
+)
+
+RATE, N = 100.0, 1200  # 12 s at 100 Hz
+W, STEADY = slice(600, 1200), slice(800, 1200)
+
+
+def one_detector(threshold: float):
+    text = f"""
+name = "one"
+[[detector]]
+name = "D"
+expression = "consec(Rx3 > Tx3, 2)"
+group = "F1"
+thresholds = {{ Tx3 = {threshold!r} }}
+"""
+    return system_from_toml(text, "one.toml")
+
+
+@pytest.mark.parametrize("threshold", [1.5, 2.0, 2.5])
+def test_nf_per_run_false_alarm_equals_the_roc_per_run_pfa(threshold):
+    rng = np.random.default_rng(11)
+    x = rng.standard_normal((80, N))
+    sy = one_detector(threshold)
+    o = mode_outcomes(sy, {"Rx3": x}, fault=None, window=W, steady=STEADY, rate=RATE)
+    res = mode_result("NF", None, 0.0, o, sy.columns, 1 / RATE)
+    # ehafdi roc's path: a one-pass sweep over a grid holding the threshold, per-run rate
+    hyp = compile_hypothesis("consec(Rx3 > Tx3, 2)", ["Rx3"])
+    grid = np.array([threshold - 0.5, threshold, threshold + 0.5])
+    sw = hyp.sweep({"Rx3": x}, {"Tx3": grid}, window=W, rate=RATE)
+    counts = SweepCounts.from_sweep(sw, W, 1 / RATE)
+    roc = per_run_rate(counts)
+    assert float(res.detected.estimate) == float(roc.estimate[1])
+    assert float(res.detected.lo) == float(roc.lo[1])
+    assert float(res.detected.hi) == float(roc.hi[1])
+    assert 0 < float(res.detected.estimate) < 1  # the test has teeth at these thresholds
+
+
+def test_run_confusion_intervals_are_scipy_wilson():
+    rng = np.random.default_rng(5)
+    x = rng.standard_normal((50, N)) + 0.3
+    sy = one_detector(2.5)
+    o = mode_outcomes(sy, {"Rx3": x}, fault="F1", window=W, steady=STEADY, rate=RATE)
+    res = mode_result("F1", "F1", 0.1, o, sy.columns, 1 / RATE)
+    for i in range(len(sy.columns)):
+        k = int(round(res.run.estimate[i] * 50))
+        ci = binomtest(k, 50).proportion_ci(method="wilson")
+        assert (float(res.run.lo[i]), float(res.run.hi[i])) == (ci.low, ci.high)
+
+
+def test_min_magnitude_on_lower_bounds():
+    # F5-like negative magnitudes compare by size; the lower bound first reaches 0.9 at -1200
+    m = min_magnitude("F5", [-400, -2000, -800, -1200], [0.1, 0.99, 0.5, 0.95])
+    assert m.magnitude == -1200.0
+    # linear between (-800, 0.5) and (-1200, 0.95): -800 + (0.4/0.45)·(-400)
+    assert m.interpolated == pytest.approx(-800 - 400 * 0.4 / 0.45, abs=1e-9)
+    none = min_magnitude("F1", [0.03, 0.05], [0.2, 0.89])
+    assert none.magnitude is None and none.interpolated is None
+    first = min_magnitude("F1", [0.03, 0.05], [0.91, 0.99])
+    assert first.magnitude == 0.03 and first.interpolated is None
+
+
+def test_false_alarms_per_hour_scales_the_run_rate():
+    from ehafdi.analysis.intervals import binomial_interval
+
+    iv = binomial_interval(10, 400)
+    fah = false_alarms_per_hour(iv, 6.0)
+    # 10/400 alarms per 6 s run → ×600 runs per hour
+    assert fah["estimate"] == pytest.approx(0.025 * 600, abs=1e-12)
+    assert fah["hi"] == pytest.approx(float(iv.hi) * 600, abs=1e-12)
