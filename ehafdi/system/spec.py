@@ -497,9 +497,7 @@ def _detector(
                 f"(its thresholds: {', '.join(hypothesis.thresholds) or 'none'})",
                 value=False,
             )
-        thresholds[key] = _as_number(
-            ctx, (*p, "thresholds", key), value, f"detector {name}: {key}"
-        )
+        thresholds[key] = _as_number(ctx, (*p, "thresholds", key), value, f"detector {name}: {key}")
     for t in hypothesis.thresholds:
         if t not in thresholds:
             where = (*p, "thresholds") if "thresholds" in entry else p

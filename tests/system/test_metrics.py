@@ -59,7 +59,7 @@ def test_run_confusion_intervals_are_scipy_wilson():
     o = mode_outcomes(sy, {"Rx3": x}, fault="F1", window=W, steady=STEADY, rate=RATE)
     res = mode_result("F1", "F1", 0.1, o, sy.columns, 1 / RATE)
     for i in range(len(sy.columns)):
-        k = int(round(res.run.estimate[i] * 50))
+        k = int(np.rint(res.run.estimate[i] * 50))
         ci = binomtest(k, 50).proportion_ci(method="wilson")
         assert (float(res.run.lo[i]), float(res.run.hi[i])) == (ci.low, ci.high)
 
