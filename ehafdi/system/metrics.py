@@ -77,6 +77,8 @@ class ModeResult:
         two ``None`` for NF.
     n_runs
         Runs of this mode.
+    delays_s, t_it_s
+        Per run: t_d − onset and t_i − onset [s], NaN where they do not exist (for plots).
     """
 
     label: str
@@ -95,6 +97,8 @@ class ModeResult:
     r_ti: Interval | None
     r_fi: Interval | None
     n_runs: int
+    delays_s: np.ndarray | None = None
+    t_it_s: np.ndarray | None = None
 
     @property
     def is_nominal(self) -> bool:
@@ -215,6 +219,8 @@ def mode_result(
         r_ti=r_ti,
         r_fi=r_fi,
         n_runs=n,
+        delays_s=np.where(o.t_d >= 0, (o.t_d - w0) * dt, np.nan),
+        t_it_s=None if fault is None else np.where(o.t_i >= 0, (o.t_i - w0) * dt, np.nan),
     )
 
 

@@ -108,6 +108,7 @@ def choose_point(
     pd: Mapping[str, Interval],
     pfa: Interval,
     share: float,
+    rank: Sequence[np.ndarray] | None = None,
 ) -> Choice:
     """The §5 choice on one detector's grid.
 
@@ -122,6 +123,10 @@ def choose_point(
         P_FA over the grid (the maximum over the false-alarm set), with its upper bound.
     share
         This detector's budget share: admissible points have ``pfa.hi <= share``.
+    rank
+        The P_D arrays to rank by, primary first (default: the estimates of ``pd`` in order).
+        A detector of a group of several faults ranks by the smallest P_D over its faults at
+        each magnitude rank.
     """
     shape = tuple(len(v) for v in values)
     if not pd:
@@ -138,9 +143,13 @@ def choose_point(
         return Choice(None, {}, share, np.nan, np.nan, np.nan, {}, 0, size)
     # lexsort: the last key is the primary one — P_D at the smallest magnitude (descending),
     # then at the next magnitudes, then the smaller P_FA, then grid order
+    ranking = [iv.estimate for iv in pd.values()] if rank is None else list(rank)
+    for r in ranking:
+        if np.shape(r) != shape:
+            raise ConfigError(f"a ranking array has shape {np.shape(r)}, grid {shape}")
     keys = [flat, np.asarray(pfa.estimate).ravel()[flat]]
-    for iv in reversed(list(pd.values())):
-        keys.append(-np.asarray(iv.estimate).ravel()[flat])
+    for r in reversed(ranking):
+        keys.append(-np.asarray(r, float).ravel()[flat])
     best = int(flat[np.lexsort(keys)[0]])
     idx = tuple(int(i) for i in np.unravel_index(best, shape))
     return Choice(

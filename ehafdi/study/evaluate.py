@@ -1,0 +1,348 @@
+"""``ehafdi evaluate``: an assembled FDI system measured on runs its design never saw.
+
+:func:`evaluate_study` reads the system's residuals for NF and every fault case through the
+session's bank, on a block of run indices disjoint from the system's design runs (default: from
+run 10 000; notes/fdi-system-evaluation.md §2), turns each case's detector decisions into per-run
+outcomes (:mod:`ehafdi.system`) and returns the §4 figures as an :class:`EvaluateStudy`.
+:func:`check_system` is what ``ehafdi system check`` calls.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ehafdi.errors import ConfigError, HypothesisError
+from ehafdi.scenario import FAULTS, NF, FaultCase
+from ehafdi.system import (
+    Evaluation,
+    System,
+    evaluation,
+    load_system,
+    mode_outcomes,
+    mode_result,
+)
+from ehafdi.system.diagnosis import RunOutcomes
+
+if TYPE_CHECKING:
+    from ehafdi.session import Session
+
+__all__ = [
+    "EVALUATION_RUNS_FROM",
+    "EvaluateOptions",
+    "EvaluateStudy",
+    "check_system",
+    "evaluate_study",
+    "table1_cases",
+]
+
+EVALUATION_RUNS_FROM = 10_000
+"""First run index of the default evaluation block (design runs start at 0)."""
+
+_BLOCK_CASE_RUNS = 1600  # case-runs read from the bank at once: ~1 GB for 6 residuals of 12 s
+
+
+def table1_cases(faults: Sequence[str] | None = None) -> tuple[FaultCase, ...]:
+    """Every Table 1 magnitude of ``faults`` (default all five), in Table 1 order."""
+    codes = list(FAULTS) if faults is None else list(faults)
+    return tuple(FaultCase(f, m) for f in codes for m in FAULTS[f].magnitudes)
+
+
+def check_system(session: Session, path: str | Path) -> System:
+    """Load and check a system file against the session's registered residuals.
+
+    Raises
+    ------
+    ConfigError, HypothesisError
+        Located ``file:line:col``: an unknown residual (naming what the registered estimators
+        produce), a threshold without a value, a group naming an unknown fault, a hypothesis that
+        does not parse, a malformed file.
+    """
+    registry = session.registry
+    names = list(registry.residual_names())
+    try:
+        return load_system(path, names)
+    except HypothesisError as exc:
+        if "unknown residual" not in exc.message:
+            raise
+        listing = "; ".join(
+            f"{info.cls.name} produces {', '.join(info.cls.residuals)}"
+            for info in registry.entries()
+        )
+        raise HypothesisError(
+            f"{exc.message}; no registered estimator produces it ({listing or 'none'})",
+            exc.span,
+            exc.source,
+            exc.filename,
+        ) from None
+
+
+@dataclass(frozen=True)
+class EvaluateOptions:
+    """What ``ehafdi evaluate`` may set; ``None`` means the default.
+
+    Attributes
+    ----------
+    faults
+        Fault cases (default: every Table 1 magnitude of every fault); NF is always evaluated.
+    runs
+        Runs per case (default ``scenario.monte_carlo.runs``, 400).
+    runs_from
+        First run index (default :data:`EVALUATION_RUNS_FROM`).
+    persistence
+        p (samples); default the system's.
+    allow_overlap
+        Accept runs that overlap the system's design runs (every figure is then labelled
+        in-sample); refused otherwise.
+    also_in_sample
+        Also evaluate on the design runs, to show the optimism of tuning on them.
+    level
+        Confidence level of every interval.
+    """
+
+    faults: tuple[FaultCase, ...] | None = None
+    runs: int | None = None
+    runs_from: int | None = None
+    persistence: int | None = None
+    allow_overlap: bool = False
+    also_in_sample: bool = False
+    level: float = 0.95
+
+
+@dataclass(frozen=True, eq=False)
+class EvaluateStudy:
+    """Everything ``ehafdi evaluate`` reports.
+
+    Attributes
+    ----------
+    system
+        The system evaluated.
+    held_out
+        The figures on the evaluation runs (labelled in-sample if they overlap the design runs).
+    in_sample
+        The same figures on the design runs (``also_in_sample``), else ``None``.
+    cases
+        The modes, NF first.
+    scenario_fingerprint
+        The session's scenario's; ``scenario_matches`` is whether it is the one the system
+        states (``None``: the system states none).
+    estimators
+        Fingerprints of the estimators that produced the residuals.
+    timings
+        Seconds: ``"residuals"`` (bank: plant + estimators, or reading the cache) and
+        ``"evaluation"`` (detectors, diagnosis, outcomes, figures).
+    """
+
+    system: System
+    held_out: Evaluation
+    in_sample: Evaluation | None
+    cases: tuple[FaultCase, ...]
+    scenario_fingerprint: str
+    scenario_matches: bool | None
+    estimators: tuple[dict[str, Any], ...]
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        doc: dict[str, Any] = {
+            "system": self.system.name,
+            "path": self.system.path,
+            "detectors": [
+                {
+                    "name": d.name,
+                    "group": d.label,
+                    "expression": d.expression,
+                    "thresholds": dict(d.thresholds),
+                    "hyp": d.hyp,
+                }
+                for d in self.system.detectors
+            ],
+            "scenario": {
+                "fingerprint": self.scenario_fingerprint,
+                "system_states": self.system.scenario,
+                "matches": self.scenario_matches,
+            },
+            "held_out": self.held_out.as_dict(),
+            "in_sample": None if self.in_sample is None else self.in_sample.as_dict(),
+            "estimators": list(self.estimators),
+            "timings": dict(self.timings),
+        }
+        return doc
+
+
+def _int(value: Any, param: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
+        raise ConfigError(f"{param} {value!r}: expected an integer >= {minimum}", param=param)
+    return int(value)
+
+
+def _evaluate_runs(
+    session: Session,
+    system: System,
+    cases: Sequence[FaultCase],
+    runs: range,
+    estimators: Sequence[Any],
+    persistence: int,
+    level: float,
+    timings: dict[str, float],
+) -> Evaluation:
+    from ehafdi.bank import Request
+
+    sc = session.scenario
+    onset, t_end, steady0 = sc.faults.onset, sc.timing.t_end, sc.timing.steady_start
+    wanted = list(system.residuals)
+    outcomes: dict[str, RunOutcomes] = {}
+    per_block = max(1, _BLOCK_CASE_RUNS // len(runs))
+    dt = None
+    for b in range(0, len(cases), per_block):
+        block = cases[b : b + per_block]
+        t0 = time.perf_counter()
+        sets = session.compute([Request(sc, c, runs, estimators, residuals=wanted) for c in block])
+        timings["residuals"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for i, case in enumerate(block):
+            sig = sets[i]
+            dt = sig.dt
+            # W = [onset, t_end): the same samples as ehafdi roc's per-run window
+            window = sig.window(onset, t_end)
+            steady = sig.window(steady0, t_end)
+            if window.stop <= window.start or steady.stop <= steady.start:
+                raise ConfigError(
+                    f"the evaluation window [{onset:g} s, {t_end:g} s) or the steady window "
+                    f"[{steady0:g} s, {t_end:g} s) holds no residual sample"
+                )
+            # decisions in W read samples from W's start minus the warm-up (trailing windows)
+            lo = max(0, min(window.start, steady.start) - system.warmup(sig.rate))
+            data = {name: sig[name][:, lo:] for name in wanted}
+            outcomes[case.label] = mode_outcomes(
+                system,
+                data,
+                fault=case.fault,
+                window=window,
+                steady=steady,
+                rate=sig.rate,
+                persistence=persistence,
+                offset=lo,
+            )
+            sets[i] = None  # release this case's residuals before the next one
+        timings["evaluation"] += time.perf_counter() - t0
+        session.progress("evaluate", min(b + per_block, len(cases)), len(cases))
+    t0 = time.perf_counter()
+    results = [
+        mode_result(
+            c.label, c.fault, c.magnitude, outcomes[c.label], system.columns, dt, level=level
+        )
+        for c in cases
+    ]
+    ev = evaluation(
+        system,
+        results,
+        runs=(runs.start, len(runs)),
+        windows={"window": (onset, t_end), "steady": (steady0, t_end)},
+        level=level,
+        persistence=persistence,
+    )
+    timings["evaluation"] += time.perf_counter() - t0
+    return ev
+
+
+def evaluate_study(
+    session: Session, system: System | str | Path, options: EvaluateOptions | None = None
+) -> EvaluateStudy:
+    """Evaluate an FDI system on held-out runs (notes/fdi-system-evaluation.md §2–§4).
+
+    Parameters
+    ----------
+    session
+        Scenario, registry, bank, executor and progress (stages ``"residuals"`` while the bank
+        builds, ``"evaluate"`` per block of cases).
+    system
+        A :class:`~ehafdi.system.System` or a system file path (checked against the session's
+        residuals).
+    options
+        :class:`EvaluateOptions`.
+
+    Raises
+    ------
+    ConfigError
+        Runs overlapping the design runs (without ``allow_overlap``), a magnitude the scenario
+        rejects, bad counts; anything :func:`check_system` raises.
+    """
+    options = options or EvaluateOptions()
+    if not isinstance(system, System):
+        system = check_system(session, system)
+    sc = session.scenario
+    runs = _int(options.runs if options.runs is not None else sc.monte_carlo.runs, "runs", 2)
+    start = _int(
+        options.runs_from if options.runs_from is not None else EVALUATION_RUNS_FROM,
+        "runs_from",
+        0,
+    )
+    persistence = _int(
+        options.persistence if options.persistence is not None else system.persistence,
+        "persistence",
+        1,
+    )
+    if not 0.0 < options.level < 1.0:
+        raise ConfigError(f"level {options.level!r}: expected a value in (0, 1)", param="level")
+    design = system.design
+    if design is not None and design.overlaps(start, runs) and not options.allow_overlap:
+        raise ConfigError(
+            f"runs_from {start}: evaluation runs {start}–{start + runs - 1} overlap the design "
+            f"runs {design.describe()} of {system.path or system.name}; choose runs from "
+            f"{design.stop} on, or allow the overlap (every figure is then labelled in-sample)",
+            param="runs_from",
+        )
+    faults = options.faults if options.faults is not None else table1_cases()
+    cases: list[FaultCase] = [NF]
+    for c in faults:
+        c = session.fault(c, "faults")
+        if c not in cases:
+            cases.append(c)
+    registry = session.registry
+    classes = registry.for_residuals(system.residuals)
+    estimators = [cls(sc) for cls in classes]
+    timings = {"residuals": 0.0, "evaluation": 0.0}
+    held = _evaluate_runs(
+        session,
+        system,
+        cases,
+        range(start, start + runs),
+        estimators,
+        persistence,
+        options.level,
+        timings,
+    )
+    ins = None
+    if options.also_in_sample:
+        if design is None:
+            raise ConfigError(
+                f"also_in_sample: {system.path or system.name} states no design runs "
+                "(a [design] table with runs_from and runs)",
+                param="also_in_sample",
+            )
+        ins = _evaluate_runs(
+            session,
+            system,
+            cases,
+            range(design.runs_from, design.stop),
+            estimators,
+            persistence,
+            options.level,
+            timings,
+        )
+    fp = sc.fingerprint()
+    return EvaluateStudy(
+        system=system,
+        held_out=held,
+        in_sample=ins,
+        cases=tuple(cases),
+        scenario_fingerprint=fp,
+        scenario_matches=None if system.scenario is None else system.scenario == fp,
+        estimators=tuple(e.fingerprint() for e in estimators),
+        timings=timings,
+    )
