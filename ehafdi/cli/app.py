@@ -23,6 +23,9 @@ COMMAND_MODULES = [
     "bank",
     "dmatrix",
     "logic",
+    "system",
+    "design",
+    "evaluate",
 ]
 
 app = typer.Typer(

@@ -38,7 +38,7 @@ from ehafdi.system import (
 if TYPE_CHECKING:
     from ehafdi.session import Session
 
-__all__ = ["DesignOptions", "DesignStudy", "DetectorDesign", "design_study"]
+__all__ = ["DesignOptions", "DesignStudy", "DetectorDesign", "design_study", "write_system"]
 
 RATES = ("run", "sample")
 
@@ -106,6 +106,10 @@ class DetectorDesign:
         The §5 choice on its grid (``choice.index`` is ``None`` when no point fits its share).
     cases
         The magnitudes its P_D was computed at (ascending within each fault).
+    roc
+        Its ROC study on the design runs (P_FA over the whole window).
+    pd
+        Case label → the P_D the choice used (within the deadline, when one is given).
     """
 
     name: str
@@ -115,6 +119,8 @@ class DetectorDesign:
     hyp_path: str | None
     choice: Choice
     cases: tuple[FaultCase, ...]
+    roc: Any = None
+    pd: Mapping[str, Interval] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -354,7 +360,7 @@ def design_study(session: Session, options: DesignOptions | None = None) -> Desi
         )
         compiled = hf.compile(residuals)
         designs.append(
-            DetectorDesign(name, group, hf.expression, source, path, choice, tuple(cases))
+            DetectorDesign(name, group, hf.expression, source, path, choice, tuple(cases), roc, pd)
         )
         if choice.index is None:
             uncovered[group_label(group)] = choice.reason()
@@ -401,3 +407,39 @@ def design_study(session: Session, options: DesignOptions | None = None) -> Desi
         scenario_fingerprint=sc.fingerprint(),
         timings=timings,
     )
+
+
+def write_system(study: DesignStudy, path: str | Path) -> Path:
+    """Write the designed system file to ``path``, atomically, after reading it back.
+
+    The text is parsed and checked (against the residuals its detectors use) before anything is
+    written; it goes to a temporary file beside ``path`` that replaces ``path`` only when
+    complete, so a failure leaves no half-written file.
+
+    Raises
+    ------
+    ConfigError
+        The folder does not exist or cannot be written.
+    """
+    import os
+    import tempfile
+
+    from ehafdi.system import system_from_toml
+
+    p = Path(path)
+    if not p.parent.is_dir():
+        raise ConfigError(f"out {p}: the folder {p.parent} does not exist", param="out")
+    text = study.toml(p.parent)
+    system_from_toml(text, str(p), study.system.residuals, p.parent)  # what we write reads back
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", dir=p.parent)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(text)
+            os.replace(tmp, p)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError as exc:
+        raise ConfigError(f"out {p}: cannot write ({exc.strerror})", param="out") from None
+    return p

@@ -188,8 +188,9 @@ def mode_result(
     detected = binomial_interval(int(np.count_nonzero(o.decision)), n, level=level)
     w0, w1 = o.window.start, o.window.stop
     n_w = w1 - w0
-    shares = o.window_counts / n_w
-    r_d = run_mean_interval(1.0 - shares[:, 0], level=level)
+    # shares from integer counts (no 1 − x rounding below 0)
+    flagged = n_w - o.window_counts[:, 0]
+    r_d = run_mean_interval(flagged / n_w, level=level)
     delay = delay_stats(o.t_d, w0, w1, dt)
     t_dt = delay_stats(o.t_dp, w0, w1, dt)
     correct = wrong = t_it = r_ti = r_fi = None
@@ -199,9 +200,9 @@ def mode_result(
         correct = binomial_interval(k_ok, n, level=level)
         wrong = binomial_interval(int(np.count_nonzero(o.decision)) - k_ok, n, level=level)
         t_it = delay_stats(o.t_i, w0, w1, dt)
-        right = shares[:, list(o.correct)].sum(axis=1) if o.correct else np.zeros(n)
-        r_ti = run_mean_interval(right, level=level)
-        r_fi = run_mean_interval(1.0 - shares[:, 0] - right, level=level)
+        right = o.window_counts[:, list(o.correct)].sum(axis=1) if o.correct else np.zeros(n)
+        r_ti = run_mean_interval(right / n_w, level=level)
+        r_fi = run_mean_interval((flagged - right) / n_w, level=level)
     return ModeResult(
         label=label,
         fault=fault,
