@@ -357,6 +357,8 @@ def design_study(session: Session, options: DesignOptions | None = None) -> Desi
             pfa,
             shares[name],
             rank=_rank_arrays(cases, pd, group),
+            # per run, many points tie at P_FA 0 and saturated P_D: prefer the most margin
+            tie=[roc.grids[0].pfa("sample").estimate] if o.rate == "run" else [],
         )
         compiled = hf.compile(residuals)
         designs.append(

@@ -7,7 +7,8 @@ among the points whose P_FA **upper confidence bound** is within its share, on d
 
 Ties (typical when the smallest magnitude is out of reach and every admissible point has the
 same P_D there, often 0) are broken by P_D at the next magnitude, and so on up the magnitudes,
-then by the smaller P_FA estimate, then by grid (C) order.
+then by the smaller P_FA estimate, then by any further tie-break arrays given (smaller first),
+then by grid (C) order.
 """
 
 from __future__ import annotations
@@ -109,6 +110,7 @@ def choose_point(
     pfa: Interval,
     share: float,
     rank: Sequence[np.ndarray] | None = None,
+    tie: Sequence[np.ndarray] = (),
 ) -> Choice:
     """The §5 choice on one detector's grid.
 
@@ -127,6 +129,10 @@ def choose_point(
         The P_D arrays to rank by, primary first (default: the estimates of ``pd`` in order).
         A detector of a group of several faults ranks by the smallest P_D over its faults at
         each magnitude rank.
+    tie
+        Further arrays to minimise, in order, after the P_FA estimate (``ehafdi design`` passes
+        the per-sample P_FA when it chooses per run: among points that tie per run, the one with
+        the most margin against false alarms); grid order decides last.
     """
     shape = tuple(len(v) for v in values)
     if not pd:
@@ -147,7 +153,12 @@ def choose_point(
     for r in ranking:
         if np.shape(r) != shape:
             raise ConfigError(f"a ranking array has shape {np.shape(r)}, grid {shape}")
-    keys = [flat, np.asarray(pfa.estimate).ravel()[flat]]
+    keys = [flat]
+    for t in reversed(list(tie)):
+        if np.shape(t) != shape:
+            raise ConfigError(f"a tie-break array has shape {np.shape(t)}, grid {shape}")
+        keys.append(np.asarray(t, float).ravel()[flat])
+    keys.append(np.asarray(pfa.estimate).ravel()[flat])
     for r in reversed(ranking):
         keys.append(-np.asarray(r, float).ravel()[flat])
     best = int(flat[np.lexsort(keys)[0]])

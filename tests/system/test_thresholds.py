@@ -59,3 +59,13 @@ def test_no_admissible_point():
     pd = {"F1": binomial_interval(np.full((3,), 60), 60)}
     ch = choose_point(("T",), (np.arange(3.0),), pd, pfa, 0.01)
     assert ch.index is None and "no grid point" in ch.reason()
+
+
+def test_tie_break_prefers_the_smaller_extra_array():
+    n = 50
+    fa = np.zeros((4,), int)  # every point admissible, P_FA 0
+    pd = {"F1": binomial_interval(np.full((4,), n), n)}  # every point P_D 1
+    extra = np.array([0.3, 0.1, 0.2, 0.1])
+    ch = choose_point(("T",), (np.arange(4.0),), pd, binomial_interval(fa, n), 0.1, tie=[extra])
+    assert ch.index == (1,)  # the smallest extra value, first in grid order among equals
+    assert choose_point(("T",), (np.arange(4.0),), pd, binomial_interval(fa, n), 0.1).index == (0,)
