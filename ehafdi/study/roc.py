@@ -18,7 +18,6 @@ per-run deadline to the end of the run.
 from __future__ import annotations
 
 import math
-import re
 import threading
 import time
 from collections.abc import Mapping, Sequence
@@ -32,16 +31,18 @@ from ehafdi.analysis.roc import (
     RATES,
     Acceptance,
     GridRoc,
-    SweepCounts,
     auc,
     case_rates,
     consec_gaussian_roc,
     per_run_rate,
     per_sample_rate,
     shift_and_sigma,
+    sweep_counts,
 )
 from ehafdi.errors import ConfigError, HypothesisError
-from ehafdi.progress import Progress
+from ehafdi.hypotheses import query
+from ehafdi.hypotheses.sweep import Sweep
+from ehafdi.paper import ROC_MAGNITUDES
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
 from ehafdi.signals import SignalSet
 
@@ -58,18 +59,12 @@ __all__ = [
     "RocStudy",
     "default_magnitudes",
     "expand_fas",
-    "residual_roc",
     "residual_roc_of",
     "residual_sweep_counts",
     "roc_of",
-    "roc_study",
 ]
 
-PAPER_MAGNITUDES: dict[str, tuple[float, ...]] = {
-    "F1": (0.07, 0.09),  # Tables 4 and 5, Figures 7 and 8
-    "F2": (2.0,),  # Figure 12
-    "F4": (60.0,),  # Figure 13
-}
+PAPER_MAGNITUDES = ROC_MAGNITUDES  # ehafdi.paper holds the paper's numbers
 """The magnitudes the paper's joint ROCs use; other faults default to their smallest Table 1 one."""
 
 
@@ -256,25 +251,6 @@ def _augment_unknown_residual(exc: HypothesisError, registry: Any) -> Hypothesis
         source=exc.source,
         filename=exc.filename,
     )
-
-
-def _consec_n(expression: str, residual: str, threshold: str) -> int | None:
-    """n of ``consec(residual > threshold, n)`` (or 1 for a bare ``residual > threshold``).
-
-    Only these two literal forms on the raw residual have the white-Gaussian ceiling; anything
-    else (``mean(residual, 30) > T``, ``abs(...)``) gets none.
-    """
-    r, t = re.escape(residual), re.escape(threshold)
-    m = re.search(rf"consec\(\s*{r}\s*>\s*(?:{t}|T)\s*,\s*(\d+)\s*\)", expression)
-    if m:
-        return int(m.group(1))
-    for m in re.finditer(rf"\b{r}\s*>\s*(?:{t}|T)\b", expression):
-        before = expression[: m.start()].rstrip()
-        # an argument of a function call (``f(Rx3 > T, ...)``, ``f(x, Rx3 > T)``) is not bare
-        if before.endswith(",") or re.search(r"\w\s*\($", before):
-            continue
-        return 1
-    return None
 
 
 def _compile_sweep_meanwhile(
@@ -471,12 +447,13 @@ def roc_of(
     t0 = time.perf_counter()
     sample_win, run_win, onset_idx = _window_slices(sets[0], window, onset, deadline)
     axes = tuple(grid)
-    # the ceiling's residual: the one compared with the first swept threshold (Tx3 → Rx3)
-    residual = "R" + axes[0][1:]
+    # the ceiling: a top-level consec(R > T, n) (or R > T) test on the residual the first swept
+    # threshold is compared with (asked of the checked tree, not of the text)
+    residual = query.residual_of(compiled, axes[0])
     n_consec = None
-    if residual in compiled.residuals:
-        n_consec = _consec_n(hyp.expression, residual, axes[0])
-    counts: dict[str, tuple[SweepCounts, SweepCounts]] = {}
+    if residual is not None:
+        n_consec = query.consec_length(compiled, residual, axes[0], sets[0].rate)
+    counts: dict[str, tuple[Sweep, Sweep]] = {}
     ceiling_data: dict[str, np.ndarray] = {}
     progress = session.progress
     for i, case in enumerate(all_cases):
@@ -494,16 +471,8 @@ def roc_of(
                 part, grid, window=slice(win.start - lo, win.stop - lo), rate=sig.rate
             )
             first = np.where(np.asarray(sw.first) >= 0, np.asarray(sw.first) + lo, -1)
-            per.append(
-                SweepCounts(
-                    tuple(sw.axes),
-                    tuple(np.asarray(v, float) for v in sw.values),
-                    np.asarray(sw.alarms),
-                    first,
-                    win,
-                    sig.dt,
-                )
-            )
+            # the same Sweep, its indices absolute in the case's residuals, with their period
+            per.append(replace(sw, first=first, window=(win.start, win.stop), dt=sig.dt))
         counts[case.label] = (per[0], per[1])
         if n_consec is not None:
             ceiling_data[case.label] = np.array(sig[residual][:, sample_win])
@@ -554,7 +523,7 @@ def roc_of(
 
 def residual_sweep_counts(
     values: np.ndarray, thresholds: np.ndarray, window: slice, dt: float, threshold: str = "T"
-) -> SweepCounts:
+) -> Sweep:
     """Sweep counts of ``values > T`` for every ``T`` at once (one sort per run).
 
     Parameters
@@ -568,7 +537,7 @@ def residual_sweep_counts(
 
     Returns
     -------
-    SweepCounts
+    Sweep
         One axis named ``threshold``.
     """
     x = np.asarray(values, float)[:, window]
@@ -584,7 +553,7 @@ def residual_sweep_counts(
         alarms[r] = n - np.searchsorted(xs[r], t, side="right")
         idx = np.searchsorted(runmax[r], t, side="right")
         first[r] = np.where(idx < n, window.start + idx, -1)
-    return SweepCounts((threshold,), (t,), alarms, first, window, dt)
+    return sweep_counts((threshold,), (t,), alarms, first, window, dt)
 
 
 @dataclass(frozen=True, eq=False)
@@ -693,7 +662,7 @@ def residual_roc_of(
     maxima = np.concatenate([s[residual][:, run_win].max(axis=1) for s in sets])
     q = np.linspace(0.0, 1.0, n_thresholds)
     grid = np.unique(np.concatenate([np.quantile(pooled, q), np.quantile(maxima, q)]))
-    name = "T" + residual[1:] if residual.startswith("R") else "T" + residual
+    name = query.threshold_name(residual)
     rates: dict[str, dict[str, Any]] = {}
     for c, s in zip(cases, sets, strict=True):
         sc = residual_sweep_counts(s[residual], grid, sample_win, s.dt, name)
@@ -715,70 +684,4 @@ def residual_roc_of(
         windows={"sample": tuple(window), "run": (onset, onset + deadline)},
         estimator=est.fingerprint(),
         timings={"residuals": t_res, "rates": time.perf_counter() - t0},
-    )
-
-
-def roc_study(
-    hyp: Any,
-    *,
-    scenario: Scenario | None = None,
-    options: RocOptions | None = None,
-    registry: Any = None,
-    bank: Any = None,
-    executor: Any = None,
-    progress: Progress | None = None,
-) -> RocStudy:
-    """:func:`roc_of` on a :class:`~ehafdi.session.Session` made of these arguments.
-
-    Kept for scripts written before the Session; ``Session(...).roc(hyp, options)`` is the same.
-    ``executor`` ``None`` computes missing chunks in this process, as before.
-    """
-    from ehafdi.session import Session
-
-    s = Session(
-        scenario,
-        registry=registry,
-        bank=bank,
-        executor=executor,
-        jobs=1 if executor is None else None,
-        progress=progress,
-    )
-    return s.roc(hyp, options)
-
-
-def residual_roc(
-    residual: str,
-    faults: Sequence[FaultCase],
-    *,
-    scenario: Scenario | None = None,
-    runs: int | None = None,
-    window: tuple[float, float] | None = None,
-    deadline: float | None = None,
-    n_thresholds: int = 201,
-    level: float = 0.95,
-    registry: Any = None,
-    bank: Any = None,
-    executor: Any = None,
-    progress: Progress | None = None,
-) -> ResidualRoc:
-    """:func:`residual_roc_of` on a :class:`~ehafdi.session.Session` made of these arguments."""
-    from ehafdi.session import Session
-
-    s = Session(
-        scenario,
-        registry=registry,
-        bank=bank,
-        executor=executor,
-        jobs=1 if executor is None else None,
-        progress=progress,
-    )
-    return residual_roc_of(
-        s,
-        residual,
-        faults,
-        runs=runs,
-        window=window,
-        deadline=deadline,
-        n_thresholds=n_thresholds,
-        level=level,
     )
