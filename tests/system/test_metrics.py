@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.stats import binomtest
 
-from ehafdi.analysis.roc import SweepCounts, per_run_rate
+from ehafdi.analysis.roc import per_run_rate
 from ehafdi.hypotheses import compile_hypothesis
 from ehafdi.system import (
     false_alarms_per_hour,
@@ -44,8 +44,7 @@ def test_nf_per_run_false_alarm_equals_the_roc_per_run_pfa(threshold):
     hyp = compile_hypothesis("consec(Rx3 > Tx3, 2)", ["Rx3"])
     grid = np.array([threshold - 0.5, threshold, threshold + 0.5])
     sw = hyp.sweep({"Rx3": x}, {"Tx3": grid}, window=W, rate=RATE)
-    counts = SweepCounts.from_sweep(sw, W, 1 / RATE)
-    roc = per_run_rate(counts)
+    roc = per_run_rate(sw)
     assert float(res.detected.estimate) == float(roc.estimate[1])
     assert float(res.detected.lo) == float(roc.lo[1])
     assert float(res.detected.hi) == float(roc.hi[1])
