@@ -1,0 +1,133 @@
+"""Benchmark ``ehafdi evaluate`` and ``ehafdi design``: cold and warm wall time, CPU time, cases/s.
+
+Every end-to-end figure comes from the real command line in a subprocess (start-up, imports and
+numba compilation counted). *Cold* = a fresh bank directory and a fresh ``NUMBA_CACHE_DIR``;
+*warm* = the same command again. CPU seconds of the process tree are printed beside wall seconds:
+on a machine shared with other work the wall time grows, the CPU time much less. Where the time
+goes: the study's own ``timings`` (bank vs evaluation), and the bank's share split into plant and
+estimators by timing both, in this process, on one chunk of 8 runs (numba compiled first).
+
+    python bench/bench_system.py                                  # paper.toml, 400 runs, all
+    python bench/bench_system.py --runs 40 --skip-design          # fewer runs (say so!)
+    python bench/bench_system.py --system hypotheses/systems/paper_abs.toml --skip-cold
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER_HYPS = ["dh1.hyp", "dh2.hyp", "f3.hyp", "f5.hyp"]
+
+
+def run(args: list[str], env: dict[str, str]) -> tuple[float, float, dict]:
+    """Wall seconds, CPU seconds (children, user + sys) and the JSON output of one command."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t = time.perf_counter()
+    proc = subprocess.run(["ehafdi", *args], capture_output=True, text=True, env=env, cwd=ROOT)
+    wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise SystemExit(f"ehafdi {' '.join(args)} failed:\n{proc.stderr}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu, json.loads(proc.stdout)
+
+
+def split_bank_time() -> dict[str, float]:
+    """CPU seconds per case-run of the plant and of E1-E3, on 8 runs (after a compile pass)."""
+    from ehafdi.estimators.registry import load_registry
+    from ehafdi.plant import simulate
+    from ehafdi.scenario import FaultCase, Scenario
+
+    sc = Scenario()
+    reg = load_registry()
+    ests = [reg.get(n)(sc) for n in ("E1", "E2", "E3")]
+    case = FaultCase("F1", 0.11)
+    sim = simulate(sc, case, runs=8)  # compile
+    for e in ests:
+        e.run(sim.measurements)
+    t = time.process_time()
+    sim = simulate(sc, case, runs=8)
+    plant = (time.process_time() - t) / 8
+    t = time.process_time()
+    for e in ests:
+        e.run(sim.measurements)
+    est = (time.process_time() - t) / 8
+    return {"plant_cpu_s_per_run": plant, "estimators_cpu_s_per_run": est}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--system", default="hypotheses/systems/paper.toml")
+    ap.add_argument("--runs", type=int, default=400, help="runs per case (default 400)")
+    ap.add_argument("--jobs", type=int, default=None)
+    ap.add_argument("--warm", type=int, default=3, help="warm repetitions")
+    ap.add_argument("--skip-cold", action="store_true")
+    ap.add_argument("--skip-design", action="store_true")
+    ap.add_argument("--skip-split", action="store_true")
+    a = ap.parse_args()
+    jobs = ["--jobs", str(a.jobs)] if a.jobs else []
+    with open("/proc/loadavg") as fh:
+        load = fh.read().split()[:3]
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"python {sys.version.split()[0]}, load average at start {' '.join(load)}"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ)
+        env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba")
+        bank = str(Path(tmp) / "bank")
+        ev = ["evaluate", a.system, "--runs", str(a.runs), "--json", "--cache-dir", bank, *jobs]
+        cases = None
+        if not a.skip_cold:
+            wall, cpu, doc = run(ev, env)
+            cases = len(doc["held_out"]["modes"])
+            t = doc["timings"]
+            print(
+                f"evaluate cold: {wall:.1f} s wall, {cpu:.1f} s CPU, {cases} cases × {a.runs} "
+                f"runs = {cases * a.runs} case-runs, {cases * a.runs / wall:.1f} case-runs/s; "
+                f"bank {t['residuals']:.1f} s, evaluation {t['evaluation']:.1f} s"
+            )
+        for i in range(a.warm):
+            wall, cpu, doc = run(ev, env)
+            cases = len(doc["held_out"]["modes"])
+            t = doc["timings"]
+            print(
+                f"evaluate warm {i + 1}: {wall:.1f} s wall, {cpu:.1f} s CPU, "
+                f"{cases / wall:.2f} cases/s; bank read {t['residuals']:.1f} s, "
+                f"evaluation {t['evaluation']:.1f} s"
+            )
+        if not a.skip_design:
+            env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba-design")
+            dbank = str(Path(tmp) / "bank-design")
+            hyps = [x for h in PAPER_HYPS for x in ("--hyp", f"hypotheses/{h}")]
+            de = ["design", *hyps, "--runs", str(a.runs), "--json", "--cache-dir", dbank, *jobs]
+            for label in ("cold", "warm"):
+                wall, cpu, doc = run(de, env)
+                t = doc["timings"]
+                print(
+                    f"design --hyp (paper's four) {label}: {wall:.1f} s wall, {cpu:.1f} s CPU; "
+                    f"ROC studies {t['roc']:.1f} s"
+                )
+    if not a.skip_split:
+        s = split_bank_time()
+        tot = s["plant_cpu_s_per_run"] + s["estimators_cpu_s_per_run"]
+        print(
+            f"bank compute per case-run (in-process, 8 runs): plant "
+            f"{s['plant_cpu_s_per_run'] * 1000:.0f} ms CPU ({100 * s['plant_cpu_s_per_run'] / tot:.0f} %), "
+            f"E1-E3 {s['estimators_cpu_s_per_run'] * 1000:.0f} ms CPU "
+            f"({100 * s['estimators_cpu_s_per_run'] / tot:.0f} %)"
+        )
+
+
+if __name__ == "__main__":
+    main()
