@@ -235,16 +235,32 @@ def _load(hyp: Any) -> Any:
 
 
 def _rank_arrays(
-    cases: Sequence[FaultCase], pd: Mapping[str, Interval], group: Sequence[str]
-) -> list[np.ndarray]:
-    """Ranking keys: at each magnitude rank, the smallest P_D over the group's faults."""
+    cases: Sequence[FaultCase],
+    pd: Mapping[str, Interval],
+    group: Sequence[str],
+    admissible: np.ndarray,
+    target: float = 0.9,
+) -> tuple[list[np.ndarray], str]:
+    """Ranking keys and the magnitude of interest they start from.
+
+    At each magnitude rank (ascending size within each fault) the key is the smallest P_D over
+    the group's faults. The magnitude of interest is the smallest rank at which some admissible
+    point reaches ``target`` on the lower bound of that smallest P_D (the smallest magnitude the
+    detector can be made to detect within its share), else the largest rank; the keys go from it
+    upwards, then downwards from the rank below it.
+    """
     by_fault = {f: [c for c in cases if c.fault == f] for f in group}
     depth = max(len(v) for v in by_fault.values())
-    keys = []
+    est, low, labels = [], [], []
     for i in range(depth):
-        arrays = [pd[v[i].label].estimate for v in by_fault.values() if i < len(v)]
-        keys.append(np.minimum.reduce(arrays))
-    return keys
+        at = [v[i] for v in by_fault.values() if i < len(v)]
+        est.append(np.minimum.reduce([pd[c.label].estimate for c in at]))
+        low.append(np.minimum.reduce([pd[c.label].lo for c in at]))
+        labels.append(at[0].label if len(at) == 1 else "/".join(c.label for c in at))
+    reach = [bool(np.any(lo[admissible] >= target)) for lo in low]
+    start = reach.index(True) if any(reach) else depth - 1
+    order = [*range(start, depth), *range(start - 1, -1, -1)]
+    return [est[i] for i in order], labels[start]
 
 
 def design_study(session: Session, options: DesignOptions | None = None) -> DesignStudy:
@@ -350,13 +366,15 @@ def design_study(session: Session, options: DesignOptions | None = None) -> Desi
             pd = {g.target: g.pd("run") for g in late.grids}
         timings["roc"] += time.perf_counter() - t0
         pfa = roc.grids[0].pfa(o.rate)
+        rank, focus = _rank_arrays(cases, pd, group, np.asarray(pfa.hi) <= shares[name])
         choice = choose_point(
             roc.grids[0].axes,
             roc.grids[0].values,
             pd,
             pfa,
             shares[name],
-            rank=_rank_arrays(cases, pd, group),
+            rank=rank,
+            focus=focus,
             # per run, many points tie at P_FA 0 and saturated P_D: prefer the most margin
             tie=[roc.grids[0].pfa("sample").estimate] if o.rate == "run" else [],
         )

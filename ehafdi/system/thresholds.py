@@ -76,6 +76,7 @@ class Choice:
     pd: Mapping[str, tuple[float, float, float]]
     admissible: int
     grid_size: int
+    focus: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -86,6 +87,7 @@ class Choice:
             "pd": {k: {"estimate": v[0], "lo": v[1], "hi": v[2]} for k, v in self.pd.items()},
             "admissible": self.admissible,
             "grid_size": self.grid_size,
+            "focus": self.focus,
         }
 
     def reason(self) -> str:
@@ -95,8 +97,9 @@ class Choice:
                 f"no grid point has a P_FA upper bound ≤ {self.share:.4g} "
                 f"(of {self.grid_size}); widen the sweep or raise the budget"
             )
-        first = next(iter(self.pd))
-        est = self.pd[first][0]
+        labels = [x for x in (self.focus or "").split("/") if x in self.pd]
+        first = self.focus if labels else next(iter(self.pd))
+        est = min(self.pd[x][0] for x in labels or [first])
         return (
             f"largest P_D at {first} ({est:.3f}) among {self.admissible} of {self.grid_size} "
             f"points with P_FA upper bound ≤ {self.share:.4g} (this one: {self.pfa_hi:.4f})"
@@ -111,6 +114,7 @@ def choose_point(
     share: float,
     rank: Sequence[np.ndarray] | None = None,
     tie: Sequence[np.ndarray] = (),
+    focus: str | None = None,
 ) -> Choice:
     """The §5 choice on one detector's grid.
 
@@ -133,6 +137,9 @@ def choose_point(
         Further arrays to minimise, in order, after the P_FA estimate (``ehafdi design`` passes
         the per-sample P_FA when it chooses per run: among points that tie per run, the one with
         the most margin against false alarms); grid order decides last.
+    focus
+        The label of the magnitude the ranking starts from (named in :meth:`Choice.reason`;
+        default the first of ``pd``).
     """
     shape = tuple(len(v) for v in values)
     if not pd:
@@ -146,7 +153,7 @@ def choose_point(
     flat = np.flatnonzero(ok)
     size = int(np.prod(shape))
     if flat.size == 0:
-        return Choice(None, {}, share, np.nan, np.nan, np.nan, {}, 0, size)
+        return Choice(None, {}, share, np.nan, np.nan, np.nan, {}, 0, size, focus)
     # lexsort: the last key is the primary one — P_D at the smallest magnitude (descending),
     # then at the next magnitudes, then the smaller P_FA, then grid order
     ranking = [iv.estimate for iv in pd.values()] if rank is None else list(rank)
@@ -176,4 +183,5 @@ def choose_point(
         },
         admissible=int(flat.size),
         grid_size=size,
+        focus=focus,
     )

@@ -53,15 +53,16 @@ def test_design_follows_the_rule_by_brute_force(session, designed):
         for idx in itertools.product(*(range(len(v)) for v in roc.grids[0].values)):
             if pfa_run.hi[idx] > share:
                 continue
-            # largest of the smallest P_D over the group's faults, then smaller P_FA per run,
-            # then per sample, then grid order
+            # one magnitude per fault: the largest of the smallest P_D over the group's faults,
+            # then smaller P_FA per run, then per sample, then grid order
             k = (-min(p[idx] for p in pds), pfa_run.estimate[idx], pfa_sample.estimate[idx])
             if key is None or k < key:
                 best, key = idx, k
         assert d.choice.index == best, d.name
         assert d.choice.pfa_hi <= share
+        g0 = roc.grids[0]
         assert d.choice.thresholds == {
-            a: float(v[i]) for a, v, i in zip(roc.grids[0].axes, roc.grids[0].values, best)
+            a: float(v[i]) for a, v, i in zip(g0.axes, g0.values, best, strict=True)
         }
 
 
@@ -79,9 +80,7 @@ def test_written_system_reads_back(designed, tmp_path):
 def test_evaluate_in_sample_obeys_the_union_bound(session, designed):
     sy = designed.system
     faults = tuple(FaultCase(f, m) for f, ms in MAGS.items() for m in ms)
-    st = evaluate_study(
-        session, sy, EvaluateOptions(faults=faults, runs=RUNS, also_in_sample=True)
-    )
+    st = evaluate_study(session, sy, EvaluateOptions(faults=faults, runs=RUNS, also_in_sample=True))
     ins, held = st.in_sample, st.held_out
     assert ins.in_sample and not held.in_sample
     assert held.runs == (10_000, RUNS) and ins.runs == (0, RUNS)
@@ -116,3 +115,27 @@ def test_single_detector_system_matches_its_roc(session, designed, tmp_path):
     assert (float(m.detected.estimate), float(m.detected.lo), float(m.detected.hi)) == (e, lo, hi)
     assert float(st.held_out.nf.detected.estimate) == d.choice.pfa
     assert np.isclose(float(m.correct.estimate), e)
+
+
+def test_rank_starts_at_the_smallest_reachable_magnitude():
+    """Keys start at the smallest magnitude where some admissible point has P_D lo >= 0.9, go
+    up, then down from below it; a group ranks by the smaller P_D of its faults."""
+    from ehafdi.analysis.intervals import binomial_interval
+    from ehafdi.study.design import _rank_arrays
+
+    n = 100
+    cases = [
+        FaultCase("F2", 1.0),
+        FaultCase("F2", 2.0),
+        FaultCase("F4", 20.0),
+        FaultCase("F4", 40.0),
+    ]
+    # two grid points; point 1 is not admissible
+    counts = {"F2=+1": [10, 99], "F2=+2": [99, 100], "F4=+20": [5, 100], "F4=+40": [98, 100]}
+    pd = {k: binomial_interval(np.array(v), n) for k, v in counts.items()}
+    admissible = np.array([True, False])
+    keys, focus = _rank_arrays(cases, pd, ("F2", "F4"), admissible)
+    assert focus == "F2=+2/F4=+40"  # rank 0 is reached only by the inadmissible point
+    assert [k.tolist() for k in keys] == [[0.98, 1.0], [0.05, 0.99]]
+    keys, focus = _rank_arrays(cases, pd, ("F2", "F4"), np.array([False, False]))
+    assert focus == "F2=+2/F4=+40"  # nothing reachable: the largest rank
