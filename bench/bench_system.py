@@ -10,6 +10,7 @@ estimators by timing both, in this process, on one chunk of 8 runs (numba compil
     python bench/bench_system.py                                  # paper.toml, 400 runs, all
     python bench/bench_system.py --runs 40 --skip-design          # fewer runs (say so!)
     python bench/bench_system.py --system hypotheses/systems/paper_abs.toml --skip-cold
+    python bench/bench_system.py --bank DIR --runs 200 --skip-design   # warm on an existing bank
 """
 
 from __future__ import annotations
@@ -74,6 +75,9 @@ def main() -> None:
     ap.add_argument("--skip-cold", action="store_true")
     ap.add_argument("--skip-design", action="store_true")
     ap.add_argument("--skip-split", action="store_true")
+    ap.add_argument(
+        "--bank", default=None, help="reuse this bank directory for the warm runs (no cold run)"
+    )
     a = ap.parse_args()
     jobs = ["--jobs", str(a.jobs)] if a.jobs else []
     with open("/proc/loadavg") as fh:
@@ -85,10 +89,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ)
         env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba")
-        bank = str(Path(tmp) / "bank")
+        bank = a.bank or str(Path(tmp) / "bank")
         ev = ["evaluate", a.system, "--runs", str(a.runs), "--json", "--cache-dir", bank, *jobs]
         cases = None
-        if not a.skip_cold:
+        if not a.skip_cold and a.bank is None:
             wall, cpu, doc = run(ev, env)
             cases = len(doc["held_out"]["modes"])
             t = doc["timings"]
