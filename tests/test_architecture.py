@@ -19,10 +19,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1] / "ehafdi"
 
-# Circles that another branch removes (hypotheses/ belongs to the sequential-detector work, which
-# breaks both). The lead empties this set when that branch is merged; a circle not listed here
-# fails, and a listed one that no longer exists fails too (so the list cannot go stale).
-KNOWN_CIRCLES: set[frozenset[str]] = set()  # hypotheses' two circles are broken (issue 13's branch)
+# Circles tolerated for now: none. A circle not listed here fails, and a listed one that no longer
+# exists fails too (so the list cannot go stale).
+KNOWN_CIRCLES: set[frozenset[str]] = set()
 
 # layer → the ehafdi layers it may import (besides itself). ``session`` is ehafdi/session.py.
 CLI_MAY_IMPORT = {"study", "reports", "scenario", "errors", "session"}
@@ -30,6 +29,7 @@ CLI_MAY_IMPORT = {"study", "reports", "scenario", "errors", "session"}
 FORBIDDEN = {
     "analysis": {"plant", "estimators", "bank", "study", "cli", "session"},
     "hypotheses": {"plant", "estimators", "bank", "study", "cli", "session"},
+    "system": {"plant", "estimators", "bank", "study", "cli", "session", "reports"},
     "reports": {"study", "bank", "cli", "session"},
     "study": {"cli"},
     "bank": {"study", "cli", "session"},
@@ -182,7 +182,7 @@ def test_cli_imports_only_study_reports_scenario_errors_and_the_session(graph):
     assert not bad, bad
 
 
-@pytest.mark.parametrize("src", ["analysis", "hypotheses", "reports"])
+@pytest.mark.parametrize("src", ["analysis", "hypotheses", "system", "reports"])
 def test_lower_layers_import_nothing_above_them(graph, src):
     bad = [v for v in layer_violations(graph) if layer(v.split(" -> ")[0]) == src]
     assert not bad, bad
