@@ -1,7 +1,7 @@
 """The lane kernel (runs in SIMD lanes) against the scalar kernel: the same bytes, whatever the split.
 
-``engine.run_filter(kernel="scalar")`` runs :func:`_kernels.dekf_runs` one run at a time, the
-reference; ``kernel="lanes"`` runs :func:`_lanes.dekf_lanes` on groups of ``_lanes.L`` runs. Every
+``engine.run_filter(kernel="scalar")`` runs :func:`_filter.dekf` one run at a time, the
+reference; ``kernel="lanes"`` runs the same source compiled for groups of ``L`` runs. Every
 output must be byte-identical (``tobytes``), not close: the lane kernel performs each run's IEEE
 operations in the scalar kernel's order, so any difference is a bug. Batches of 3, 9 and 11 runs
 leave a partial (padded) last group.
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ehafdi.errors import ConfigError
-from ehafdi.estimators.dekf import E1, E2, E3, _lanes, engine
+from ehafdi.estimators.dekf import E1, E2, E3, _filter, engine
 from ehafdi.plant import simulate
 from ehafdi.scenario import NF, FaultCase, Scenario
 
@@ -98,14 +98,15 @@ def test_a_run_has_the_same_bits_alone_in_any_lane_and_thread_split(sims):
 def test_estimators_pick_the_lanes_for_batches(sims, monkeypatch):
     """E1-E3's run and run_many on a batch go through the lane kernel; a single run does not."""
     calls = []
-    real = _lanes.dekf_lanes
+    real = _filter.dekf
 
     class Spy:
         def __call__(self, *a):
-            calls.append(a[0])
+            if a[2].ndim == 2:  # the lane kind, (0, L)
+                calls.append(a[0])
             return real(*a)
 
-    monkeypatch.setattr(_lanes, "dekf_lanes", Spy())
+    monkeypatch.setattr(_filter, "dekf", Spy())
     m = sims["F4"].measurements
     E3(SC).run(m)
     assert calls and sorted(calls) == list(range(len(calls)))  # one call per thread (≤ 2 groups)
@@ -129,7 +130,7 @@ def test_kernel_choice_is_validated(sims):
     kw, y, u = _problem(E3, "default", "dual", sims["NF"], 3)
     with pytest.raises(ConfigError, match="kernel must be"):
         engine.run_filter(**kw, y=y, u=u, kernel="simd")
-    with pytest.raises(ConfigError, match="lane kernel runs E1-E3 without truth"):
+    with pytest.raises(ConfigError, match="lane kernel runs without truth"):
         engine.run_filter(**kw, y=y, u=u, kernel="lanes", store_x=True)
     # the truth and stored-state paths fall back to the scalar kernel under "auto"
     res = engine.run_filter(**kw, y=y[:, :200], u=u[:, :200], store_x=True)

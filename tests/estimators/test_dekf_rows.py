@@ -1,6 +1,6 @@
 """The scalar kernel's row-vector helpers: masked row access and the row-wise matrix product.
 
-``_kernels._matmul_rows`` must give the bytes of the plain triple loop ``_kernels._matmul`` (each
+``_filter._matmul_rows`` must give the bytes of the plain triple loop ``_filter._mm`` (each
 element summed from 0.0 in ascending ``q``) for any shape, including rows longer than one lane
 vector and rows that end inside one; and numpy's product to rounding. ``ldm`` / ``stm`` must read
 and write exactly ``cnt`` elements of a row: the elements after them (the next row, or memory past
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from numba import njit
 
-from ehafdi.estimators.dekf import _kernels
-from ehafdi.estimators.dekf._lanes import L, ldm, stm
+from ehafdi.estimators.dekf import _filter
+from ehafdi.estimators.dekf._simd import L, ldm, stm
 
 SHAPES = [(1, 1, 1), (2, 2, 2), (6, 6, 6), (2, 6, 6), (6, 6, 2), (5, 5, 5), (7, 3, 8), (3, 9, 9),
           (11, 9, 13), (12, 12, 12), (4, 16, 17)]  # fmt: skip
@@ -27,8 +27,8 @@ def test_matmul_rows_is_the_triple_loop(n, k, m):
     B = rng.standard_normal((k, m)) * 10.0 ** rng.integers(-6, 7, (k, m))
     ref = np.full((n, m), np.nan)
     out = np.full((n, m), np.nan)
-    _kernels._matmul(A, B, ref)
-    _kernels._matmul_rows(A, B, out)
+    _filter._mm(A, B, ref)
+    _filter._matmul_rows(A, B, out)
     assert out.tobytes() == ref.tobytes()
     # and numpy's product, to rounding: |error| ≤ k·eps·Σ|a||b| per element
     bound = k * np.finfo(float).eps * (np.abs(A) @ np.abs(B))
@@ -40,9 +40,9 @@ def test_matmul_rows_into_a_wider_output_leaves_its_other_columns():
     rng = np.random.default_rng(1)
     H, P = rng.standard_normal((2, 6)), rng.standard_normal((6, 6))
     out = np.full((2, 8), 7.0)
-    _kernels._matmul_rows(H, P, out)
+    _filter._matmul_rows(H, P, out)
     ref = np.zeros((2, 6))
-    _kernels._matmul(H, P, ref)
+    _filter._mm(H, P, ref)
     assert out[:, :6].tobytes() == ref.tobytes()
     assert np.all(out[:, 6:] == 7.0)
 

@@ -1,8 +1,8 @@
 """Validating wrappers around the dual EKF kernels.
 
 :func:`run_filter` checks shapes, dtypes and values, allocates the outputs and calls
-:func:`ehafdi.estimators.dekf._kernels.dekf_runs` or, for a batch, the same filter in SIMD lanes,
-:func:`ehafdi.estimators.dekf._lanes.dekf_lanes` (one call per thread; the same bits).
+:func:`ehafdi.estimators.dekf._filter.dekf` one run at a time or, for a batch, on groups of runs
+in SIMD lanes (one call per thread; the same bits: one source compiled for both kinds).
 :func:`discrete_step` and :func:`van_loan`
 expose one discrete step of a model and its van Loan noise (used by the tests and the benchmark).
 numba is imported only when one of these runs.
@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ehafdi.errors import ConfigError
+from ehafdi.estimators.dekf.model import DekfModel
 
 __all__ = [
     "FilterResult",
@@ -115,19 +116,19 @@ def van_loan(
     numpy.ndarray
         ``Q_d``, shape ``(n, n)``.
     """
-    from ehafdi.estimators.dekf import _kernels
+    from ehafdi.estimators.dekf import _filter
 
     A = _f64(A, "A", (None, None))
     n = A.shape[0]
     Qc = _f64(Qc, "Qc", (n, n))
     scale = balance_scale(A) if scale is None else _f64(scale, "scale", (n,))
     Qd = np.zeros((n, n))
-    _kernels.vanloan(A, Qc, float(T), scale, Qd, np.zeros((9 * n, n)))
+    _filter.vanloan(A, Qc, float(T), scale, Qd, np.zeros((9 * n, n)))
     return Qd
 
 
 def discrete_step(
-    model: int,
+    model: DekfModel,
     prm: np.ndarray,
     x: np.ndarray,
     u0: float,
@@ -146,18 +147,24 @@ def discrete_step(
     Z : numpy.ndarray
         ``[Φ | G | Γ₀ | Γ₁] = ∂x_next/∂[x, θ, u0, u1]``, shape ``(n, n + p + 2)``.
     """
-    from ehafdi.estimators.dekf import _kernels
+    from ehafdi.estimators.dekf import _filter
+    from ehafdi.estimators.dekf._simd import L
 
-    x = _f64(x, "x", (None,))
-    theta = _f64(theta, "theta", (None,))
+    _check_model(model)
+    x = _f64(x, "x", (model.n_states,))
+    theta = _f64(theta, "theta", (model.n_params,))
     n, p = x.shape[0], theta.shape[0]
+    prm = _f64(prm, "prm", (None,))
     xo = np.zeros(n)
     c = n + p + 2
-    Z = np.zeros((n, -(-c // _kernels.L), _kernels.L))  # rows of lane vectors (padded)
-    w = _kernels.rk4_work(n, p, c)
-    _kernels.rk4_tl(
-        int(model), x, float(u0), float(u1), bool(linear_input), theta,
-        _f64(prm, "prm", (None,)), float(T), int(substeps), c, xo, Z, w,
+    Z = np.zeros((n, -(-c // L), L))  # rows of lane vectors (padded)
+    w = _filter.rk4_work(x, n, p, c)
+    aux = np.zeros(max(model.n_aux, 1))
+    _filter.eval_fj(model, x, float(u0), theta, prm, aux, np.zeros(n), np.zeros((n, n)),
+                    np.zeros((n, p)), np.zeros(n))  # fmt: skip
+    _filter.rk4_tl(
+        model, x, float(u0), float(u1), bool(linear_input), theta, aux, prm, float(T),
+        int(substeps), c, xo, Z, w,
     )  # fmt: skip
     return xo, Z.reshape((n, -1))[:, :c].copy()
 
@@ -167,9 +174,14 @@ def state_size(n: int, p: int) -> int:
     return n + p + n * n + p * p + n * p + (n + p) ** 2 + n * n
 
 
+def _check_model(model: object) -> None:
+    if not isinstance(model, DekfModel):
+        raise ConfigError(f"dual EKF: model must be a DekfModel, got {model!r}")
+
+
 def run_filter(
     *,
-    model: int,
+    model: DekfModel,
     prm: np.ndarray,
     H: np.ndarray,
     R: np.ndarray,
@@ -201,7 +213,7 @@ def run_filter(
     Parameters
     ----------
     model
-        Model id (:mod:`ehafdi.estimators.dekf.models`).
+        The model declaration (:mod:`ehafdi.estimators.dekf.models`, or a plugin's).
     prm
         Packed model parameters, shape ``(n_prm,)``.
     H, R
@@ -244,24 +256,26 @@ def run_filter(
         state at sample ``K``, giving the bits of a run over all of ``y`` (cases of one simulation
         that agree up to a fault's onset share their prefix this way).
     kernel
-        ``"lanes"``: :func:`~ehafdi.estimators.dekf._lanes.dekf_lanes`, runs in groups of
-        ``_lanes.L`` SIMD lanes (E1-E3 only, no truth, no stored states); ``"scalar"``:
-        :func:`~ehafdi.estimators.dekf._kernels.dekf_runs`, one run at a time; ``"auto"``
-        (default): the lanes for at least :data:`LANES_MIN_RUNS` runs where they apply. Both
-        give the same bits.
+        ``"lanes"``: :func:`~ehafdi.estimators.dekf._filter.dekf` on groups of ``L`` runs in
+        SIMD lanes (no truth, no stored states); ``"scalar"``: the same function one run at a
+        time; ``"auto"`` (default): the lanes for at least :data:`LANES_MIN_RUNS` runs where
+        they apply. Both give the same bits.
 
     Returns
     -------
     FilterResult
     """
-    from ehafdi.estimators.dekf import _kernels, models
+    from ehafdi.estimators.dekf import _filter
+    from ehafdi.estimators.dekf._simd import L, check_toolchain
 
+    check_toolchain()
+    _check_model(model)
     if mode not in MODES:
         raise ConfigError(f"dual EKF: mode must be one of {sorted(MODES)}, got {mode!r}")
     prm = _f64(prm, "prm", (None,))
-    x0 = _f64(x0, "x0", (None,))
+    x0 = _f64(x0, "x0", (model.n_states,))
     n = x0.shape[0]
-    theta0 = _f64(theta0, "theta0", (None,))
+    theta0 = _f64(theta0, "theta0", (model.n_params,))
     p = theta0.shape[0]
     y = _f64(y, "y", (None, None, None))
     n_runs, N, m = y.shape
@@ -281,10 +295,7 @@ def run_filter(
     if Ru < 0:
         raise ConfigError(f"dual EKF: input-noise variance must be ≥ 0, got {Ru}")
     if scale is None:
-        A = np.zeros((n, n))
-        # model_fj (f unused) rather than model_jac: the kernel the filter compiles anyway
-        models.model_fj(model, x0, float(u[0, 0]) if N else 0.0, theta0, prm, np.zeros(n), A,
-                        np.zeros((n, p)), np.zeros(n))  # fmt: skip
+        A = model.jacobians(x0, float(u[0, 0]) if N else 0.0, theta0, prm)[1]
         scale = balance_scale(A) if np.any(A) else np.ones(n)
     scale = _f64(scale, "scale", (n,))
     use_truth = truth_x is not None
@@ -330,33 +341,24 @@ def run_filter(
         for dst, src in pairs:
             dst[:, :k0] = src
     state_out = np.zeros((n_runs if save_state else 1, S))
-    # the kernels' argument lists: the model and data, [truth], outputs, [states], checkpoints
-    head = (
-        int(model), prm, H, R, Qc, float(Ru), x0, P0, theta0, Pw0, Qw, y, u, float(T),
-        int(substeps), bool(linear_input), MODES[mode], int(qd_every), scale,
-    )  # fmt: skip
-    truth = (truth_x, truth_theta, use_truth, bool(store_x))
-    outputs = (innov, nis, theta, sig)
-    states = (xpost, xsd, nees, nees_par)
-    checkpoints = (k0, state_in, N if save_state else -1, state_out)
-    args = head + truth + outputs + states + checkpoints
     import numba
 
     if kernel not in ("auto", "lanes", "scalar"):
         raise ConfigError(f"dual EKF: kernel must be 'auto', 'lanes' or 'scalar', got {kernel!r}")
-    # the lane kernel has no truth (NEES) or stored-state outputs and no LINEAR model
-    lanes_ok = model in (models.E1, models.E2, models.E3) and not use_truth and not store_x
+    # the lanes have no truth (NEES) or stored-state outputs (test and tuning paths only)
+    lanes_ok = not use_truth and not store_x
     if kernel == "lanes" and not lanes_ok:
-        raise ConfigError("dual EKF: the lane kernel runs E1-E3 without truth or stored states")
+        raise ConfigError("dual EKF: the lane kernel runs without truth or stored states")
     use_lanes = kernel == "lanes" or (kernel == "auto" and lanes_ok and n_runs >= LANES_MIN_RUNS)
-    units = n_runs
-    kern = _kernels.dekf_runs
-    if use_lanes:
-        from ehafdi.estimators.dekf import _lanes
-
-        units = -(-n_runs // _lanes.L)  # groups of L runs (the last one padded)
-        kern = _lanes.dekf_lanes
-        args = head + outputs + checkpoints  # no truth, NEES or stored-state arrays
+    kind = np.zeros((0, L)) if use_lanes else np.zeros(0)
+    units = -(-n_runs // L) if use_lanes else n_runs  # groups of L runs (the last one padded)
+    args = (
+        kind, model, prm, H, R, Qc, float(Ru), x0, P0, theta0, Pw0, Qw, y, u, float(T),
+        int(substeps), bool(linear_input), MODES[mode], int(qd_every), scale,
+        truth_x, truth_theta, use_truth, bool(store_x), innov, nis, theta, sig,
+        xpost, xsd, nees, nees_par, k0, state_in, N if save_state else -1, state_out,
+    )  # fmt: skip
+    kern = _filter.dekf
     # threads: numba's setting by default, at most one per run (group); each thread calls the
     # nogil kernel on runs (groups) i, i + t, i + 2t, … (independent: the split changes no bit)
     t = numba.get_num_threads() if threads is None else int(threads)

@@ -26,6 +26,8 @@ import numpy as np
 
 from ehafdi.errors import ConfigError
 from ehafdi.estimators.base import Estimator, EstimatorConfig
+from ehafdi.estimators.dekf import declarations
+from ehafdi.estimators.dekf.model import DekfModel
 from ehafdi.scenario import Scenario
 from ehafdi.signals import SignalSet
 
@@ -131,16 +133,40 @@ class DekfConfig(EstimatorConfig):
             raise ConfigError(f"rate must be > 0 Hz, got {self.rate!r}")
 
 
-class DualEKFEstimator(Estimator):
-    """Common machinery of E1-E3: build the model arrays, decimate, run the engine, name outputs."""
+# per-sample noise σ of each sensor channel (the Scenario's SensorSpec field); x_c is exact
+SENSOR_SIGMA = {"x_m": "sigma_x_m", "P_mm": "sigma_P_mm", "i_cm": "sigma_i_cm", "x_c": None}
 
-    model_id: ClassVar[int]
-    n_states: ClassVar[int]
-    n_params: ClassVar[int]
-    input_signal: ClassVar[str]
-    meas_signals: ClassVar[tuple[str, ...]]
-    linear_input: ClassVar[bool]  # noise-free input, interpolated linearly over a period
+
+class DualEKFEstimator(Estimator):
+    """A dual EKF on a declared :class:`~ehafdi.estimators.dekf.model.DekfModel`: build the model
+    arrays, decimate, run the engine, name the outputs.
+
+    A subclass sets ``model`` and the :class:`~ehafdi.estimators.base.Estimator` attributes
+    (``name``, ``consumes``, ``residuals``: one per measured output, then one per parameter) and
+    a :class:`DekfConfig` subclass with ``q_c`` and ``p0`` for its states. Parameter residuals
+    are nominal − estimate: ``−nom·θ`` (relative) and ``nom·(−expm1 θ)`` (log).
+    """
+
+    model: ClassVar[DekfModel]
     Config: ClassVar[type[DekfConfig]] = DekfConfig
+
+    def __init_subclass__(cls, **kw: Any) -> None:
+        super().__init_subclass__(**kw)
+        m = cls.__dict__.get("model")
+        if m is None:
+            return
+        if not isinstance(m, DekfModel):
+            raise ConfigError(f"{cls.__name__}.model must be a DekfModel, got {m!r}")
+        cls.n_states, cls.n_params = m.n_states, m.n_params
+        cls.input_signal = m.input
+        cls.meas_signals = tuple(o.signal for o in m.outputs)
+        cls.linear_input = m.linear_input
+        want = len(m.outputs) + m.n_params
+        if "residuals" in cls.__dict__ and len(cls.residuals) != want:
+            raise ConfigError(
+                f"{cls.__name__}: {len(cls.residuals)} residual names for model {m.name}'s "
+                f"{len(m.outputs)} outputs and {m.n_params} parameters"
+            )
 
     def __init__(self, scenario: Scenario, config: DekfConfig | None = None) -> None:
         super().__init__(scenario, config)
@@ -163,26 +189,25 @@ class DualEKFEstimator(Estimator):
             return sig / math.sqrt(max(dec, 1))
         return sig
 
-    def _arrays(self, T: float) -> dict[str, Any]:
-        from ehafdi.estimators.dekf import models
+    def _noise(self, signal: str) -> float:
+        field_ = SENSOR_SIGMA.get(signal)
+        if signal not in SENSOR_SIGMA:
+            raise ConfigError(f"{self.name}: no sensor noise known for signal {signal!r}")
+        return 0.0 if field_ is None else float(getattr(self.scenario.sensors, field_))
 
-        sc, c = self.scenario, self.config
-        prm = models.plant_vector(sc.plant, eps_dz=c.eps_dz, eps_sgn=c.eps_sgn, floor=c.floor)
-        n, p = self.n_states, self.n_params
-        H = np.zeros((len(self.meas_signals), n))
-        H[0, 0] = sc.plant.K_pfb  # x_m = K_pfb·x
-        if len(self.meas_signals) > 1:
-            H[1, 2] = 1.0  # P_mm = P_m
-        sig = {"x_m": sc.sensors.sigma_x_m, "P_mm": sc.sensors.sigma_P_mm}
-        R = np.diag([self._sigma(sig[s]) ** 2 for s in self.meas_signals])
+    def _arrays(self, T: float) -> dict[str, Any]:
+        sc, c, mdl = self.scenario, self.config, self.model
+        prm = np.asarray(mdl.get("pack")(sc.plant, c), dtype=np.float64)
+        p = self.n_params
+        H = mdl.H(sc.plant)
+        R = np.diag([self._sigma(self._noise(s)) ** 2 for s in self.meas_signals])
         # Table 1 noise is per sample: R directly (estimation-and-semantics.md §A.7 rule 4)
-        in_sig = {"x_c": 0.0, "i_cm": sc.sensors.sigma_i_cm, "P_mm": sc.sensors.sigma_P_mm}
-        Ru = c.input_noise_gain * self._sigma(in_sig[self.input_signal]) ** 2
-        taus = (c.tau_K, c.tau_beta)[:p]
-        sig0 = (c.sigma0_K, c.sigma0_beta)[:p]
-        x0 = models.equilibrium(self.model_id, sc.plant, sc.reference.x0, prm)
+        Ru = c.input_noise_gain * self._sigma(self._noise(self.input_signal)) ** 2
+        taus = tuple(getattr(c, q.tau) for q in mdl.params)
+        sig0 = tuple(getattr(c, q.sigma0) for q in mdl.params)
+        x0 = np.asarray(mdl.get("equilibrium")(sc.plant, sc.reference.x0, prm), dtype=np.float64)
         return dict(
-            model=self.model_id, prm=prm, H=H, R=R, Qc=np.diag(np.asarray(c.q_c, float)), Ru=Ru,
+            model=mdl, prm=prm, H=H, R=R, Qc=np.diag(np.asarray(c.q_c, float)), Ru=Ru,
             x0=x0, P0=np.diag(np.asarray(c.p0, float)), theta0=np.zeros(p),
             Pw0=np.diag(np.square(sig0)), Qw=np.diag([q_from_tau(t, T) for t in taus]),
             T=T, substeps=c.substeps, linear_input=self.linear_input, mode=c.mode,
@@ -293,9 +318,12 @@ class DualEKFEstimator(Estimator):
         dec = self._decimation(measurements)
         p = self.scenario.plant
         rows = [res.innov[:, :, i] for i in range(res.innov.shape[2])]
-        rows.append(-p.K_SD * res.theta[:, :, 0])  # K = K_nom − K_nom(1 + θ_K)
-        if self.n_params > 1:
-            rows.append(p.beta * -np.expm1(res.theta[:, :, 1]))  # B = β_nom − β_nom·e^θ_β
+        for j, q in enumerate(self.model.params):
+            nom = getattr(p, q.nominal)
+            if q.norm == "relative":
+                rows.append(-nom * res.theta[:, :, j])  # K = K_nom − K_nom(1 + θ_K)
+            else:
+                rows.append(nom * -np.expm1(res.theta[:, :, j]))  # B = β_nom − β_nom·e^θ_β
         out = np.stack(rows, axis=1)
         if not measurements.batched:
             out = out[0]
@@ -347,8 +375,7 @@ class E1(DualEKFEstimator):
     consumes = ("x_c", "x_m", "P_mm")
     residuals = ("Rx1", "Rp1", "K1", "B1")
     Config = E1Config
-    model_id, n_states, n_params = 1, 6, 2
-    input_signal, meas_signals, linear_input = "x_c", ("x_m", "P_mm"), True
+    model = declarations.E1
 
 
 class E2(DualEKFEstimator):
@@ -358,8 +385,7 @@ class E2(DualEKFEstimator):
     consumes = ("i_cm", "x_m", "P_mm")
     residuals = ("Rx2", "Rp2", "K2", "B2")
     Config = E2Config
-    model_id, n_states, n_params = 2, 5, 2
-    input_signal, meas_signals, linear_input = "i_cm", ("x_m", "P_mm"), True
+    model = declarations.E2
 
 
 class E3(DualEKFEstimator):
@@ -369,5 +395,4 @@ class E3(DualEKFEstimator):
     consumes = ("P_mm", "x_m")
     residuals = ("Rx3", "K3")
     Config = E3Config
-    model_id, n_states, n_params = 3, 2, 1
-    input_signal, meas_signals, linear_input = "P_mm", ("x_m",), False
+    model = declarations.E3

@@ -1,16 +1,18 @@
 """Model equations of the paper's Estimators 1-3 (and a linear test model), with analytic Jacobians.
 
 Each model is a continuous-time ODE ``dx/dt = f(x, u, θ)`` with one scalar input ``u`` and the
-normalised parameters ``θ``; its measurements are linear, ``y = H x``. The functions here are numba
-kernels of arrays and scalars only (``model`` selects the equations), compiled on first use (numba is imported only when an estimator runs);
-:func:`plant_vector` packs the scenario's nominal parameters into the ``prm`` array they take.
+normalised parameters ``θ``; its measurements are linear, ``y = H x``. Each is one
+:class:`~ehafdi.estimators.dekf.model.DekfModel` declaration around one ``fj`` function that
+gives ``f`` and its analytic Jacobians, written with the accessors of
+:mod:`ehafdi.estimators.dekf.lanes`: the engine compiles it into both its one-run and its
+8-lane kernel. :func:`plant_vector` packs the scenario's nominal parameters into ``prm``.
 
 Models (notes/estimation-and-semantics.md §A.1, eha-model.md §1)::
 
-    LINEAR (0)  dx/dt = (A + Σ_j θ_j A_j) x + b u          prm = [A (n²), b (n), A_1 .. A_p (n² each)]
-    E1     (1)  x v P_m d_a d_b x_n, input x_c, θ = (θ_K, θ_β)       (the position loop is modelled)
-    E2     (2)  x v P_m d_a d_b,     input i_cm, θ = (θ_K, θ_β)      (valve driven by the current)
-    E3     (3)  x v,                 input P_mm, θ = (θ_K,)          (mechanics driven by the pressure)
+    LINEAR  dx/dt = (A + Σ_j θ_j A_j) x + b u          prm = [A (n²), b (n), A_1 .. A_p (n² each)]
+    E1      x v P_m d_a d_b x_n, input x_c, θ = (θ_K, θ_β)       (the position loop is modelled)
+    E2      x v P_m d_a d_b,     input i_cm, θ = (θ_K, θ_β)      (valve driven by the current)
+    E3      x v,                 input P_mm, θ = (θ_K,)          (mechanics driven by the pressure)
 
 Parameters are normalised: K_SD = K_nom·(1 + θ_K) (relative) and β = β_nom·exp(θ_β) (logarithmic, so
 β̂ > 0 whatever the data — feasibility-dmatrix.md: F3 otherwise drives β̂ through zero).
@@ -28,6 +30,8 @@ import math
 import numpy as np
 from numba import njit
 
+from ehafdi.estimators.dekf.lanes import bcv, lv, sel, st, sv, vmap, vmax, vsqrt
+from ehafdi.estimators.dekf.model import DekfModel, Param
 from ehafdi.scenario import PlantParams
 
 __all__ = [
@@ -37,18 +41,10 @@ __all__ = [
     "LINEAR",
     "MODEL_SIZES",
     "equilibrium",
-    "model_beta",
     "model_f",
-    "model_fj",
-    "model_fjb",
-    "model_fjs",
     "model_jac",
     "plant_vector",
 ]
-
-LINEAR, E1, E2, E3 = 0, 1, 2, 3
-# (n_states, n_params) of each EHA model
-MODEL_SIZES = {E1: (6, 2), E2: (5, 2), E3: (2, 1)}
 
 # indices into the packed plant vector ``prm`` of the EHA models
 _M, _LT, _B, _A, _V, _C2G, _CO, _PS, _WV, _RKS, _KV, _KP, _KI, _KPFB = range(14)
@@ -98,13 +94,13 @@ def _sdz_py(d: float, dz: float, eps: float) -> float:
     return eps * (_softplus((d - dz) / eps) - _softplus((-d - dz) / eps))
 
 
-def equilibrium(model: int, p: PlantParams, x0: float, prm: np.ndarray) -> np.ndarray:
+def equilibrium(model: DekfModel | str, p: PlantParams, x0: float, prm: np.ndarray) -> np.ndarray:
     """The model's steady state at position ``x0`` with nominal parameters (the filters' start).
 
     Parameters
     ----------
     model
-        ``E1``, ``E2`` or ``E3``.
+        ``E1``, ``E2`` or ``E3`` (or its name).
     p
         Nominal plant parameters.
     x0
@@ -117,9 +113,10 @@ def equilibrium(model: int, p: PlantParams, x0: float, prm: np.ndarray) -> np.nd
     numpy.ndarray
         Shape ``(n_states,)``: x v P_m d_a d_b [x_n] (E1/E2) or x v (E3).
     """
+    name = model if isinstance(model, str) else model.name
     k_seal = SEAL * p.K_SD / p.l_T**2
     P0 = k_seal * x0 / p.a  # force balance, v = 0
-    if model == E3:
+    if name == "E3":
         return np.array([x0, 0.0])
     Q0 = p.C_2g * P0  # the valve supplies the leakage flow
     eps_sgn, floor = prm[_EPSSGN], prm[_FLOOR]
@@ -139,14 +136,14 @@ def equilibrium(model: int, p: PlantParams, x0: float, prm: np.ndarray) -> np.nd
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if _sdz_py(mid, prm[_DZ], prm[_EPSDZ]) < s0 else (lo, mid)
     d_a0 = 0.5 * (lo + hi)
-    if model == E2:
+    if name == "E2":
         return np.array([x0, 0.0, P0, d_a0, 0.0])
     i_c0 = d_a0 / p.rks  # dd_b/dt = 0 → i_c = d_a/(r·k_s)
     x_n0 = i_c0 / p.K_v - p.K_p * p.K_pfb * x0  # i_c = K_v (x_n + K_p K_pfb x_c), x_c = x0
     return np.array([x0, 0.0, P0, d_a0, 0.0, x_n0])
 
 
-# --- numba kernels ------------------------------------------------------------------------------
+# --- the model equations: one fj per model, for both kernels --------------------------------------
 
 
 @njit(cache=True)
@@ -169,173 +166,167 @@ def sdz_d(d: float, dz: float, eps: float) -> float:
 
 
 @njit(cache=True)
-def model_f(model, x, u, th, prm, out):
-    """Right-hand side ``out = f(x, u, θ)``; ``x`` (n,), ``th`` (p,), ``out`` (n,)."""
-    n = x.shape[0]
-    if model == 0:
-        p = th.shape[0]
-        for i in range(n):
-            acc = prm[n * n + i] * u
-            for j in range(n):
-                a = prm[i * n + j]
-                for q in range(p):
-                    a += th[q] * prm[n * n + n + q * n * n + i * n + j]
-                acc += a * x[j]
-            out[i] = acc
-        return
-    g_m = G_KGF / prm[_M]
-    K = prm[_KNOM] * (1.0 + th[0])
-    ks = SEAL * K / (prm[_LT] * prm[_LT])
-    if model == 3:
-        out[0] = x[1]
-        out[1] = g_m * (-ks * x[0] - prm[_B] * x[1] + prm[_A] * u)
-        return
-    beta = prm[_BNOM] * math.exp(th[1])
-    s = sdz(x[3], prm[_DZ], prm[_EPSDZ])
-    sg = math.tanh(s / prm[_EPSSGN])
-    r = math.sqrt(max(prm[_PS] - x[2] * sg, prm[_FLOOR]))
-    Q = prm[_CO] * s * r
-    out[0] = x[1]
-    out[1] = g_m * (-ks * x[0] - prm[_B] * x[1] + prm[_A] * x[2])
-    out[2] = (4.0 * beta / prm[_V]) * (Q - prm[_A] * x[1] - prm[_C2G] * x[2])
-    out[3] = x[4]
-    wv = prm[_WV]
-    if model == 1:
-        i_c = prm[_KV] * (x[5] + prm[_KP] * prm[_KPFB] * u)
-        out[4] = -wv * wv * x[3] - 1.4 * wv * x[4] + prm[_RKS] * wv * wv * i_c
-        out[5] = prm[_KPFB] * (-prm[_KI] * x[0] - prm[_KP] * x[1] + prm[_KI] * u)
-    else:
-        out[4] = -wv * wv * x[3] - 1.4 * wv * x[4] + prm[_RKS] * wv * wv * u
+def _exp(z):
+    return math.exp(z)
 
 
 @njit(cache=True)
-def model_jac(model, x, u, th, prm, A, Fth, Fu):
-    """Analytic Jacobians at ``(x, u, θ)``: ``A = ∂f/∂x`` (n, n), ``Fth = ∂f/∂θ`` (n, p), ``Fu = ∂f/∂u`` (n,)."""
-    f = np.empty(x.shape[0])
-    model_fj(model, x, u, th, prm, f, A, Fth, Fu)
+def _tail(z):
+    # the softplus tail e^{-|z|}; beyond |z| = 40 it is < 5e-18, below any term it is added to:
+    # skip the exponential there (most of the time; the exponentials dominate the model's cost)
+    return math.exp(-abs(z)) if abs(z) < 40.0 else 0.0
 
 
 @njit(cache=True)
-def model_beta(model, th, prm):
-    """β = β_nom·e^θ_β of the E1/E2 models (0 for the others): fixed while θ is, so a caller
-    evaluating the model several times at one θ computes it once for :func:`model_fjb`."""
-    if model == 1 or model == 2:
-        return prm[_BNOM] * math.exp(th[1])  # β = β_nom e^θ_β (log-parameterised: β̂ > 0)
-    return 0.0
+def _log1p0(e):
+    # log1p(+0.0) is exactly +0.0 (C99 F.9.3.9): skip the call where the tail vanished
+    return math.log1p(e) if e != 0.0 else 0.0
 
 
 @njit(cache=True)
-def model_fj(model, x, u, th, prm, f, A, Fth, Fu):
-    """``f(x, u, θ)`` and its analytic Jacobians in one pass (shared transcendental terms).
-
-    ``f`` (n,), ``A = ∂f/∂x`` (n, n), ``Fth = ∂f/∂θ`` (n, p), ``Fu = ∂f/∂u`` (n,).
-    """
-    model_fjb(model, x, u, th, model_beta(model, th, prm), prm, f, A, Fth, Fu)
+def _tanh_sat(z):
+    # tanh(z) rounds to ±1 in float64 for |z| > 19.1
+    return math.tanh(z) if abs(z) < 20.0 else math.copysign(1.0, z)
 
 
 @njit(cache=True)
-def model_fjb(model, x, u, th, beta, prm, f, A, Fth, Fu):
-    """:func:`model_fj` with β = :func:`model_beta` given (the same numbers)."""
-    n = x.shape[0]
-    p = th.shape[0]
-    for i in range(n):  # element loops: cheaper to compile than slice fills
-        Fu[i] = 0.0
-        for j in range(n):
-            A[i, j] = 0.0
-        for j in range(p):
-            Fth[i, j] = 0.0
-    model_fjs(model, x, u, th, beta, prm, f, A, Fth, Fu)
+def beta_aux(th, prm, aux):
+    """The E1/E2 models' θ-only term: β = β_nom e^θ_β (log-parameterised: β̂ > 0)."""
+    sv(aux, 0, prm[_BNOM] * vmap(_exp, lv(th, 1)))
 
 
 @njit(cache=True)
-def model_fjs(model, x, u, th, beta, prm, f, A, Fth, Fu):
-    """:func:`model_fjb` writing only ``f`` and the model's structural Jacobian entries: ``A``,
-    ``Fth``, ``Fu`` must hold zeros elsewhere (the entries written are the same on every call, so
-    a caller evaluating the model repeatedly into the same arrays zeroes them once)."""
-    n = x.shape[0]
-    p = th.shape[0]
-    if model == 0:
-        for i in range(n):
-            Fu[i] = prm[n * n + i]
-            acc = Fu[i] * u
-            for j in range(n):
-                a = prm[i * n + j]
-                for q in range(p):
-                    a += th[q] * prm[n * n + n + q * n * n + i * n + j]
-                A[i, j] = a
-                acc += a * x[j]
-            f[i] = acc
-            for q in range(p):
-                acc = 0.0
-                for j in range(n):
-                    acc += prm[n * n + n + q * n * n + i * n + j] * x[j]
-                Fth[i, q] = acc
-        return
+def _mech(x, th, prm, f, A, Fth):
+    """The mechanics rows shared by E1-E3: f_x = v and the structural entries of f_v."""
     g_m = G_KGF / prm[_M]
     ks_nom = SEAL * prm[_KNOM] / (prm[_LT] * prm[_LT])
-    ks = ks_nom * (1.0 + th[0])  # K_SD = K_nom (1 + θ_K)
-    f[0] = x[1]
-    A[0, 1] = 1.0
-    A[1, 0] = -g_m * ks
-    A[1, 1] = -g_m * prm[_B]
-    Fth[1, 0] = -g_m * ks_nom * x[0]
-    if model == 3:
-        f[1] = g_m * (-ks * x[0] - prm[_B] * x[1] + prm[_A] * u)
-        Fu[1] = g_m * prm[_A]
-        return
-    f[1] = g_m * (-ks * x[0] - prm[_B] * x[1] + prm[_A] * x[2])
-    A[1, 2] = g_m * prm[_A]
-    c = 4.0 * beta / prm[_V]
+    ks = ks_nom * (1.0 + lv(th, 0))  # K_SD = K_nom (1 + θ_K)
+    sv(f, 0, lv(x, 1))
+    st(A, 0, 1, 1.0)
+    st(A, 1, 0, -g_m * ks)
+    st(A, 1, 1, -g_m * prm[_B])
+    st(Fth, 1, 0, -g_m * ks_nom * lv(x, 0))
+    return g_m, ks
+
+
+@njit(cache=True)
+def e3_fj(x, u, th, aux, prm, f, A, Fth, Fu):
+    """E3: mechanics driven by the pressure ``u`` = P_mm."""
+    g_m, ks = _mech(x, th, prm, f, A, Fth)
+    sv(f, 1, g_m * (-ks * lv(x, 0) - prm[_B] * lv(x, 1) + prm[_A] * u))
+    sv(Fu, 1, g_m * prm[_A])
+
+
+@njit(cache=True)
+def _hydraulics(x, aux, prm, f, A, Fth, g_m, ks):
+    """Rows x, v, P_m, d_a and the valve's common terms of E1/E2 (smoothed dead zone, root)."""
+    x0 = lv(x, 0)
+    x1 = lv(x, 1)
+    x2 = lv(x, 2)
+    x3 = lv(x, 3)
+    sv(f, 1, g_m * (-ks * x0 - prm[_B] * x1 + prm[_A] * x2))
+    st(A, 1, 2, g_m * prm[_A])
+    c = 4.0 * lv(aux, 0) / prm[_V]
     # smoothed dead zone s(d_a) and its slope, sharing the exponentials
     dz = prm[_DZ]
     eps_dz = prm[_EPSDZ]
-    z1 = (x[3] - dz) / eps_dz
-    z2 = (-x[3] - dz) / eps_dz
-    # beyond |z| = 40 the softplus tail e^{-|z|} < 5e-18 is below any term it is added to:
-    # skip the exponentials there (most of the time; they dominate the model's cost)
-    e1 = math.exp(-abs(z1)) if abs(z1) < 40.0 else 0.0
-    e2 = math.exp(-abs(z2)) if abs(z2) < 40.0 else 0.0
-    # log1p(+0.0) is exactly +0.0: skip the call where the tail vanished
-    l1 = math.log1p(e1) if e1 > 0.0 else 0.0
-    l2 = math.log1p(e2) if e2 > 0.0 else 0.0
-    s = eps_dz * ((max(z1, 0.0) + l1) - (max(z2, 0.0) + l2))
-    ds = (1.0 / (1.0 + e1) if z1 >= 0.0 else e1 / (1.0 + e1)) + (
-        1.0 / (1.0 + e2) if z2 >= 0.0 else e2 / (1.0 + e2)
-    )
+    z1 = (x3 - dz) / eps_dz
+    z2 = (-x3 - dz) / eps_dz
+    e1 = vmap(_tail, z1)
+    e2 = vmap(_tail, z2)
+    s = eps_dz * ((vmax(z1, 0.0) + vmap(_log1p0, e1)) - (vmax(z2, 0.0) + vmap(_log1p0, e2)))
+    # σ(z) = 1/(1 + e) if z ≥ 0 else e/(1 + e): the same division on the selected numerator
+    ds = sel(z1 >= 0.0, 1.0, e1) / (1.0 + e1) + sel(z2 >= 0.0, 1.0, e2) / (1.0 + e2)
     eps = prm[_EPSSGN]
-    zs = s / eps
-    # tanh(z) rounds to ±1 in float64 for |z| > 19.1
-    sg = math.tanh(zs) if abs(zs) < 20.0 else math.copysign(1.0, zs)
-    arg = prm[_PS] - x[2] * sg
-    if arg > prm[_FLOOR]:
-        r = math.sqrt(arg)
-        dr_ds = -x[2] * (1.0 - sg * sg) / eps / (2.0 * r)
-        dr_dP = -sg / (2.0 * r)
-    else:  # the floor is active: the root is constant
-        r = math.sqrt(prm[_FLOOR])
-        dr_ds = 0.0
-        dr_dP = 0.0
+    sg = vmap(_tanh_sat, s / eps)
+    arg = prm[_PS] - x2 * sg
+    on = arg > prm[_FLOOR]  # else the floor is active: the root is constant
+    r = vsqrt(sel(on, arg, prm[_FLOOR]))
+    dr_ds = sel(on, -x2 * (1.0 - sg * sg) / eps / (2.0 * r), 0.0)
+    dr_dP = sel(on, -sg / (2.0 * r), 0.0)
     Q = prm[_CO] * s * r
-    fP = c * (Q - prm[_A] * x[1] - prm[_C2G] * x[2])
-    f[2] = fP
-    A[2, 1] = -c * prm[_A]
-    A[2, 2] = c * (prm[_CO] * s * dr_dP - prm[_C2G])
-    A[2, 3] = c * prm[_CO] * ds * (r + s * dr_ds)
-    Fth[2, 1] = fP  # ∂f_P/∂θ_β = f_P (f_P is linear in β = β_nom e^θ_β)
-    f[3] = x[4]
-    A[3, 4] = 1.0
+    fP = c * (Q - prm[_A] * x1 - prm[_C2G] * x2)
+    sv(f, 2, fP)
+    st(A, 2, 1, -c * prm[_A])
+    st(A, 2, 2, c * (prm[_CO] * s * dr_dP - prm[_C2G]))
+    st(A, 2, 3, c * prm[_CO] * ds * (r + s * dr_ds))
+    st(Fth, 2, 1, fP)  # ∂f_P/∂θ_β = f_P (f_P is linear in β = β_nom e^θ_β)
+    sv(f, 3, lv(x, 4))
+    st(A, 3, 4, 1.0)
     wv = prm[_WV]
-    A[4, 3] = -wv * wv
-    A[4, 4] = -1.4 * wv
-    if model == 1:
-        i_c = prm[_KV] * (x[5] + prm[_KP] * prm[_KPFB] * u)
-        f[4] = -wv * wv * x[3] - 1.4 * wv * x[4] + prm[_RKS] * wv * wv * i_c
-        f[5] = prm[_KPFB] * (-prm[_KI] * x[0] - prm[_KP] * x[1] + prm[_KI] * u)
-        A[4, 5] = prm[_RKS] * wv * wv * prm[_KV]
-        A[5, 0] = -prm[_KPFB] * prm[_KI]
-        A[5, 1] = -prm[_KPFB] * prm[_KP]
-        Fu[4] = prm[_RKS] * wv * wv * prm[_KV] * prm[_KP] * prm[_KPFB]
-        Fu[5] = prm[_KPFB] * prm[_KI]
-    else:
-        f[4] = -wv * wv * x[3] - 1.4 * wv * x[4] + prm[_RKS] * wv * wv * u
-        Fu[4] = prm[_RKS] * wv * wv
+    st(A, 4, 3, -wv * wv)
+    st(A, 4, 4, -1.4 * wv)
+
+
+@njit(cache=True)
+def e2_fj(x, u, th, aux, prm, f, A, Fth, Fu):
+    """E2: valve, hydraulics and mechanics driven by the current ``u`` = i_cm."""
+    g_m, ks = _mech(x, th, prm, f, A, Fth)
+    _hydraulics(x, aux, prm, f, A, Fth, g_m, ks)
+    wv = prm[_WV]
+    sv(f, 4, -wv * wv * lv(x, 3) - 1.4 * wv * lv(x, 4) + prm[_RKS] * wv * wv * u)
+    sv(Fu, 4, prm[_RKS] * wv * wv)
+
+
+@njit(cache=True)
+def e1_fj(x, u, th, aux, prm, f, A, Fth, Fu):
+    """E1: the closed position loop (PI controller x_n) driven by the command ``u`` = x_c."""
+    g_m, ks = _mech(x, th, prm, f, A, Fth)
+    _hydraulics(x, aux, prm, f, A, Fth, g_m, ks)
+    wv = prm[_WV]
+    i_c = prm[_KV] * (lv(x, 5) + prm[_KP] * prm[_KPFB] * u)
+    sv(f, 4, -wv * wv * lv(x, 3) - 1.4 * wv * lv(x, 4) + prm[_RKS] * wv * wv * i_c)
+    sv(f, 5, prm[_KPFB] * (-prm[_KI] * lv(x, 0) - prm[_KP] * lv(x, 1) + prm[_KI] * u))
+    st(A, 4, 5, prm[_RKS] * wv * wv * prm[_KV])
+    st(A, 5, 0, -prm[_KPFB] * prm[_KI])
+    st(A, 5, 1, -prm[_KPFB] * prm[_KP])
+    sv(Fu, 4, prm[_RKS] * wv * wv * prm[_KV] * prm[_KP] * prm[_KPFB])
+    sv(Fu, 5, prm[_KPFB] * prm[_KI])
+
+
+@njit(cache=True)
+def linear_fj(x, u, th, aux, prm, f, A, Fth, Fu):
+    """LINEAR: dx/dt = (A + Σ_j θ_j A_j) x + b u, ``prm`` = [A (n²), b (n), A_1 .. A_p]."""
+    n = x.shape[0]
+    p = th.shape[0]
+    for i in range(n):
+        sv(Fu, i, prm[n * n + i])
+        acc = prm[n * n + i] * u
+        for j in range(n):
+            a = bcv(x, prm[i * n + j])
+            for q in range(p):
+                a = a + lv(th, q) * prm[n * n + n + q * n * n + i * n + j]
+            st(A, i, j, a)
+            acc = acc + a * lv(x, j)
+        sv(f, i, acc)
+        for q in range(p):
+            acc2 = bcv(x, 0.0)
+            for j in range(n):
+                acc2 = acc2 + prm[n * n + n + q * n * n + i * n + j] * lv(x, j)
+            st(Fth, i, q, acc2)
+
+
+from ehafdi.estimators.dekf.declarations import E1, E2, E3  # noqa: E402 (the declarations)
+
+
+def linear_model(n: int, p: int = 0) -> DekfModel:
+    """The LINEAR test model with ``n`` states and ``p`` parameters (input ``u``)."""
+    return DekfModel(
+        "LINEAR", tuple(f"x{i}" for i in range(n)), "u",
+        tuple(Param(f"T{j}", "K_SD") for j in range(p)), linear_fj,
+    )  # fmt: skip
+
+
+LINEAR = linear_model(3)
+# (n_states, n_params) of each EHA model
+MODEL_SIZES = {m: (m.n_states, m.n_params) for m in (E1, E2, E3)}
+
+
+def model_jac(model: DekfModel, x, u, th, prm, A, Fth, Fu) -> None:
+    """Analytic Jacobians at ``(x, u, θ)`` into ``A`` (n, n), ``Fth`` (n, p), ``Fu`` (n,)."""
+    _, A[...], Fth[...], Fu[...] = model.jacobians(x, u, th, prm)
+
+
+def model_f(model: DekfModel, x, u, th, prm, out) -> None:
+    """``out = f(x, u, θ)``, shape (n,)."""
+    out[...] = model.jacobians(x, u, th, prm)[0]
