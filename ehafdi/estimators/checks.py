@@ -20,7 +20,7 @@ from ehafdi.estimators.base import Estimator, decimation_factor
 from ehafdi.scenario import Scenario
 from ehafdi.signals import SignalSet
 
-__all__ = ["check_estimator", "expected_samples", "validate_output"]
+__all__ = ["check_estimator", "check_jacobians", "expected_samples", "validate_output"]
 
 
 def _label(est: Estimator | type[Estimator], origin: str | None) -> str:
@@ -100,6 +100,97 @@ def _run(est: Estimator, measurements: SignalSet, who: str) -> SignalSet:
         raise PluginError(f"{who}: run() raised {type(exc).__name__}: {exc}") from exc
 
 
+def check_jacobians(
+    model,
+    x: np.ndarray,
+    u: float,
+    theta: np.ndarray,
+    prm: np.ndarray,
+    *,
+    who: str = "",
+    points: int = 4,
+    seed: int = 0,
+) -> None:
+    """Check a dual-EKF model's analytic Jacobians against central differences of its ``f``.
+
+    At ``x`` and ``points - 1`` points around it (each state moved by 1 % of ``1 + |x_j|``, θ by
+    N(0, 0.01²); ``seed`` fixes them), every column of ``∂f/∂x``, ``∂f/∂θ`` and ``∂f/∂u`` must
+    match ``(f(z + h e_j) - f(z - h e_j)) / 2h``.
+
+    Parameters
+    ----------
+    model
+        A :class:`~ehafdi.estimators.dekf.model.DekfModel`.
+    x, u, theta, prm
+        The base point: state ``(n,)``, input, parameters ``(p,)``, the model's ``prm``.
+
+    Raises
+    ------
+    PluginError
+        Naming the model, the Jacobian, the entry and both values.
+    """
+    rng = np.random.default_rng(seed)
+    x = np.asarray(x, dtype=np.float64)
+    theta = np.asarray(theta, dtype=np.float64)
+    n, p = x.shape[0], theta.shape[0]
+    who = who or f"dual-EKF model {model.name}"
+    pts = [(x, theta)]
+    for _ in range(points - 1):
+        pts.append((x + 0.01 * (1 + np.abs(x)) * rng.standard_normal(n),
+                    theta + 0.01 * rng.standard_normal(p)))  # fmt: skip
+
+    def f(z, uu, th):
+        return model.jacobians(z, uu, th, prm)[0]
+
+    for z, th in pts:
+        f0, A, Fth, Fu = model.jacobians(z, u, th, prm)
+        # step ∝ the variable's size: truncation O(h²·f‴) and rounding O(ε|f|/h) ≈ 2e-10|f| are
+        # both far below the bound, rtol 1e-5 of the entry plus 1e-6 of the row scale 1 + max|f|
+        # (the bound tests/estimators/test_dekf_models.py has held E1-E3 to)
+        atol = 1e-6 * (1.0 + np.abs(f0).max())
+        cols = []
+        for j in range(n):
+            h = 1e-6 * max(1.0, abs(z[j]))
+            e = np.zeros(n)
+            e[j] = h
+            cols.append((f"df/dx[:, {j}] ({model.states[j]})", A[:, j],
+                         (f(z + e, u, th) - f(z - e, u, th)) / (2 * h)))  # fmt: skip
+        for j in range(p):
+            h = 1e-6
+            e = np.zeros(p)
+            e[j] = h
+            cols.append((f"df/dtheta[:, {j}] ({model.params[j].name})", Fth[:, j],
+                         (f(z, u, th + e) - f(z, u, th - e)) / (2 * h)))  # fmt: skip
+        h = 1e-6 * max(1.0, abs(u))
+        cols.append(("df/du", Fu, (f(z, u + h, th) - f(z, u - h, th)) / (2 * h)))
+        for label, ana, num in cols:
+            bad = np.abs(ana - num) > 1e-5 * np.abs(ana) + atol
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise PluginError(
+                    f"{who}: analytic {label} row {i} ({model.states[i]}) is {ana[i]:.6g}, central "
+                    f"differences give {num[i]:.6g} at x = {np.array2string(z, precision=4)}"
+                )
+
+
+def _check_dekf_model(cls, scenario: Scenario, measurements: SignalSet, who: str) -> None:
+    """The Jacobian check of a dual-EKF estimator's declared model (at its filter's start)."""
+    model = getattr(cls, "model", None)
+    if model is None or not hasattr(model, "jacobians"):
+        return
+    try:
+        config = cls.Config()
+        prm = np.asarray(model.get("pack")(scenario.plant, config), dtype=np.float64)
+        x0 = model.get("equilibrium")(scenario.plant, scenario.reference.x0, prm)
+        vals = measurements.values if measurements.batched else measurements.values[None]
+        u = float(vals[0, measurements.names.index(model.input), 0])
+    except EhafdiError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"{who}: its model's pack/equilibrium raised {exc!r}") from exc
+    check_jacobians(model, x0, u, np.zeros(model.n_params), prm, who=f"{who}, model {model.name}")
+
+
 def check_estimator(
     cls: type[Estimator],
     scenario: Scenario,
@@ -169,6 +260,7 @@ def check_estimator(
     if dataclasses.asdict(est.config) != dataclasses.asdict(config):
         raise PluginError(f"{who}: the default config changed between two Config() calls")
 
+    _check_dekf_model(cls, scenario, measurements, who)
     before = np.array(measurements.values, copy=True)
     out = validate_output(est, measurements, _run(est, measurements, who), origin=origin)
     if not np.array_equal(measurements.values, before, equal_nan=True):

@@ -35,7 +35,9 @@ def ref():
 @pytest.fixture(scope="module")
 def sims():
     sc = Scenario()
-    return {c: simulate(sc, make_ref.case_of(c), runs=max(make_ref.RUN_SETS)) for c in make_ref.CASES}
+    return {
+        c: simulate(sc, make_ref.case_of(c), runs=max(make_ref.RUN_SETS)) for c in make_ref.CASES
+    }
 
 
 @pytest.mark.parametrize("case", make_ref.CASES)

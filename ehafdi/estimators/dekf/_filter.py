@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit, types
 from numba.extending import overload
 
+from ehafdi.estimators.dekf._handle import call_aux, call_fj, model_n_aux
 from ehafdi.estimators.dekf._simd import (
     F8,
     L,
@@ -45,7 +46,6 @@ from ehafdi.estimators.dekf._simd import (
     vmax,
     vsqrt,
 )
-from ehafdi.estimators.dekf._handle import call_aux, call_fj, model_n_aux
 
 MODE_DUAL, MODE_DUAL_STATIC, MODE_JOINT = 0, 1, 2
 

@@ -360,7 +360,6 @@ def vins(typingctx, v, i, x):
     return signature(F8, v, i, x), codegen
 
 
-
 @intrinsic
 def _vext8(typingctx, v, i):
     def codegen(context, builder, sig, args):

@@ -67,7 +67,9 @@ class Param:
 
     def __post_init__(self) -> None:
         if self.norm not in NORMS:
-            raise ConfigError(f"parameter {self.name}: norm must be one of {NORMS}, got {self.norm!r}")
+            raise ConfigError(
+                f"parameter {self.name}: norm must be one of {NORMS}, got {self.norm!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -91,7 +93,6 @@ def _source_hash(*funcs: Any) -> str:
             h.update(py.__code__.co_code)
         h.update(py.__qualname__.encode())
     return h.hexdigest()[:16]
-
 
 
 @dataclass(frozen=True, eq=False)
@@ -211,5 +212,3 @@ class DekfModel:
 
     def __repr__(self) -> str:
         return f"DekfModel({self.name!r}, states={self.states}, input={self.input!r})"
-
-
