@@ -7,8 +7,8 @@ Side by side in one process, on the same simulated measurements (default scenari
   by ``filterpy.common.van_loan_discretization`` every step. Its Jacobian comes from ehafdi's numba
   ``model_jac`` (one call, cheaper than any Python Jacobian: this favours filterpy).
 * ehafdi single run (``threads=1``, the scalar kernel) in ``joint`` mode (the same algorithm) and
-  ``dual`` mode (the default), and ehafdi batched per run: the scalar kernel (``dekf_runs``, one
-  run at a time on each thread) and the lane kernel (``dekf_lanes``, 8 runs in SIMD lanes; what
+  ``dual`` mode (the default), and ehafdi batched per run: the scalar kernel (``_filter.dekf``, one
+  run at a time on each thread) and the lane kernel (the same source, 8 runs in SIMD lanes; what
   the estimators use for a batch) on all numba threads, and the lane kernel on one thread.
 * the three estimators with their default tunings over one 12 s run, single and batched (both
   kernels).
@@ -97,7 +97,7 @@ def filterpy_steps(sc, meas, n_steps, repeat=3):
     qw = [(T / cfg.tau_K) ** 2, (T / cfg.tau_beta) ** 2]
     G = np.diag(np.sqrt(np.r_[cfg.q_c, np.array(qw) / T]))
     ekf = ExtendedKalmanFilter(dim_x=8, dim_z=2)
-    ekf.x = np.r_[models.equilibrium(1, sc.plant, 2.0, prm), 0.0, 0.0]
+    ekf.x = np.r_[models.equilibrium(models.E1, sc.plant, 2.0, prm), 0.0, 0.0]
     ekf.P = np.diag(np.r_[cfg.p0, cfg.sigma0_K**2, cfg.sigma0_beta**2])
     ekf.R = np.diag([sc.sensors.sigma_x_m**2, sc.sensors.sigma_P_mm**2])
     xc = meas["x_c"][0]
@@ -121,7 +121,7 @@ def filterpy_steps(sc, meas, n_steps, repeat=3):
 
     def step(k):
         z = ekf.x
-        models.model_jac(1, z[:6], xc[k - 1], z[6:], prm, A6, Fth, Fu)
+        models.model_jac(models.E1, z[:6], xc[k - 1], z[6:], prm, A6, Fth, Fu)
         A = np.zeros((8, 8))
         A[:6, :6], A[:6, 6:] = A6, Fth
         ekf.F = expm(A * T)
