@@ -41,7 +41,9 @@ def test_listed_through_its_entry_point():
     assert (info.plugin, info.origin) == ("posloop", "ehafdi-posloop 0.1.0")
     assert reg.owner_of("Kq") == "Q1"
     out = CliRunner().invoke(app, ["estimators", "--json"])
-    assert out.exit_code == 0 and "Q1" in {e["name"] for e in json.loads(out.stdout)}
+    assert out.exit_code == 0, out.output
+    assert "Q1" in {e["name"] for e in json.loads(out.stdout)["estimators"]}
+    out = CliRunner().invoke(app, ["estimators", "--plugins", str(SRC), "--json"])
 
 
 def test_loads_as_a_directory_plugin_and_passes_check_estimator():
@@ -78,15 +80,21 @@ def reg_cls():
 
 
 def test_residuals_reach_dmatrix_and_roc(tmp_path):
+    # a directory plugin (no install needed); --jobs 1: the kernels this process compiled serve
     hyp = tmp_path / "q.hyp"
-    hyp.write_text("D_q: abs(Rpq) > 1.5\n")
-    base = ["--plugins", str(SRC), "--cache-dir", str(tmp_path / "c"), "--runs", "2", "--json"]
-    r = CliRunner().invoke(app, ["dmatrix", *base])
+    hyp.write_text(
+        "hypothesis DQ targets F2\n  abs(mean(Rpq, 30)) > Tq\nsweep Tq = 0.5 .. 2.5 step 0.5\n"
+        "magnitudes F2 = 5\nfas NF\n"
+    )
+    base = ["--plugins", str(SRC), "--cache-dir", str(tmp_path / "c"), "--runs", "2", "--jobs", "1"]
+    r = CliRunner().invoke(app, ["dmatrix", *base, "--residuals", "Rx3,Rpq,Kq,Bq", "--json"])
     assert r.exit_code == 0, r.output
-    assert "Rpq" in r.stdout
-    r = CliRunner().invoke(app, ["roc", "--hyp", str(hyp), *base])
+    doc = json.loads(r.stdout)
+    assert doc["residuals"] == ["Rx3", "Rpq", "Kq", "Bq"]
+    assert len(doc["matrix"]) == len(doc["faults"]) and all(len(r) == 4 for r in doc["matrix"])
+    r = CliRunner().invoke(app, ["roc", "--hyp", str(hyp), *base, "--json"])
     assert r.exit_code == 0, r.output
-    assert "D_q" in r.stdout
+    assert "DQ" in r.stdout
 
 
 @pytest.mark.parametrize("runs", [1, 11])
@@ -96,3 +104,13 @@ def test_a_plugin_copy_of_e3s_model_gives_e3s_bits(runs):
     m = simulate(SC, runs=runs).measurements
     a, b = E3(SC).run(m), E3Copy(SC).run(m)
     assert a.values.tobytes() == b.values.tobytes()
+
+
+def test_the_docs_show_the_shipped_files():
+    """docs/plugins.md's worked example is the plugin's two files, character for character."""
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "plugins.md").read_text()
+    for name in ("estimator.py", "equations.py"):
+        head = f"`plugins/ehafdi-posloop/src/ehafdi_posloop/{name}`:\n\n```python\n"
+        assert head in doc, name
+        block = doc.split(head, 1)[1].split("```\n", 1)[0]
+        assert block == (SRC / "ehafdi_posloop" / name).read_text(), name

@@ -39,11 +39,13 @@ from ehafdi.estimators.dekf._simd import (
     st,
     stm,
     sv,
+    vabs,
     vany,
     vext,
     vins,
     vmap,
     vmax,
+    vset,
     vsqrt,
 )
 
@@ -69,36 +71,12 @@ def width(kind):
     """Runs per call of the filter body: 1 or ``L``."""
 
 
-def from_runs(kind, a, ridx, k):
-    """``a[ridx[ln], k]`` of an (runs, N) array, for the lanes of ``kind``."""
+def from_runs(kind, a, ridx, k, j):
+    """``a[ridx[ln], k(, j)]`` of an (runs, N) or (runs, N, ·) array, for the lanes of ``kind``."""
 
 
-def from_runs3(kind, a, ridx, k, j):
-    """``a[ridx[ln], k, j]`` of an (runs, N, ·) array."""
-
-
-def to_runs(v, a, r0, n_real, k):
-    """``a[r0 + ln, k] = v[ln]`` for the ``n_real`` real lanes."""
-
-
-def to_runs3(v, a, r0, n_real, k, j):
-    """``a[r0 + ln, k, j] = v[ln]`` for the real lanes."""
-
-
-def gl(a, i, ln):
-    """Element ``i`` of lane ``ln`` of a vector."""
-
-
-def sl(a, i, ln, v):
-    """Set element ``i`` of lane ``ln`` of a vector."""
-
-
-def gl2(a, i, j, ln):
-    """Element ``(i, j)`` of lane ``ln`` of a matrix."""
-
-
-def sl2(a, i, j, ln, v):
-    """Set element ``(i, j)`` of lane ``ln`` of a matrix."""
+def to_runs(v, a, r0, n_real, k, j):
+    """``a[r0 + ln, k(, j)] = v[ln]`` for the ``n_real`` real lanes."""
 
 
 @overload(zv, inline="always")
@@ -122,44 +100,29 @@ def _ov_width(kind):
 
 
 @overload(from_runs, inline="always")
-def _ov_from_runs(kind, a, ridx, k):
+def _ov_from_runs(kind, a, ridx, k, j):
     if _one(kind):
-        return lambda kind, a, ridx, k: a[ridx[0], k]
-
-    def impl(kind, a, ridx, k):
-        v = _bc8(0.0)
-        for ln in range(L):
-            v = vins(v, ln, a[ridx[ln], k])
-        return v
-
-    return impl
-
-
-@overload(from_runs3, inline="always")
-def _ov_from_runs3(kind, a, ridx, k, j):
-    if _one(kind):
-        return lambda kind, a, ridx, k, j: a[ridx[0], k, j]
+        return lambda kind, a, ridx, k, j: at(a, ridx[0], k, j)
 
     def impl(kind, a, ridx, k, j):
         v = _bc8(0.0)
         for ln in range(L):
-            v = vins(v, ln, a[ridx[ln], k, j])
+            v = vins(v, ln, at(a, ridx[ln], k, j))
         return v
 
     return impl
 
 
 @overload(to_runs, inline="always")
-def _ov_to_runs(v, a, r0, n_real, k):
-    def impl(v, a, r0, n_real, k):
-        for ln in range(n_real):
-            a[r0 + ln, k] = vext(v, ln)
+def _ov_to_runs(v, a, r0, n_real, k, j):
+    if a.ndim == 2:
 
-    return impl
+        def impl2(v, a, r0, n_real, k, j):
+            for ln in range(n_real):
+                a[r0 + ln, k] = vext(v, ln)
 
+        return impl2
 
-@overload(to_runs3, inline="always")
-def _ov_to_runs3(v, a, r0, n_real, k, j):
     def impl(v, a, r0, n_real, k, j):
         for ln in range(n_real):
             a[r0 + ln, k, j] = vext(v, ln)
@@ -167,48 +130,15 @@ def _ov_to_runs3(v, a, r0, n_real, k, j):
     return impl
 
 
-@overload(gl, inline="always")
-def _ov_gl(a, i, ln):
-    if a.ndim == 1:
-        return lambda a, i, ln: a[i]
-    return lambda a, i, ln: a[i, ln]
+def at(a, r, k, j):
+    """``a[r, k]`` of a 2-D array, ``a[r, k, j]`` of a 3-D one."""
 
 
-@overload(sl, inline="always")
-def _ov_sl(a, i, ln, v):
-    if a.ndim == 1:
-
-        def impl1(a, i, ln, v):
-            a[i] = v
-
-        return impl1
-
-    def impl(a, i, ln, v):
-        a[i, ln] = v
-
-    return impl
-
-
-@overload(gl2, inline="always")
-def _ov_gl2(a, i, j, ln):
+@overload(at, inline="always")
+def _ov_at(a, r, k, j):
     if a.ndim == 2:
-        return lambda a, i, j, ln: a[i, j]
-    return lambda a, i, j, ln: a[i, j, ln]
-
-
-@overload(sl2, inline="always")
-def _ov_sl2(a, i, j, ln, v):
-    if a.ndim == 2:
-
-        def impl1(a, i, j, ln, v):
-            a[i, j] = v
-
-        return impl1
-
-    def impl(a, i, j, ln, v):
-        a[i, j, ln] = v
-
-    return impl
+        return lambda a, r, k, j: a[r, k]
+    return lambda a, r, k, j: a[r, k, j]
 
 
 # --- small products (the sum runs in ascending q from 0.0: the plain triple loop's bits) ----------
@@ -520,8 +450,8 @@ def vanloan(A, Qc, T, scale, Qd, w):
             st(X, i, j, xij)
             st(Y, i, j, yij)
             st(Zb, i, j, zij)
-            r1 = r1 + (abs_(xij) + abs_(yij))
-            r2 = r2 + abs_(zij)
+            r1 = r1 + (vabs(xij) + vabs(yij))
+            r2 = r2 + vabs(zij)
         nrm = vmax(vmax(nrm, r1), r2)  # max(nrm, r1, r2), numba's left-to-right reduction
     sq = vmap(_squarings, nrm)
     fv = vmap(_half_pow, sq)
@@ -577,17 +507,6 @@ def vanloan(A, Qc, T, scale, Qd, w):
             st(Qd, i, j, 0.5 * (ld(t1, i, j) + ld(t1, j, i)) * scale[i] * scale[j])
 
 
-def abs_(a):
-    """|a| for a float or a lane vector."""
-
-
-@overload(abs_, inline="always")
-def _ov_abs(a):
-    from ehafdi.estimators.dekf._simd import vabs
-
-    return lambda a: vabs(a)
-
-
 def width_of(v):
     """1 for a float, L for a lane vector."""
 
@@ -639,39 +558,14 @@ def _inv_spd(A, out, Lc):
 
 
 @njit(cache=True)
-def _chol(A, Lc):
-    """Cholesky factor (lower) of the SPD matrix A (one run); False if A is not positive definite."""
-    n = A.shape[0]
-    for i in range(n):
-        for j in range(i + 1):
-            acc = A[i, j]
-            for q in range(j):
-                acc -= Lc[i, q] * Lc[j, q]
-            if i == j:
-                if not acc > 0.0:
-                    return False
-                Lc[i, i] = math.sqrt(acc)
-            else:
-                Lc[i, j] = acc / Lc[j, j]
-        for j in range(i + 1, n):
-            Lc[i, j] = 0.0
-    return True
-
-
-@njit(cache=True)
-def _quad_inv(A, e, Lc, tmp):
-    """eᵀ A⁻¹ e for SPD A (one run, Cholesky); NaN if A is not positive definite."""
-    n = A.shape[0]
-    if not _chol(A, Lc):
-        return np.nan
-    acc2 = 0.0
-    for i in range(n):
-        acc = e[i]
-        for q in range(i):
-            acc -= Lc[i, q] * tmp[q]
-        tmp[i] = acc / Lc[i, i]
-        acc2 += tmp[i] * tmp[i]
-    return acc2
+def _quad_inv(A, e, Ai, Lc):
+    """eᵀ A⁻¹ e for SPD A (one run; :func:`_inv_spd`); NaN if A is not positive definite."""
+    _inv_spd(A, Ai, Lc)
+    acc = 0.0
+    for i in range(A.shape[0]):
+        for j in range(A.shape[0]):
+            acc += e[i] * Ai[i, j] * e[j]
+    return acc
 
 
 @njit(cache=True)
@@ -726,17 +620,17 @@ def _pack(v, store, ln, x, th, P, Pw, Psi, Pz, Qd):
     for arr in (x, th):
         for i in range(arr.shape[0]):
             if store:
-                v[o] = gl(arr, i, ln)
+                v[o] = vext(lv(arr, i), ln)
             else:
-                sl(arr, i, ln, v[o])
+                sv(arr, i, vset(lv(arr, i), ln, v[o]))
             o += 1
     for arr in (P, Pw, Psi, Pz, Qd):
         for i in range(arr.shape[0]):
             for j in range(arr.shape[1]):
                 if store:
-                    v[o] = gl2(arr, i, j, ln)
+                    v[o] = vext(ld(arr, i, j), ln)
                 else:
-                    sl2(arr, i, j, ln, v[o])
+                    st(arr, i, j, vset(ld(arr, i, j), ln, v[o]))
                 o += 1
 
 
@@ -792,7 +686,7 @@ def _ov_truth(x, th, r, k, mode, store_x, use_truth, P, Pw, Psi, Pz, truth_x, tr
         if use_truth:
             for i in range(n):
                 e[i] = x[i] - truth_x[r, k, i]
-            nees[r, k] = _quad_inv(Ptot, e, Ln, tmpn)
+            nees[r, k] = _quad_inv(Ptot, e, tmpn, Ln)
             if p > 0:
                 for j in range(p):
                     eth[j] = th[j] - truth_th[r, k, j]
@@ -800,9 +694,9 @@ def _ov_truth(x, th, r, k, mode, store_x, use_truth, P, Pw, Psi, Pz, truth_x, tr
                     for i in range(p):
                         for j in range(p):
                             t_pp[i, j] = Pz[n + i, n + j]
-                    nees_par[r, k] = _quad_inv(t_pp, eth, Lp, tmpp)
+                    nees_par[r, k] = _quad_inv(t_pp, eth, tmpp, Lp)
                 else:
-                    nees_par[r, k] = _quad_inv(Pw, eth, Lp, tmpp)
+                    nees_par[r, k] = _quad_inv(Pw, eth, tmpp, Lp)
         return None
 
     return impl
@@ -866,16 +760,10 @@ def dekf(
         ridx = np.empty(W, np.int64)
         for ln in range(W):
             ridx[ln] = r0 + min(ln, n_real - 1)
-        x = zv(kind, n)
-        xp = zv(kind, n)
-        th = zv(kind, p)
+        x, xp, th = zv(kind, n), zv(kind, n), zv(kind, p)
         aux = zv(kind, max(model_n_aux(model), 1))
-        P = zm(kind, n, n)
-        Pw = zm(kind, p, p)
-        Psi = zm(kind, n, p)
-        Pz = zm(kind, nz, nz)
-        Hl = zm(kind, m, n)
-        Rl = zm(kind, m, m)
+        P, Pw, Psi, Pz = zm(kind, n, n), zm(kind, p, p), zm(kind, n, p), zm(kind, nz, nz)
+        Hl, Rl, Hz = zm(kind, m, n), zm(kind, m, m), zm(kind, m, nz)
         _bcast(H, Hl)
         _bcast(R, Rl)
         _bcast(P0, P)
@@ -890,48 +778,26 @@ def dekf(
             sv(th, i, th0[i])
             for j in range(p):
                 st(Pz, n + i, n + j, Pw0[i, j])
-        Hz = zm(kind, m, nz)
         for a in range(m):
             for j in range(n):
                 st(Hz, a, j, H[a, j])
         wrk = rk4_work(x, n, p, c)
         Z = np.zeros((n, wrk[7].shape[1], L))  # rk4_tl's layout: rows of lane vectors
         wvl = zm(kind, 9 * n, n)
-        A = zm(kind, n, n)
-        Fth = zm(kind, n, p)
-        Fu = zv(kind, n)
-        fq = zv(kind, n)
-        Qd = zm(kind, n, n)
-        Qt = zm(kind, n, n)
-        Phi = zm(kind, n, n)
-        G = zm(kind, n, p)
-        Gs = zm(kind, n, p)
-        t_nn = zm(kind, n, n)
-        t_nn2 = zm(kind, n, n)
-        t_np = zm(kind, n, p)
-        Fz = zm(kind, nz, nz)
-        t_zz = zm(kind, nz, nz)
-        t_zz2 = zm(kind, nz, nz)
-        t_zz3 = zm(kind, nz, nz)
-        HPj = zm(kind, max(m, p), nz)
-        Kz = zm(kind, nz, m)
-        nu = zv(kind, m)
-        HPb = zm(kind, m, nz)
-        S = zm(kind, m, m)
-        Si = zm(kind, m, m)
-        Lm = zm(kind, m, m)
-        Kx = zm(kind, n, m)
-        jn1 = zm(kind, n, m)
-        jn2 = zm(kind, n, m)
-        C = zm(kind, m, p)
-        Sw = zm(kind, m, m)
-        Swi = zm(kind, m, m)
-        Kw = zm(kind, p, m)
-        jp1 = zm(kind, p, p)
-        jp2 = zm(kind, p, m)
-        jp3 = zm(kind, p, m)
-        wt = (np.zeros((n, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(p),
-              np.zeros((p, p)), np.zeros((p, p)), np.zeros(p))  # fmt: skip
+        A, Qd, Qt, Phi, t_nn, t_nn2 = (zm(kind, n, n), zm(kind, n, n), zm(kind, n, n),
+                                       zm(kind, n, n), zm(kind, n, n), zm(kind, n, n))  # fmt: skip
+        Fth, G, Gs, t_np = zm(kind, n, p), zm(kind, n, p), zm(kind, n, p), zm(kind, n, p)
+        Fu, fq, nu = zv(kind, n), zv(kind, n), zv(kind, m)
+        Fz, t_zz, t_zz2, t_zz3 = (zm(kind, nz, nz), zm(kind, nz, nz), zm(kind, nz, nz),
+                                  zm(kind, nz, nz))  # fmt: skip
+        HPj, HPb, Kz = zm(kind, max(m, p), nz), zm(kind, m, nz), zm(kind, nz, m)
+        S, Si, Lm, Sw, Swi = (zm(kind, m, m), zm(kind, m, m), zm(kind, m, m), zm(kind, m, m),
+                              zm(kind, m, m))  # fmt: skip
+        Kx, jn1, jn2, C, Kw = (zm(kind, n, m), zm(kind, n, m), zm(kind, n, m), zm(kind, m, p),
+                               zm(kind, p, m))  # fmt: skip
+        jp1, jp2, jp3 = zm(kind, p, p), zm(kind, p, m), zm(kind, p, m)
+        wt = (np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros(n), np.zeros(p),
+              np.zeros((p, p)), np.zeros((p, p)), np.zeros((p, p)))  # fmt: skip
         if k0 > 0:
             for ln in range(W):
                 _pack(state_in[ridx[ln]], False, ln, x, th, P, Pw, Psi, Pz, Qd)
@@ -941,8 +807,8 @@ def dekf(
                     _pack(state_out[r0 + ln], True, ln, x, th, P, Pw, Psi, Pz, Qd)
             if k > 0:
                 # --- time update: mean by RK4 substeps, [Φ | G | Γ] by its tangent-linear map
-                u0 = from_runs(kind, u, ridx, k - 1)
-                u1 = from_runs(kind, u, ridx, k)
+                u0 = from_runs(kind, u, ridx, k - 1, 0)
+                u1 = from_runs(kind, u, ridx, k, 0)
                 call_aux(model, th, prm, aux)  # θ is fixed over the period: once per step
                 rk4_tl(model, x, u0, u1, linear_input, th, aux, prm, T, nsub, c, xp, Z, wrk)
                 for i in range(n):
@@ -1013,11 +879,11 @@ def dekf(
                                 st(Gs, i, j, ld(G, i, j))
             # --- innovation (shared by both filters)
             for a in range(m):
-                acc = from_runs3(kind, y, ridx, k, a)
+                acc = from_runs(kind, y, ridx, k, a)
                 for q in range(n):
                     acc = acc - H[a, q] * lv(x, q)
                 sv(nu, a, acc)
-                to_runs3(acc, innov, r0, n_real, k, a)
+                to_runs(acc, innov, r0, n_real, k, a)
             # HP = H P⁻ (m × n, or m × (n + p) for the joint filter); S = HP Hᵀ + R, P⁻Hᵀ = (HP)ᵀ
             if mode == MODE_JOINT:
                 _mm(Hl, Pz, HPb)  # (m, n + p): the sum runs over H's n columns
@@ -1034,7 +900,7 @@ def dekf(
             for a in range(m):
                 for b in range(m):
                     acc = acc + lv(nu, a) * ld(Si, a, b) * lv(nu, b)
-            to_runs(acc, nis, r0, n_real, k)
+            to_runs(acc, nis, r0, n_real, k, 0)
             if mode == MODE_JOINT:
                 _atb(HPb, Si, Kz)  # K = P⁻Hᵀ S⁻¹ = (HP)ᵀ S⁻¹
                 for i in range(nz):
@@ -1097,9 +963,9 @@ def dekf(
                                 st(Psi, i, j, ld(t_np, i, j))
             # --- outputs of the real lanes
             for j in range(p):
-                to_runs3(lv(th, j), theta, r0, n_real, k, j)
+                to_runs(lv(th, j), theta, r0, n_real, k, j)
                 v = ld(Pz, n + j, n + j) if mode == MODE_JOINT else ld(Pw, j, j)
-                to_runs3(vsqrt(vmax(v, 0.0)), sig_th, r0, n_real, k, j)
+                to_runs(vsqrt(vmax(v, 0.0)), sig_th, r0, n_real, k, j)
             truth_outputs(x, th, r0, k, mode, store_x, use_truth, P, Pw, Psi, Pz, truth_x,
                           truth_th, xpost, xsd, nees, nees_par, wt)  # fmt: skip
         if save_at == N:

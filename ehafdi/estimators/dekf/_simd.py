@@ -94,6 +94,7 @@ __all__ = [
     "vext",
     "vmap",
     "vmax",
+    "vset",
     "vsqrt",
 ]
 
@@ -435,6 +436,11 @@ def vext(v, i):
     _stub()
 
 
+def vset(v, i, x):
+    """``v`` with lane ``i`` set to the float ``x`` (``x`` itself for a float ``v``)."""
+    _stub()
+
+
 def vmap(fn, v):
     """``fn(v)`` for a float; ``fn`` on each lane of a lane vector (``fn``: an @njit scalar
     function of one float, e.g. a guarded ``exp``; its guard and libm call are the one-run
@@ -538,6 +544,14 @@ def _ov_vext(v, i):
         return lambda v, i: _vext8(v, i)
     if isinstance(v, types.Float):
         return lambda v, i: v
+
+
+@overload(vset, inline="always")
+def _ov_vset(v, i, x):
+    if v is F8:
+        return lambda v, i, x: vins(v, i, x)
+    if isinstance(v, types.Float):
+        return lambda v, i, x: np.float64(x)
 
 
 @overload(vmap, inline="always")
