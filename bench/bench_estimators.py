@@ -21,6 +21,7 @@ the machine), per run-step for the batches.
     python bench/bench_estimators.py --tradeoff --runs 20      # the tuning trade-off table
     python bench/bench_estimators.py --consistency --runs 50   # NIS / NEES summary
     python bench/bench_estimators.py --compile      # cold numba compile time per estimator
+    python bench/bench_estimators.py --cpu          # CPU µs per run-step, one line (A/B)
 
 ``--compile`` runs each estimator's first call (a 20-sample, 3-run batch: the lane kernel; ``E1:1``
 a single run: the scalar kernel) in a fresh process with an empty ``NUMBA_CACHE_DIR``, then again
@@ -139,6 +140,38 @@ def filterpy_steps(sc, meas, n_steps, repeat=3):
         wall.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
     return min(wall) / n_steps, min(cpu) / n_steps
+
+
+def cpu_steps() -> None:
+    """Process CPU µs per run-step of E1 and E3 (dual, joint): one run (best of 5 × 12 000 steps)
+    and a lane batch of 32 on 1 thread (best of 3), on one line: a figure that survives a loaded
+    machine, for before/after runs alternated on the same load (``PYTHONPATH=<other checkout>``)."""
+    import dataclasses
+
+    from ehafdi.estimators.dekf import engine
+
+    sc = Scenario()
+    sim = simulate(sc, runs=32)
+    out = []
+    for cls in (E1, E3):
+        for mode in ("dual", "joint"):
+            est = cls(sc, dataclasses.replace(cls.Config(), mode=mode))
+            y, u, dec = est._inputs(sim.measurements)
+            kw = est._arrays(sim.measurements.dt * dec)
+            for label, yy, uu, kern in (
+                ("single", y[:1], u[:1], "scalar"),
+                ("lanes32", y, u, "lanes"),
+            ):
+                engine.run_filter(**kw, y=yy[:, :50], u=uu[:, :50], threads=1, kernel=kern)
+                best = math.inf
+                for _ in range(5 if label == "single" else 3):
+                    c = time.process_time()
+                    engine.run_filter(**kw, y=yy, u=uu, threads=1, kernel=kern)
+                    best = min(best, time.process_time() - c)
+                out.append(
+                    f"{cls.name}-{mode}-{label}={best / (yy.shape[0] * yy.shape[1]) * 1e6:.3f}"
+                )
+    print(" ".join(out))
 
 
 def _filter(est, meas, kernel: str, threads: int):
@@ -271,9 +304,13 @@ def main() -> None:
     ap.add_argument("--consistency", action="store_true", help="print the NIS/NEES summary")
     ap.add_argument("--runs", type=int, default=20, help="runs for --tradeoff / --consistency")
     ap.add_argument("--compile", action="store_true", help="cold numba compile time per estimator")
+    ap.add_argument("--cpu", action="store_true", help="CPU µs per run-step only (A/B under load)")
     args = ap.parse_args()
     if args.compile:
         compile_report()
+        return
+    if args.cpu:
+        cpu_steps()
         return
     if args.tradeoff or args.consistency:
         if args.tradeoff:
