@@ -287,10 +287,14 @@ def _ov_z_eye(x, Z):
     if x.ndim == 1:
 
         def impl1(x, Z):
+            # whole-vector stores: Z's rows are loaded as vectors next, and a vector load waits
+            # for scalar stores to its row to reach the cache
             for i in range(Z.shape[0]):
                 for v in range(Z.shape[1]):
-                    for ln in range(L):
-                        Z[i, v, ln] = 1.0 if v * L + ln == i else 0.0
+                    e = _bc8(0.0)
+                    if v * L <= i < v * L + L:
+                        e = vins(e, i - v * L, 1.0)
+                    _st8(Z, i, v, e)
 
         return impl1
 
@@ -966,8 +970,9 @@ def dekf(
                 to_runs(lv(th, j), theta, r0, n_real, k, j)
                 v = ld(Pz, n + j, n + j) if mode == MODE_JOINT else ld(Pw, j, j)
                 to_runs(vsqrt(vmax(v, 0.0)), sig_th, r0, n_real, k, j)
-            truth_outputs(x, th, r0, k, mode, store_x, use_truth, P, Pw, Psi, Pz, truth_x,
-                          truth_th, xpost, xsd, nees, nees_par, wt)  # fmt: skip
+            if store_x or use_truth:  # (a call with 18 array arguments costs: only if asked)
+                truth_outputs(x, th, r0, k, mode, store_x, use_truth, P, Pw, Psi, Pz, truth_x,
+                              truth_th, xpost, xsd, nees, nees_par, wt)  # fmt: skip
         if save_at == N:
             for ln in range(n_real):
                 _pack(state_out[r0 + ln], True, ln, x, th, P, Pw, Psi, Pz, Qd)

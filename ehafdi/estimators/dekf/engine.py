@@ -10,6 +10,7 @@ numba is imported only when one of these runs.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -363,14 +364,18 @@ def run_filter(
     # nogil kernel on runs (groups) i, i + t, i + 2t, … (independent: the split changes no bit)
     t = numba.get_num_threads() if threads is None else int(threads)
     t = max(1, min(t, numba.config.NUMBA_NUM_THREADS, units))
-    if t == 1:
-        kern(0, 1, *args)
-    else:
-        from concurrent.futures import ThreadPoolExecutor
+    with warnings.catch_warnings():
+        # numba's pedantic SSA check flags a loop variable of an inlined accessor on the first
+        # (compiling) call; it is an internal assumption check, not a problem of the code
+        warnings.simplefilter("ignore", numba.core.errors.NumbaIRAssumptionWarning)
+        if t == 1:
+            kern(0, 1, *args)
+        else:
+            from concurrent.futures import ThreadPoolExecutor
 
-        with ThreadPoolExecutor(t) as pool:
-            for f in [pool.submit(kern, i, t, *args) for i in range(t)]:
-                f.result()
+            with ThreadPoolExecutor(t) as pool:
+                for f in [pool.submit(kern, i, t, *args) for i in range(t)]:
+                    f.result()
     return FilterResult(
         innov=innov,
         nis=nis,
