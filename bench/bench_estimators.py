@@ -47,7 +47,7 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from ehafdi.estimators.dekf import E1, E2, E3, models  # noqa: E402
+from ehafdi.estimators.dekf import E1, E2, E3, declarations, models  # noqa: E402
 from ehafdi.plant import simulate  # noqa: E402
 from ehafdi.scenario import NF, Scenario  # noqa: E402
 
@@ -98,7 +98,7 @@ def filterpy_steps(sc, meas, n_steps, repeat=3):
     qw = [(T / cfg.tau_K) ** 2, (T / cfg.tau_beta) ** 2]
     G = np.diag(np.sqrt(np.r_[cfg.q_c, np.array(qw) / T]))
     ekf = ExtendedKalmanFilter(dim_x=8, dim_z=2)
-    ekf.x = np.r_[models.equilibrium(models.E1, sc.plant, 2.0, prm), 0.0, 0.0]
+    ekf.x = np.r_[models.equilibrium(declarations.E1, sc.plant, 2.0, prm), 0.0, 0.0]
     ekf.P = np.diag(np.r_[cfg.p0, cfg.sigma0_K**2, cfg.sigma0_beta**2])
     ekf.R = np.diag([sc.sensors.sigma_x_m**2, sc.sensors.sigma_P_mm**2])
     xc = meas["x_c"][0]
@@ -122,7 +122,7 @@ def filterpy_steps(sc, meas, n_steps, repeat=3):
 
     def step(k):
         z = ekf.x
-        models.model_jac(models.E1, z[:6], xc[k - 1], z[6:], prm, A6, Fth, Fu)
+        models.model_jac(declarations.E1, z[:6], xc[k - 1], z[6:], prm, A6, Fth, Fu)
         A = np.zeros((8, 8))
         A[:6, :6], A[:6, 6:] = A6, Fth
         ekf.F = expm(A * T)

@@ -129,6 +129,8 @@ def check_jacobians(
     PluginError
         Naming the model, the Jacobian, the entry and both values.
     """
+    from ehafdi.estimators.dekf._filter import model_jacobians  # numba: only when checked
+
     rng = np.random.default_rng(seed)
     x = np.asarray(x, dtype=np.float64)
     theta = np.asarray(theta, dtype=np.float64)
@@ -140,10 +142,10 @@ def check_jacobians(
                     theta + 0.01 * rng.standard_normal(p)))  # fmt: skip
 
     def f(z, uu, th):
-        return model.jacobians(z, uu, th, prm)[0]
+        return model_jacobians(model, z, uu, th, prm)[0]
 
     for z, th in pts:
-        f0, A, Fth, Fu = model.jacobians(z, u, th, prm)
+        f0, A, Fth, Fu = model_jacobians(model, z, u, th, prm)
         # step ∝ the variable's size: truncation O(h²·f‴) and rounding O(ε|f|/h) ≈ 2e-10|f| are
         # both far below the bound, rtol 1e-5 of the entry plus 1e-6 of the row scale 1 + max|f|
         # (the bound tests/estimators/test_dekf_models.py has held E1-E3 to)

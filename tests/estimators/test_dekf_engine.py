@@ -7,7 +7,7 @@ import pytest
 from scipy.stats import chi2
 
 from ehafdi.errors import ConfigError
-from ehafdi.estimators.dekf import E1, E2, E3, engine, models
+from ehafdi.estimators.dekf import E1, E2, E3, declarations, engine, models
 from ehafdi.plant import simulate
 from ehafdi.scenario import FaultCase, Scenario
 from tests import naive
@@ -36,11 +36,11 @@ def test_van_loan_matches_quadrature_on_a_stiff_system():
     assert Qc[0, 0] * T / closed[0, 0] > 19
 
 
-@pytest.mark.parametrize("model", [models.E1, models.E2])
+@pytest.mark.parametrize("model", [declarations.E1, declarations.E2])
 def test_van_loan_matches_quadrature_on_the_eha_models(model):
     prm = models.plant_vector(SC.plant)
     x0 = models.equilibrium(model, SC.plant, 2.0, prm)
-    n, p = models.MODEL_SIZES[model]
+    n, p = declarations.MODEL_SIZES[model]
     A = np.zeros((n, n))
     models.model_jac(model, x0, 2.0, np.zeros(p), prm, A, np.zeros((n, p)), np.zeros(n))
     Qc = np.diag([1e-8, 1e-4, 0.1, 1e-6, 1e-2, 1e-8][:n])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ehafdi.estimators.dekf import engine, models
+from ehafdi.estimators.dekf import declarations, engine, models
 from ehafdi.scenario import Scenario
 
 SC = Scenario()
@@ -38,14 +38,14 @@ def _f(model, x, u, th, prm):
     return out
 
 
-@pytest.mark.parametrize("model", [models.E1, models.E2, models.E3])
+@pytest.mark.parametrize("model", [declarations.E1, declarations.E2, declarations.E3])
 def test_analytic_jacobians_match_central_differences(model):
     rng = np.random.default_rng(7)
     prm = _prm()
-    n, p = models.MODEL_SIZES[model]
+    n, p = declarations.MODEL_SIZES[model]
     for x in _states(model, rng):
         th = 0.05 * rng.standard_normal(p)
-        u = 2.0 if model == models.E1 else (0.3 if model == models.E2 else 60.0)
+        u = 2.0 if model == declarations.E1 else (0.3 if model == declarations.E2 else 60.0)
         A, Fth, Fu = np.zeros((n, n)), np.zeros((n, p)), np.zeros(n)
         models.model_jac(model, x, u, th, prm, A, Fth, Fu)
         f0 = _f(model, x, u, th, prm)
@@ -72,15 +72,24 @@ def test_analytic_jacobians_match_central_differences(model):
 
 @pytest.mark.parametrize(
     ("model", "linear", "nsub"),
-    [(models.E1, True, 2), (models.E2, True, 2), (models.E2, False, 1), (models.E3, False, 1)],
+    [
+        (declarations.E1, True, 2),
+        (declarations.E2, True, 2),
+        (declarations.E2, False, 1),
+        (declarations.E3, False, 1),
+    ],
 )
 def test_discrete_map_derivative_matches_central_differences(model, linear, nsub):
     """[Φ | G | Γ₀ | Γ₁] is the derivative of the RK4 map itself (the covariance uses it)."""
     rng = np.random.default_rng(3)
     prm = _prm()
-    n, p = models.MODEL_SIZES[model]
+    n, p = declarations.MODEL_SIZES[model]
     T = 1e-3
-    u0, u1 = {models.E1: (2.0, 2.01), models.E2: (0.3, 0.25), models.E3: (60.0, 62.0)}[model]
+    u0, u1 = {
+        declarations.E1: (2.0, 2.01),
+        declarations.E2: (0.3, 0.25),
+        declarations.E3: (60.0, 62.0),
+    }[model]
     for x in _states(model, rng, k=3):
         th = 0.03 * rng.standard_normal(p)
 
@@ -125,14 +134,14 @@ def test_smoothed_dead_zone_shape():
     np.testing.assert_allclose(ana[1:-1], num[1:-1], atol=0.05)  # grid 1e-3 vs width 2e-3
 
 
-@pytest.mark.parametrize("model", [models.E1, models.E2, models.E3])
+@pytest.mark.parametrize("model", [declarations.E1, declarations.E2, declarations.E3])
 def test_equilibrium_is_a_steady_state(model):
     prm = _prm(0.002)
     x0 = models.equilibrium(model, SC.plant, 2.0, prm)
-    n, p = models.MODEL_SIZES[model]
-    if model == models.E1:
+    n, p = declarations.MODEL_SIZES[model]
+    if model == declarations.E1:
         u = 2.0  # x_c = x0
-    elif model == models.E2:
+    elif model == declarations.E2:
         u = x0[3] / SC.plant.rks  # the valve at rest: i_c = d_a / (r·k_s)
     else:
         u = 5730.0 * SC.plant.K_SD / SC.plant.l_T**2 * 2.0 / SC.plant.a  # P_m holding x = 2

@@ -23,7 +23,8 @@ import numpy as np
 from numba import njit, types
 from numba.extending import overload
 
-from ehafdi.estimators.dekf._handle import call_aux, call_fj, model_n_aux
+from ehafdi.errors import ConfigError
+from ehafdi.estimators.dekf._handle import call_aux, call_fj, handle, model_n_aux
 from ehafdi.estimators.dekf._simd import (
     F8,
     L,
@@ -48,6 +49,7 @@ from ehafdi.estimators.dekf._simd import (
     vset,
     vsqrt,
 )
+from ehafdi.estimators.dekf.model import DekfModel
 
 MODE_DUAL, MODE_DUAL_STATIC, MODE_JOINT = 0, 1, 2
 
@@ -976,3 +978,29 @@ def dekf(
         if save_at == N:
             for ln in range(n_real):
                 _pack(state_out[r0 + ln], True, ln, x, th, P, Pw, Psi, Pz, Qd)
+
+
+def model_jacobians(
+    model: DekfModel, x: np.ndarray, u: float, theta: np.ndarray, prm: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``f``, ``∂f/∂x`` (n, n), ``∂f/∂θ`` (n, p), ``∂f/∂u`` (n,) of ``model`` at one point.
+
+    Parameters
+    ----------
+    model
+        The declaration.
+    x, u, theta, prm
+        State ``(n,)``, input, normalised parameters ``(p,)`` and the packed ``prm`` vector.
+    """
+    n, p = model.n_states, model.n_params
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    theta = np.ascontiguousarray(theta, dtype=np.float64)
+    prm = np.ascontiguousarray(prm, dtype=np.float64)
+    if x.shape != (n,) or theta.shape != (p,):
+        raise ConfigError(
+            f"dual-EKF model {model.name}: x must have shape ({n},) and theta ({p},), got "
+            f"{x.shape} and {theta.shape}"
+        )
+    f, A, Fth, Fu = np.zeros(n), np.zeros((n, n)), np.zeros((n, p)), np.zeros(n)
+    eval_fj(handle(model), x, float(u), theta, prm, np.zeros(max(model.n_aux, 1)), f, A, Fth, Fu)
+    return f, A, Fth, Fu

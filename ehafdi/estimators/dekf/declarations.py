@@ -10,7 +10,7 @@ import numpy as np
 
 from ehafdi.estimators.dekf.model import DekfModel, Output, Param
 
-__all__ = ["E1", "E2", "E3", "eha_pack"]
+__all__ = ["E1", "E2", "E3", "MODEL_SIZES", "eha_pack"]
 
 _M = "ehafdi.estimators.dekf.models"
 
@@ -48,3 +48,6 @@ E3 = DekfModel(
     "E3", ("x", "v"), "P_mm", (K,), f"{_M}:e3_fj", (X_M,), None, 0, eha_pack,
     _equilibrium("E3"), linear_input=False,
 )  # fmt: skip
+
+# (n_states, n_params) of each EHA model
+MODEL_SIZES = {m: (m.n_states, m.n_params) for m in (E1, E2, E3)}

@@ -296,7 +296,9 @@ def run_filter(
     if Ru < 0:
         raise ConfigError(f"dual EKF: input-noise variance must be ≥ 0, got {Ru}")
     if scale is None:
-        A = model.jacobians(x0, float(u[0, 0]) if N else 0.0, theta0, prm)[1]
+        from ehafdi.estimators.dekf._filter import model_jacobians
+
+        A = model_jacobians(model, x0, float(u[0, 0]) if N else 0.0, theta0, prm)[1]
         scale = balance_scale(A) if np.any(A) else np.ones(n)
     scale = _f64(scale, "scale", (n,))
     use_truth = truth_x is not None

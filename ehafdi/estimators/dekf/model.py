@@ -190,25 +190,5 @@ class DekfModel:
             H[a, self.states.index(o.state)] = float(g)
         return H
 
-    def jacobians(
-        self, x: np.ndarray, u: float, theta: np.ndarray, prm: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``f``, ``∂f/∂x`` (n, n), ``∂f/∂θ`` (n, p), ``∂f/∂u`` (n,) at one point (one-run kind)."""
-        from ehafdi.estimators.dekf._filter import eval_fj
-        from ehafdi.estimators.dekf._handle import handle
-
-        n, p = self.n_states, self.n_params
-        x = np.ascontiguousarray(x, dtype=np.float64)
-        theta = np.ascontiguousarray(theta, dtype=np.float64)
-        prm = np.ascontiguousarray(prm, dtype=np.float64)
-        if x.shape != (n,) or theta.shape != (p,):
-            raise ConfigError(
-                f"dual-EKF model {self.name}: x must have shape ({n},) and theta ({p},), got "
-                f"{x.shape} and {theta.shape}"
-            )
-        f, A, Fth, Fu = np.zeros(n), np.zeros((n, n)), np.zeros((n, p)), np.zeros(n)
-        eval_fj(handle(self), x, float(u), theta, prm, np.zeros(max(self.n_aux, 1)), f, A, Fth, Fu)
-        return f, A, Fth, Fu
-
     def __repr__(self) -> str:
         return f"DekfModel({self.name!r}, states={self.states}, input={self.input!r})"

@@ -30,16 +30,13 @@ import math
 import numpy as np
 from numba import njit
 
+from ehafdi.estimators.dekf._filter import model_jacobians
 from ehafdi.estimators.dekf.lanes import bcv, lv, sel, st, sv, vmap, vmax, vsqrt
 from ehafdi.estimators.dekf.model import DekfModel, Param
 from ehafdi.scenario import PlantParams
 
 __all__ = [
-    "E1",
-    "E2",
-    "E3",
     "LINEAR",
-    "MODEL_SIZES",
     "equilibrium",
     "model_f",
     "model_jac",
@@ -306,9 +303,6 @@ def linear_fj(x, u, th, aux, prm, f, A, Fth, Fu):
             st(Fth, i, q, acc2)
 
 
-from ehafdi.estimators.dekf.declarations import E1, E2, E3  # noqa: E402 (the declarations)
-
-
 def linear_model(n: int, p: int = 0) -> DekfModel:
     """The LINEAR test model with ``n`` states and ``p`` parameters (input ``u``)."""
     return DekfModel(
@@ -318,15 +312,13 @@ def linear_model(n: int, p: int = 0) -> DekfModel:
 
 
 LINEAR = linear_model(3)
-# (n_states, n_params) of each EHA model
-MODEL_SIZES = {m: (m.n_states, m.n_params) for m in (E1, E2, E3)}
 
 
 def model_jac(model: DekfModel, x, u, th, prm, A, Fth, Fu) -> None:
     """Analytic Jacobians at ``(x, u, θ)`` into ``A`` (n, n), ``Fth`` (n, p), ``Fu`` (n,)."""
-    _, A[...], Fth[...], Fu[...] = model.jacobians(x, u, th, prm)
+    _, A[...], Fth[...], Fu[...] = model_jacobians(model, x, u, th, prm)
 
 
 def model_f(model: DekfModel, x, u, th, prm, out) -> None:
     """``out = f(x, u, θ)``, shape (n,)."""
-    out[...] = model.jacobians(x, u, th, prm)[0]
+    out[...] = model_jacobians(model, x, u, th, prm)[0]
