@@ -241,26 +241,18 @@ def inline_html(text: str) -> str:
 
 
 def save_figure(fig: Any, out_dir: str | Path, fig_id: str, caption: str) -> Figure:
-    """Save a matplotlib figure as ``figures/<fig_id>.png`` and ``.svg`` under ``out_dir``.
-
-    The figure is closed afterwards (``matplotlib.pyplot.close`` when pyplot made it).
-    """
+    """Save a matplotlib figure as ``figures/<fig_id>.png`` (at the figure's dpi) and ``.svg``
+    under ``out_dir``. Make the figure with :class:`matplotlib.figure.Figure` (not pyplot), so
+    that nothing keeps it alive afterwards."""
     base = Path(out_dir) / "figures"
     base.mkdir(parents=True, exist_ok=True)
     png, svg = base / f"{fig_id}.png", base / f"{fig_id}.svg"
     try:
-        # metadata without a creation date: the same numbers give the same files
-        fig.savefig(png, dpi=100, bbox_inches="tight", metadata={"Software": None})
-        fig.savefig(svg, bbox_inches="tight", metadata={"Date": None, "Creator": None})
+        # no dates in the metadata: the same numbers give the same files
+        fig.savefig(png, dpi=fig.dpi, metadata={"Software": None})
+        fig.savefig(svg, metadata={"Date": None, "Creator": None})
     except OSError as exc:
         raise ConfigError(f"out: cannot write {png.parent}: {exc.strerror or exc}") from None
-    finally:
-        try:
-            import matplotlib.pyplot as plt
-
-            plt.close(fig)
-        except Exception:  # a Figure made without pyplot is not registered with it
-            pass
     return Figure(fig_id, caption, f"figures/{fig_id}.png", f"figures/{fig_id}.svg")
 
 
