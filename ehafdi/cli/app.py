@@ -23,6 +23,7 @@ COMMAND_MODULES = [
     "bank",
     "dmatrix",
     "logic",
+    "paper_report",
 ]
 
 app = typer.Typer(

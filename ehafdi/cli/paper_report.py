@@ -1,0 +1,187 @@
+"""``ehafdi paper``: the whole paper recomputed into one report folder.
+
+The command checks every input first (the scenario and the fault cases the report needs, the run
+count, the output folder), then runs :func:`ehafdi.study.paper_report.paper_study` on one
+session, writes the report with :func:`ehafdi.reports.paper_report.write_paper_report` and
+prints the claims table and where the report is.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from ehafdi.cli._common import echo_json, stdout_console
+
+__all__ = ["StageProgress", "register"]
+
+
+def _eta(seconds: float) -> str:
+    seconds = max(0, round(seconds))
+    m, s = divmod(seconds, 60)
+    return f"{m}m{s:02d}s" if m else f"{s}s"
+
+
+class StageProgress:
+    """``progress(stage, runs_done, runs_total)`` on stderr: a rich bar on a terminal, else plain
+    lines (one per stage, and at most one every ``every`` seconds within a stage).
+
+    The runs are the case-runs the bank computes; the rate and the time left are over the
+    whole report (a warm bank computes none, and the line says so).
+    """
+
+    def __init__(self, disable: bool = False, *, every: float = 10.0, stream: Any = None):
+        self.stream = stream if stream is not None else sys.stderr
+        self.disable = disable
+        self.every = every
+        self.t0 = time.perf_counter()
+        self.stage = None
+        self.last_line = 0.0
+        self.bar = None
+        self.task = None
+        if not disable and getattr(self.stream, "isatty", lambda: False)():
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self.bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("runs"),
+                TextColumn("{task.fields[rate]}"),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+                console=Console(file=self.stream),
+                transient=True,
+            )
+
+    def __enter__(self) -> StageProgress:
+        if self.bar is not None:
+            self.bar.__enter__()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(*exc)
+
+    def line(self, stage: str, done: int, total: int) -> str:
+        """The plain progress line."""
+        el = time.perf_counter() - self.t0
+        rate = done / el if el > 0 and done else 0.0
+        if total == 0:
+            return f"paper: [{stage}] all runs read from the bank, {_eta(el)} elapsed"
+        eta = _eta((total - done) / rate) if rate > 0 else "–"
+        return (
+            f"paper: [{stage}] {done}/{total} runs, {rate:.1f} runs/s, ETA {eta}, "
+            f"{_eta(el)} elapsed"
+        )
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if self.disable:
+            return
+        if self.bar is not None:
+            el = time.perf_counter() - self.t0
+            rate = f"{done / el:.1f} runs/s" if el > 0 and done else "– runs/s"
+            if self.task is None:
+                self.task = self.bar.add_task(stage, total=max(total, 1), rate=rate)
+            self.bar.update(
+                self.task, completed=done, total=max(total, 1), description=stage, rate=rate
+            )
+            return
+        now = time.perf_counter()
+        if stage != self.stage or now - self.last_line >= self.every or done == total > 0:
+            if stage == self.stage and done == total and now - self.last_line < 0.5:
+                return
+            self.stage, self.last_line = stage, now
+            print(self.line(stage, done, total), file=self.stream, flush=True)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``paper`` command to ``app``."""
+
+    @app.command("paper")
+    def paper_cmd(
+        out: Path = typer.Option(
+            Path("paper-report"), "--out", help="Report folder (created; default paper-report/)."
+        ),
+        runs: int | None = typer.Option(
+            None, "--runs", help="Runs per ROC case (default: the scenario's, 400)."
+        ),
+        jobs: int | None = typer.Option(None, "--jobs", help="Local worker processes."),
+        scheduler: str | None = typer.Option(None, "--scheduler", help="Dask scheduler address."),
+        scenario: Path | None = typer.Option(None, "--scenario", help="Scenario TOML."),
+        as_json: bool = typer.Option(False, "--json", help="Print report.json on stdout."),
+        force: bool = typer.Option(
+            False,
+            "--force",
+            help="Write into a folder holding other files (they are kept, never deleted).",
+        ),
+        cache_dir: Path | None = typer.Option(None, "--cache-dir", help="Residual bank directory."),
+    ) -> None:
+        """Recompute the paper's tables, figures and claims into one report (HTML, MD, CSV, JSON)."""
+        from ehafdi.errors import ConfigError
+        from ehafdi.reports.paper_report import check_out_dir, write_paper_report
+        from ehafdi.scenario import load_scenario
+        from ehafdi.study.paper_report import LocalSession, PaperOptions, paper_cases, paper_study
+
+        if jobs is not None and scheduler is not None:
+            raise ConfigError("give --jobs or --scheduler, not both")
+        if jobs is not None and jobs < 1:
+            raise ConfigError(f"--jobs {jobs}: expected a positive number of workers")
+        if runs is not None and runs < 2:
+            raise ConfigError(f"--runs {runs}: expected an integer >= 2 (intervals need two runs)")
+        sc = load_scenario(scenario)
+        paper_cases(sc)  # every fault case the report needs, before any work
+        check_out_dir(out, force=force)
+        t0 = time.perf_counter()
+        with (
+            LocalSession(sc, cache_dir=cache_dir, jobs=jobs, scheduler=scheduler) as session,
+            StageProgress(disable=as_json) as progress,
+        ):
+            study = paper_study(session, PaperOptions(runs=runs), progress=progress)
+        report, files = write_paper_report(study, out, force=force)
+        if as_json:
+            echo_json(json.loads((out / "report.json").read_text()))
+            return
+        _summary(report, out, files, time.perf_counter() - t0)
+
+    del paper_cmd
+
+
+def _summary(report: Any, out: Path, files: list[str], seconds: float) -> None:
+    from rich.markup import escape
+    from rich.table import Table
+
+    con = stdout_console(width=100)
+    counts: dict[str, int] = {}
+    tab = Table(title=None, show_lines=False, expand=False, pad_edge=False)
+    tab.add_column("#", no_wrap=True)
+    tab.add_column("verdict", no_wrap=True)
+    tab.add_column("claim", overflow="fold")
+    style = {
+        "reproduced": "green",
+        "reproduced in a variant": "yellow",
+        "not reproduced": "red",
+        "not evaluated": "dim",
+    }
+    for c in report.claims:
+        a = c.assess()
+        v = a.verdict.value
+        counts[v] = counts.get(v, 0) + 1
+        tab.add_row(c.id, f"[{style[v]}]{v}[/]", escape(c.text))
+    head = ", ".join(f"{n} {v}" for v, n in counts.items())
+    con.print(f"{len(report.claims)} claims of the paper: {head}")
+    con.print(tab)
+    con.print(f"report: {out / 'index.html'} ({len(files)} files, {seconds:.1f} s)")
