@@ -105,7 +105,8 @@ def _same(a: str, b: str) -> bool:
 def check_claims_numbers(rows: list[list[str]], doc: dict) -> int:
     """Every number in a claim's 'our numbers' cell is one of the claim's evidence numbers
     (value, interval, paper value, at the decimals shown), a derived number the rule reports, or
-    a number in a quantity's label (thresholds, magnitudes). Returns how many were checked."""
+    a number in a quantity's label or the claim's text (thresholds, magnitudes, table numbers).
+    Returns how many were checked."""
     claims = {c["id"]: c for c in doc["claims"]}
     checked = 0
     for row in rows:
@@ -113,7 +114,9 @@ def check_claims_numbers(rows: list[list[str]], doc: dict) -> int:
         quantities = list(claim["evidence"].values())
         for v in claim["variants"]:
             quantities += list(v["evidence"].values())
-        label_nums = {n for qq in quantities for n in _numbers(qq["label"])}
+        # numbers naming things (thresholds, magnitudes, "Table 6") come from labels and the claim
+        names = [qq["label"] for qq in quantities] + [claim["text"], claim["where"]]
+        label_nums = {n for text in names for n in _numbers(text)}
         values = [
             x for qq in quantities for x in (qq["value"], qq["lo"], qq["hi"], qq["paper"])
         ] + list(claim["derived"].values())

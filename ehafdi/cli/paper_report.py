@@ -42,6 +42,7 @@ class StageProgress:
         self.t0 = time.perf_counter()
         self.stage = None
         self.last_line = 0.0
+        self.last_done = -1
         self.bar = None
         self.task = None
         if not disable and getattr(self.stream, "isatty", lambda: False)():
@@ -101,10 +102,9 @@ class StageProgress:
             )
             return
         now = time.perf_counter()
-        if stage != self.stage or now - self.last_line >= self.every or done == total > 0:
-            if stage == self.stage and done == total and now - self.last_line < 0.5:
-                return
-            self.stage, self.last_line = stage, now
+        new_stage = stage != self.stage
+        if new_stage or (now - self.last_line >= self.every and done != self.last_done):
+            self.stage, self.last_line, self.last_done = stage, now, done
             print(self.line(stage, done, total), file=self.stream, flush=True)
 
 

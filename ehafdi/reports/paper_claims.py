@@ -52,7 +52,7 @@ VERDICT_RULE = (
     "at the paper's own settings (its thresholds, magnitudes, rate and statistic); **reproduced "
     "in a variant** when it fails there but holds for a named variant (the per-run rate, a "
     "smoothed statistic, `|Rx3|`); **not reproduced** otherwise; **not evaluated** when a number "
-    "it needs is missing. A printed value of the paper *agrees* with ours when it lies inside "
+    "it needs is missing. A printed value of the paper **agrees** with ours when it lies inside "
     f"our 95 % interval over runs widened by ±{MC_SPREAD:g}, the paper's own Monte Carlo spread "
     "(its cells each came from their own noise)."
 )
@@ -240,12 +240,21 @@ class Exceeds:
         return f"{self.what}{m} in every case"
 
     def check(self, evidence: Mapping[str, Quantity]) -> Check:
-        parts, holds = [], bool(self.pairs)
+        rows = []
         for label, ka, kb in self.pairs:
             a, b = _get(evidence, ka), _get(evidence, kb)
-            holds &= a.value - b.value > self.margin
-            parts.append(f"{label}: {fmt(a.value)} vs {fmt(b.value)}")
-        return Check(holds, "; ".join(parts))
+            rows.append((label, a.value, b.value, a.value - b.value > self.margin))
+        if not rows:
+            raise Missing("pairs")
+        holds = all(r[3] for r in rows)
+        if len(rows) <= 5:
+            detail = "; ".join(f"{lab}: {fmt(a)} vs {fmt(b)}" for lab, a, b, _ in rows)
+            return Check(holds, detail)
+        # many pairs: how many hold, and the closest one to failing (or the worst failure)
+        ok = sum(r[3] for r in rows)
+        lab, a, b, _ = min(rows, key=lambda r: r[1] - r[2])
+        detail = f"holds in {ok} of {len(rows)}; smallest difference: {lab}: {fmt(a)} vs {fmt(b)}"
+        return Check(holds, detail, {"holds": ok, "compared": len(rows)})
 
 
 @dataclass(frozen=True)
@@ -326,7 +335,7 @@ class PoorerThan:
     margin: float = 0.0
 
     def describe(self) -> str:
-        return f"best P_D − P_FA over {self.a_name}'s cells below {self.b_name}'s"
+        return f"best P_D − P_FA (Youden) over {self.a_name}'s cells below {self.b_name}'s"
 
     def _best(self, evidence: Mapping[str, Quantity], cells: Sequence[tuple[str, str, str]]):
         best = None

@@ -268,6 +268,7 @@ p,li{max-width:60rem}code{font-family:ui-monospace,Menlo,Consolas,monospace;font
  background:#f3f4f6;padding:0 .2em;border-radius:3px}
 .wrap{overflow-x:auto;margin:.4rem 0 .8rem}
 table{border-collapse:collapse;font-size:.86rem}
+caption{text-align:left;font-weight:600;padding:.2rem 0;caption-side:top}
 th,td{border:1px solid #d0d7de;padding:.22rem .45rem;vertical-align:top;text-align:left}
 th{background:#f6f8fa;font-weight:600}
 td.num{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}

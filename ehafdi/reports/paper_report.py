@@ -371,14 +371,18 @@ def build_claims(study: Any) -> tuple[Claim, ...]:
     n += 1
     g5 = _grid(study.dh1, "F1=+0.09")
     ev5, cells5 = _table_quantities("table5", g5, _paper_cells(TABLE5), "sample")
+    # compared on the Tx3 rows both tables print (0.06, 0.065): the other rows of Table 6 have
+    # thresholds Table 5 does not try
+    common = {k[0] for k in TABLE5} & {k[0] for k in TABLE6}
+    rows6 = tuple(c for c in cells6 if float(c[0].split(",")[0].split("=")[1]) in common)
     claims.append(
         Claim(
             f"C{n}",
             "Table 6 shows a bit poorer performance than Table 5",
             "§4.3, Tables 5, 6",
             "table6",
-            PoorerThan(tuple(cells6), tuple(cells5), "Table 6", "Table 5"),
-            {**ev6, **ev5},
+            PoorerThan(rows6, tuple(cells5), "Table 6", "Table 5"),
+            {**{k: ev6[k] for c in rows6 for k in c[1:]}, **ev5},
         )
     )
     n += 1
@@ -1140,6 +1144,56 @@ def report_meta(study: Any) -> dict[str, Any]:
     }
 
 
+def _results(study: Any) -> dict[str, Any]:
+    """The headline numbers, in the shape ``ehafdi dmatrix --json`` / ``ehafdi roc --json``
+    give them, for a reader (or a test) to set beside those commands."""
+    from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2, agreement
+    from ehafdi.study.paper_report import TABLE6, TABLE6_FAS
+
+    dm = study.dmatrix.dmatrix
+    agree, total, diff = agreement(dm, PAPER_TABLE2, PAPER_RESIDUALS)
+    recs: dict[str, Any] = {}
+    for g in study.dh1.grids:
+        recs[g.target] = {}
+        for rate in ("sample", "run"):
+            rec = g.recommend(rate, study.dh1.acceptance)
+            best = g.best(rate, study.dh1.acceptance)
+            recs[g.target][rate] = {
+                "recommendation": rec.as_dict() if rec else None,
+                "best": best.as_dict() if best else None,
+            }
+    g6 = study.table6.grids[0]
+    cells = []
+    for tx, tp in TABLE6:
+        idx = _idx(g6, {"Tx3": tx, "Tp1": tp})
+        cell: dict[str, Any] = {"Tx3": tx, "Tp1": tp, "paper": list(TABLE6[(tx, tp)])}
+        for rate in ("sample", "run"):
+            cell[rate] = {
+                "pd": _iv(g6.pd(rate), idx),
+                "pfa": {c: _iv(r.rate(rate), idx) for c, r in g6.false_alarm.items()},
+            }
+        cells.append(cell)
+    return {
+        "table2": {
+            "agreement": agree,
+            "compared": total,
+            "differing": [list(d) for d in diff],
+            "faults": list(dm.faults),
+            "residuals": list(dm.residuals),
+            "matrix": [[int(v) for v in row] for row in dm.matrix],
+            "non_isolable": dm.non_isolable,
+        },
+        "dh1": recs,
+        "table6": {
+            "fas": [c.label for c in study.table6.fas],
+            "target": g6.target,
+            "fas_paper": TABLE6_FAS.label,
+            "cells": cells,
+        },
+        "auc": {r: dict(roc.auc) for r, roc in study.residual_rocs.items()},
+    }
+
+
 # --- the report ----------------------------------------------------------------------------
 
 
@@ -1148,6 +1202,7 @@ def build_report(study: Any, out_dir: str | Path, meta: Mapping[str, Any] | None
     _deterministic_matplotlib()
     out = Path(out_dir)
     meta = dict(meta) if meta is not None else report_meta(study)
+    meta.setdefault("results", _results(study))
     claims = build_claims(study)
     sc = study.scenario
     verdicts: dict[str, int] = {}

@@ -19,6 +19,7 @@ and runs. Every fault case is validated against the scenario before any work sta
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -313,14 +314,27 @@ def paper_study(
     by_res = {r: e for e in ests for r in e.residuals}
     e13 = [by_res["Rx1"], by_res["Rx3"]]
 
-    # what the studies below will ask the bank for (to size the progress and start one pool)
+    # Everything the studies below read, computed first in one bank call: one executor queue,
+    # one plant simulation per chunk for NF and all sensor-bias cases, E1 and E3 together.
+    from ehafdi.study.dmatrix import reference_seed
+
     f1 = [FaultCase("F1", m) for m in RESIDUAL_ROC_MAGNITUDES]
     roc_cases = [NF, *f1, TABLE6_FAS, *DH2_TARGETS]
-    plan = [Request(scenario, c, runs, e13) for c in roc_cases]
-    plan += [Request(scenario, c, dm_runs, ests) for c in [NF, *FIGURE_CASES.values()]]
-    plan += [Request(scenario, FaultCase(c, FAULTS[c].largest), dm_runs, ests) for c in FAULTS]
+    ref_sc = dataclasses.replace(
+        scenario,
+        monte_carlo=dataclasses.replace(
+            scenario.monte_carlo, seed=reference_seed(scenario.monte_carlo.seed)
+        ),
+    )
+    one = ["Rx3"]  # read back one row per request: the call is for computing, not reading
+    plan = [Request(scenario, c, runs, e13, residuals=one) for c in roc_cases]
+    dm_cases = [NF, *(FaultCase(c, FAULTS[c].largest) for c in FAULTS)]
+    plan += [Request(scenario, c, dm_runs, ests, residuals=one) for c in dm_cases]
+    plan.append(Request(ref_sc, NF, dm_runs, ests, residuals=one))
+    plan += [Request(scenario, c, fig_run + 1, ests, residuals=one) for c in FIGURE_CASES.values()]
     plan.append(Request(scenario, K3_SIGN_CASE, dm_runs, [by_res["K3"]]))
     stage_names = [
+        "residual bank",
         "residual figures (3, 4, 10, 11)",
         "D-matrix (Tables 2, 3)",
         "ROC of Rx3 and Rx1 (Figures 5, 6)",
@@ -338,8 +352,13 @@ def paper_study(
     def computed() -> int:
         return int(getattr(bank, "last_runs_computed", 0))
 
-    # 1. residual figures: one run of each case and of NF, every estimator
     st.start(stage_names[0])
+    session.compute(plan, progress=st.bank)
+    computed_total += computed()
+    st.finish(stage_names[0], computed())
+
+    # 1. residual figures: one run of each case and of NF, every estimator
+    st.start(stage_names[1])
     n_fig = fig_run + 1
     reqs = [Request(scenario, NF, n_fig, ests)]
     reqs += [Request(scenario, c, n_fig, ests) for c in FIGURE_CASES.values()]
@@ -368,11 +387,11 @@ def paper_study(
         lo, hi = sorted((0.0, max(FAULTS[case.fault].magnitudes, key=abs)))
         figures.append(ResidualFigure(key, case, study, lo <= case.magnitude <= hi))
     computed_total += computed()
-    st.finish(stage_names[0], computed())
+    st.finish(stage_names[1], computed())
     del sets, nf_set
 
     # 2. D-matrix and logic: the D-matrix study itself
-    st.start(stage_names[1])
+    st.start(stage_names[2])
     dm = session.dmatrix(runs=dm_runs, progress=st.bank)
     faults = [f for f in PAPER_TABLE2 if f != "NF"]
     paper_logic = derive_logic(
@@ -382,10 +401,10 @@ def paper_study(
         nf_row=PAPER_TABLE2["NF"],
     )
     computed_total += computed()
-    st.finish(stage_names[1], computed())
+    st.finish(stage_names[2], computed())
 
     # 3. single-residual ROCs
-    st.start(stage_names[2])
+    st.start(stage_names[3])
     rrocs = {}
     done = 0
     for r in ("Rx3", "Rx1"):
@@ -394,18 +413,18 @@ def paper_study(
         st.base += computed()
     st.base -= done
     computed_total += done
-    st.finish(stage_names[2], done)
+    st.finish(stage_names[3], done)
 
     # 4-6. DH1 and its variants, the Table 6 set-up
-    st.start(stage_names[3])
-    dh1 = session.roc(hyps["dh1"], RocOptions(runs=runs), progress=st.bank)
-    computed_total += computed()
-    st.finish(stage_names[3], computed())
     st.start(stage_names[4])
-    dh1_mean = session.roc(hyps["dh1_mean"], RocOptions(runs=runs), progress=st.bank)
+    dh1 = session.roc(hyps["dh1"], RocOptions(runs=runs), progress=st.bank)
     computed_total += computed()
     st.finish(stage_names[4], computed())
     st.start(stage_names[5])
+    dh1_mean = session.roc(hyps["dh1_mean"], RocOptions(runs=runs), progress=st.bank)
+    computed_total += computed()
+    st.finish(stage_names[5], computed())
+    st.start(stage_names[6])
     t6_opts = RocOptions(
         faults=(FaultCase("F1", 0.09),),
         fas=(NF, TABLE6_FAS),
@@ -419,20 +438,20 @@ def paper_study(
     c6 = computed()
     table6_abs = session.roc(hyps["dh1_abs"], t6_opts, progress=st.bank)
     computed_total += c6 + computed()
-    st.finish(stage_names[5], c6 + computed())
+    st.finish(stage_names[6], c6 + computed())
 
     # 7. DH2
-    st.start(stage_names[6])
+    st.start(stage_names[7])
     d2_opts = RocOptions(faults=DH2_TARGETS, runs=runs)
     dh2 = session.roc(hyps["dh2"], d2_opts, progress=st.bank)
     c7 = computed()
     dh2_abs = session.roc(hyps["dh2_abs"], d2_opts, progress=st.bank)
     computed_total += c7 + computed()
-    st.finish(stage_names[6], c7 + computed())
+    st.finish(stage_names[7], c7 + computed())
 
     # 8. K3 under a negative F2 bias, by the D-matrix's own statistic (Δ of window means,
     # paired by run, over the NF run-to-run sd)
-    st.start(stage_names[7])
+    st.start(stage_names[8])
     k3 = [by_res["K3"]]
     nf_k3, neg_k3 = session.compute(
         [Request(scenario, NF, dm_runs, k3), Request(scenario, K3_SIGN_CASE, dm_runs, k3)],
@@ -445,7 +464,7 @@ def paper_study(
     sd_rr = float(np.std(m_nf, ddof=1))
     k3_sign = {"delta": delta, "sd_rr": sd_rr, "z_rr": delta / sd_rr if sd_rr > 0 else np.nan}
     computed_total += computed()
-    st.finish(stage_names[7], computed())
+    st.finish(stage_names[8], computed())
 
     timings = dict(st.timings)
     timings["total_s"] = time.perf_counter() - t_start
