@@ -7,16 +7,16 @@ from __future__ import annotations
 
 import csv
 import math
-import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2, DMatrix
+from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2, DMatrix, agreement
 from ehafdi.analysis.isolation import FaultGroup, IsolationLogic
 from ehafdi.errors import ConfigError
+from ehafdi.paper import TABLE3
 
 __all__ = [
     "PAPER_TABLE3",
@@ -25,19 +25,20 @@ __all__ = [
     "effects_table",
     "hyp_skeleton",
     "logic_table",
+    "paper_agreement",
     "plot_heatmap",
     "threshold_name",
     "write_csv",
     "write_hyp_skeletons",
 ]
 
-PAPER_TABLE3: dict[str, str] = {
-    # the paper's Table 3, overbars written ¬
-    "F1": "Rx3·¬Rp1·¬B1",
-    "F2 or F4": "Rx3·Rp1",
-    "F3": "¬Rx1·Rx2·Rp2",
-    "F5": "B1",
-}
+PAPER_TABLE3 = TABLE3  # ehafdi.paper holds the paper's tables
+
+
+def paper_agreement(dm: DMatrix) -> tuple[int, int, list[tuple[str, str, int, int]]]:
+    """Cells agreeing with the paper's Table 2, cells compared, and the differing ones
+    ``(fault, residual, ours, paper)`` (:func:`ehafdi.analysis.dmatrix.agreement`)."""
+    return agreement(dm, PAPER_TABLE2, PAPER_RESIDUALS)
 
 
 def check_output_path(path: Path, what: str, suffixes: Sequence[str] = ()) -> Path:
@@ -206,9 +207,11 @@ _SWEEP_K = (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0)  # thresholds at |μ| + k·�
 
 
 def threshold_name(residual: str) -> str:
-    """The paper's naming: Rx3 → Tx3, Rp1 → Tp1, K1 → TK1, B1 → TB1."""
-    m = re.fullmatch(r"R([A-Za-z0-9_]+)", residual)
-    return f"T{m.group(1)}" if m else f"T{residual}"
+    """The paper's naming: Rx3 → Tx3, Rp1 → Tp1, K1 → TK1, B1 → TB1 (the hypothesis language's
+    rule for a bare ``T``, :func:`ehafdi.hypotheses.query.threshold_name`)."""
+    from ehafdi.hypotheses.query import threshold_name as name
+
+    return name(residual)
 
 
 def _round_sig(v: float, sig: int = 3) -> float:
@@ -275,15 +278,21 @@ def write_hyp_skeletons(
     fas: Sequence[tuple[str, float]] = (),
     magnitudes: Mapping[str, Sequence[float]] | None = None,
     header: str = "",
+    what: str = "directory",
 ) -> list[Path]:
-    """One ``iso_<faults>.hyp`` per group that has a rule; returns the paths written."""
+    """One ``iso_<faults>.hyp`` per group that has a rule; returns the paths written.
+
+    ``what`` names the folder in errors (the parameter, or the option that set it).
+    """
     d = Path(directory)
     if d.exists() and not d.is_dir():
-        raise ConfigError(f"--write-hyp {d}: exists and is not a folder")
+        raise ConfigError(f"{what} {d}: exists and is not a folder", param=what)
     try:
         d.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ConfigError(f"--write-hyp {d}: cannot create the folder ({exc.strerror})") from None
+        raise ConfigError(
+            f"{what} {d}: cannot create the folder ({exc.strerror})", param=what
+        ) from None
     out = []
     for g in logic.groups:
         if g.best is None:
@@ -293,6 +302,6 @@ def write_hyp_skeletons(
         try:
             p.write_text(text)
         except OSError as exc:
-            raise ConfigError(f"--write-hyp: cannot write {p} ({exc.strerror})") from None
+            raise ConfigError(f"{what}: cannot write {p} ({exc.strerror})", param=what) from None
         out.append(p)
     return out
