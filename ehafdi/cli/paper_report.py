@@ -16,7 +16,7 @@ from typing import Any
 
 import typer
 
-from ehafdi.cli._common import echo_json, stdout_console
+from ehafdi.cli._common import echo_json, make_session, stdout_console
 
 __all__ = ["StageProgress", "register"]
 
@@ -133,23 +133,17 @@ def register(app: typer.Typer) -> None:
         """Recompute the paper's tables, figures and claims into one report (HTML, MD, CSV, JSON)."""
         from ehafdi.errors import ConfigError
         from ehafdi.reports.paper_report import check_out_dir, write_paper_report
-        from ehafdi.scenario import load_scenario
-        from ehafdi.study.paper_report import LocalSession, PaperOptions, paper_cases, paper_study
+        from ehafdi.study.paper_report import PaperOptions, paper_cases, paper_study
 
-        if jobs is not None and scheduler is not None:
-            raise ConfigError("give --jobs or --scheduler, not both")
-        if jobs is not None and jobs < 1:
-            raise ConfigError(f"--jobs {jobs}: expected a positive number of workers")
         if runs is not None and runs < 2:
             raise ConfigError(f"--runs {runs}: expected an integer >= 2 (intervals need two runs)")
-        sc = load_scenario(scenario)
-        paper_cases(sc)  # every fault case the report needs, before any work
+        session = make_session(
+            scenario=scenario, cache_dir=cache_dir, jobs=jobs, scheduler=scheduler
+        )
+        paper_cases(session.scenario)  # every fault case the report needs, before any work
         check_out_dir(out, force=force)
         t0 = time.perf_counter()
-        with (
-            LocalSession(sc, cache_dir=cache_dir, jobs=jobs, scheduler=scheduler) as session,
-            StageProgress(disable=as_json) as progress,
-        ):
+        with session, StageProgress(disable=as_json) as progress:
             study = paper_study(session, PaperOptions(runs=runs), progress=progress)
         report, files = write_paper_report(study, out, force=force)
         if as_json:

@@ -10,14 +10,9 @@ from the study. :func:`write_paper_report` checks the output folder, builds and 
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
-import os
-import platform
 import re
-import subprocess
-import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -25,6 +20,9 @@ from typing import Any
 import numpy as np
 
 from ehafdi.errors import ConfigError
+from ehafdi.paper_tables import K3_SIGN_CASE as _K3
+from ehafdi.paper_tables import TABLE4, TABLE5, TABLE6
+from ehafdi.paper_tables import TABLE6_FAS as _T6FAS
 from ehafdi.reports.paper_claims import (
     VERDICT_RULE,
     AllEqual,
@@ -49,15 +47,18 @@ from ehafdi.reports.paper_doc import (
     save_figure,
     write_report,
 )
+from ehafdi.scenario import FaultCase
 
 __all__ = [
     "CELL_EXPLANATIONS",
     "build_claims",
     "build_report",
     "check_out_dir",
-    "report_meta",
     "write_paper_report",
 ]
+
+TABLE6_FAS = FaultCase(*_T6FAS)
+K3_SIGN_CASE = FaultCase(*_K3)
 
 # --- the physical explanations of Table 2's differing cells ------------------------------------
 
@@ -230,7 +231,6 @@ def build_claims(study: Any) -> tuple[Claim, ...]:
     """The paper's claims with their evidence from ``study`` (a ``PaperStudy``)."""
     from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2
     from ehafdi.reports.dmatrix import PAPER_TABLE3
-    from ehafdi.study.paper_report import TABLE4, TABLE5, TABLE6, TABLE6_FAS
 
     dm = study.dmatrix.dmatrix
     claims: list[Claim] = []
@@ -908,7 +908,6 @@ def _rec_line(name: str, grid: Any, rate: str, acc: Any) -> str:
 def _dh1_section(study: Any, out: Path) -> Section:
     from ehafdi.reports.paper_claims import MC_SPREAD
     from ehafdi.reports.paper_figures import joint_roc_figure
-    from ehafdi.study.paper_report import TABLE4, TABLE5
 
     dh1, acc = study.dh1, study.dh1.acceptance
     blocks: list[Any] = [
@@ -971,7 +970,6 @@ def _dh1_section(study: Any, out: Path) -> Section:
 def _table6_section(study: Any, out: Path) -> Section:
     from ehafdi.reports.paper_claims import MC_SPREAD
     from ehafdi.reports.paper_figures import joint_roc_figure
-    from ehafdi.study.paper_report import TABLE6, TABLE6_FAS
 
     fas = TABLE6_FAS.label
     g6, g6a = study.table6.grids[0], study.table6_abs.grids[0]
@@ -1035,7 +1033,6 @@ def _dh2_section(study: Any, out: Path) -> Section:
 
 
 def _k3_section(study: Any) -> Section:
-    from ehafdi.study.paper_report import K3_SIGN_CASE
 
     dm = study.dmatrix.dmatrix
     ks = study.k3_sign
@@ -1077,78 +1074,10 @@ def _about_section(meta: Mapping[str, Any]) -> Section:
     return Section("about", "Provenance", (t,))
 
 
-# --- metadata --------------------------------------------------------------------------------
-
-
-def _git_commit() -> str | None:
-    import ehafdi
-
-    root = Path(ehafdi.__file__).resolve().parent.parent
-    if not (root / ".git").exists():
-        return None
-    try:
-        head = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return head + ("+dirty" if dirty else "")
-
-
-def report_meta(study: Any) -> dict[str, Any]:
-    """Scenario fingerprint, seeds, run ranges, versions, commit, machine, timings."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    from ehafdi.bank.bank import scenario_fingerprint
-    from ehafdi.study.dmatrix import reference_seed
-
-    fp = scenario_fingerprint(study.scenario)
-    sha = hashlib.sha256(json.dumps(fp, sort_keys=True).encode()).hexdigest()
-    versions = {"python": platform.python_version()}
-    for pkg in ("ehafdi", "numpy", "numba", "scipy", "matplotlib"):
-        try:
-            versions[pkg] = version(pkg)
-        except PackageNotFoundError:
-            versions[pkg] = "not installed"
-    seed = study.scenario.monte_carlo.seed
-    fig_runs = sorted({f.study.runs[0] for f in study.figures})
-    return {
-        "scenario": fp,
-        "scenario_sha256": sha,
-        "seed": seed,
-        "reference_seed": reference_seed(seed),
-        "run_ranges": {
-            "ROC cases (Figures 5-9, 12, 13; Tables 4-6)": f"0..{study.runs - 1}",
-            "D-matrix cases and K3 sign": f"0..{study.dmatrix_runs - 1}",
-            "NF reference block (seed + 1000003)": f"0..{study.dmatrix_runs - 1}",
-            "residual figures": ", ".join(str(r) for r in fig_runs),
-        },
-        "hypotheses": dict(study.hyp_paths),
-        "estimators": list(study.dh1.estimators),
-        "versions": versions,
-        "git_commit": _git_commit(),
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}",
-        "timings": {k: round(float(v), 3) for k, v in study.timings.items()},
-        "runs_computed": int(study.runs_computed),
-        "argv": list(sys.argv),
-    }
-
-
 def _results(study: Any) -> dict[str, Any]:
     """The headline numbers, in the shape ``ehafdi dmatrix --json`` / ``ehafdi roc --json``
     give them, for a reader (or a test) to set beside those commands."""
     from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2, agreement
-    from ehafdi.study.paper_report import TABLE6, TABLE6_FAS
 
     dm = study.dmatrix.dmatrix
     agree, total, diff = agreement(dm, PAPER_TABLE2, PAPER_RESIDUALS)
@@ -1201,7 +1130,7 @@ def build_report(study: Any, out_dir: str | Path, meta: Mapping[str, Any] | None
     """Draw the figures under ``out_dir`` and return the report of ``study``."""
     _deterministic_matplotlib()
     out = Path(out_dir)
-    meta = dict(meta) if meta is not None else report_meta(study)
+    meta = dict(meta) if meta is not None else dict(study.meta)
     meta.setdefault("results", _results(study))
     claims = build_claims(study)
     sc = study.scenario

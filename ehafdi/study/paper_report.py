@@ -20,6 +20,12 @@ and runs. Every fault case is validated against the scenario before any work sta
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
+import os
+import platform
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -29,105 +35,36 @@ from typing import Any
 import numpy as np
 
 from ehafdi.errors import ConfigError
+from ehafdi.paper_tables import (
+    DH1_ABS_TEXT,
+    RESIDUAL_ROC_MAGNITUDES,
+    TABLE6,
+)
+from ehafdi.paper_tables import DH2_TARGETS as _DH2
+from ehafdi.paper_tables import FIGURE_CASES as _FIG
+from ehafdi.paper_tables import K3_SIGN_CASE as _K3
+from ehafdi.paper_tables import TABLE6_FAS as _T6FAS
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
 
 __all__ = [
-    "DH1_ABS_TEXT",
+    "DH2_TARGETS",
     "FIGURE_CASES",
     "K3_SIGN_CASE",
-    "RESIDUAL_ROC_MAGNITUDES",
-    "TABLE4",
-    "TABLE5",
-    "TABLE6",
     "TABLE6_FAS",
-    "LocalSession",
     "PaperOptions",
     "PaperStudy",
     "ResidualFigure",
     "hypotheses_dir",
     "paper_cases",
     "paper_study",
+    "study_meta",
 ]
 
-# --- the paper's numbers that the report sets beside ours --------------------------------------
-
-FIGURE_CASES: dict[str, FaultCase] = {
-    # the paper's own magnitudes for its residual figures (F4 = +150 is beyond Table 1's +100)
-    "fig3": FaultCase("F1", 0.09),
-    "fig4": FaultCase("F5", -1200.0),
-    "fig10": FaultCase("F2", 5.0),
-    "fig11": FaultCase("F4", 150.0),
-}
+FIGURE_CASES: dict[str, FaultCase] = {k: FaultCase(*v) for k, v in _FIG.items()}
 """Figures 3, 4, 10, 11: the fault case whose residuals each shows."""
-
-RESIDUAL_ROC_MAGNITUDES: tuple[float, ...] = (0.03, 0.05, 0.07, 0.09, 0.11)
-"""Figures 5 and 6: F1 magnitudes of the single-residual ROCs of Rx3 and Rx1 [V]."""
-
-K3_SIGN_CASE = FaultCase("F2", -5.0)
-"""§4.3: "for negative bias in fault F2 the K_SD estimate decreases (K3 positive)"; −5 ksc is
-the mirror of Table 1's largest F2 (outside its 0 ... +5 range, marked so)."""
-
-# (Tx3, Tp1) → (P_D, P_FA) as printed; rows Tx3, columns Tp1 in the paper's order
-TABLE4: dict[tuple[float, float], tuple[float, float]] = {
-    (0.06, 2.4): (0.91, 0.08),
-    (0.06, 2.1): (0.898, 0.105),
-    (0.06, 1.8): (0.895, 0.095),
-    (0.06, 1.5): (0.913, 0.103),
-    (0.06, 1.2): (0.853, 0.098),
-    (0.055, 2.4): (0.975, 0.193),
-    (0.055, 2.1): (0.978, 0.17),
-    (0.055, 1.8): (0.968, 0.195),
-    (0.055, 1.5): (0.958, 0.173),
-    (0.055, 1.2): (0.928, 0.148),
-}
-"""Table 4: DH1 at F1 = +0.07 V, FAS {NF}."""
-
-TABLE5: dict[tuple[float, float], tuple[float, float]] = {
-    (0.065, 3.0): (0.94, 0.03),
-    (0.065, 2.7): (0.925, 0.018),
-    (0.065, 2.1): (0.955, 0.033),
-    (0.065, 1.8): (0.955, 0.045),
-    (0.065, 1.5): (0.95, 0.043),
-    (0.06, 3.0): (0.99, 0.093),
-    (0.06, 2.7): (0.983, 0.09),
-    (0.06, 2.1): (0.975, 0.098),
-    (0.06, 1.8): (0.988, 0.06),
-    (0.06, 1.5): (0.988, 0.123),
-}
-"""Table 5: DH1 at F1 = +0.09 V, FAS {NF}."""
-
-TABLE6: dict[tuple[float, float], tuple[float, float]] = {
-    # the paper's header names the columns "Thresholds for Rp2"; DH1 reads Rp1
-    (0.065, 1.1): (0.843, 0.095),
-    (0.065, 1.0): (0.803, 0.038),
-    (0.06, 1.1): (0.88, 0.093),
-    (0.06, 1.0): (0.843, 0.045),
-    (0.055, 1.1): (0.915, 0.075),
-    (0.055, 1.0): (0.855, 0.055),
-    (0.05, 1.1): (0.91, 0.09),
-    (0.05, 1.0): (0.845, 0.063),
-    (0.025, 1.1): (0.923, 0.088),
-    (0.025, 1.0): (0.855, 0.035),
-    (0.01, 1.1): (0.933, 0.093),
-    (0.01, 1.0): (0.86, 0.058),
-}
-"""Table 6: DH1 at F1 = +0.09 V with F2 = +5 ksc the only FAS case."""
-
-TABLE6_FAS = FaultCase("F2", 5.0)
-
-DH1_ABS_TEXT = """\
-# DH1 with |Rx3| (a variant, not the paper's form): the paper's Table 6 remark
-# "Rx3 is highly affected by fault F2" holds for |Rx3|, not for the signed Rx3 of Eq. 3.
-hypothesis DH1_abs targets F1
-  consec(abs(Rx3) > Tx3, 2) & abs(mean(Rp1, 30)) < Tp1 & abs(B1) < 200
-note variant of DH1: abs(Rx3) replaces the signed Rx3 (not the paper's form)
-sweep Tx3 = 0.01, 0.025, 0.05, 0.055, 0.06, 0.065
-sweep Tp1 = 1.0, 1.1
-"""
-"""The ``|Rx3|`` form of DH1 used for Table 6's variant (built here, not shipped as a file)."""
-
-DH2_TARGETS = (FaultCase("F2", 2.0), FaultCase("F4", 60.0))
-"""Figures 12 and 13."""
+K3_SIGN_CASE = FaultCase(*_K3)
+TABLE6_FAS = FaultCase(*_T6FAS)
+DH2_TARGETS = tuple(FaultCase(*c) for c in _DH2)
 
 
 def hypotheses_dir() -> Path:
@@ -191,6 +128,7 @@ class PaperStudy:
     hyp_paths: Mapping[str, str]
     timings: Mapping[str, float] = field(default_factory=dict)
     runs_computed: int = 0
+    meta: Mapping[str, Any] = field(default_factory=dict)  # study_meta(): provenance
 
 
 Progress = Callable[[str, int, int], None]
@@ -348,12 +286,16 @@ def paper_study(
     missing = bank.missing_runs(plan)
     st = _Stages(progress, stage_names, missing)
     computed_total = 0
+    # a session sharing the caller's registry, bank and executor, whose studies' bank progress
+    # is counted into the report's stages (the caller's session is left as it was)
+    session = session.with_scenario(scenario)
+    session.progress = st.bank
 
     def computed() -> int:
         return int(getattr(bank, "last_runs_computed", 0))
 
     st.start(stage_names[0])
-    session.compute(plan, progress=st.bank)
+    session.compute(plan)
     computed_total += computed()
     st.finish(stage_names[0], computed())
 
@@ -362,7 +304,7 @@ def paper_study(
     n_fig = fig_run + 1
     reqs = [Request(scenario, NF, n_fig, ests)]
     reqs += [Request(scenario, c, n_fig, ests) for c in FIGURE_CASES.values()]
-    sets = session.compute(reqs, progress=st.bank)
+    sets = session.compute(reqs)
     nf_set = sets[0]
     owners = {r: e.name for e in ests for r in e.residuals}
     t = scenario.timing
@@ -392,7 +334,7 @@ def paper_study(
 
     # 2. D-matrix and logic: the D-matrix study itself
     st.start(stage_names[2])
-    dm = session.dmatrix(runs=dm_runs, progress=st.bank)
+    dm = session.dmatrix(runs=dm_runs)
     faults = [f for f in PAPER_TABLE2 if f != "NF"]
     paper_logic = derive_logic(
         np.array([PAPER_TABLE2[f] for f in faults]),
@@ -408,7 +350,7 @@ def paper_study(
     rrocs = {}
     done = 0
     for r in ("Rx3", "Rx1"):
-        rrocs[r] = session.residual_roc(r, f1, runs=runs, progress=st.bank)
+        rrocs[r] = session.residual_roc(r, f1, runs=runs)
         done += computed()
         st.base += computed()
     st.base -= done
@@ -417,11 +359,11 @@ def paper_study(
 
     # 4-6. DH1 and its variants, the Table 6 set-up
     st.start(stage_names[4])
-    dh1 = session.roc(hyps["dh1"], RocOptions(runs=runs), progress=st.bank)
+    dh1 = session.roc(hyps["dh1"], RocOptions(runs=runs))
     computed_total += computed()
     st.finish(stage_names[4], computed())
     st.start(stage_names[5])
-    dh1_mean = session.roc(hyps["dh1_mean"], RocOptions(runs=runs), progress=st.bank)
+    dh1_mean = session.roc(hyps["dh1_mean"], RocOptions(runs=runs))
     computed_total += computed()
     st.finish(stage_names[5], computed())
     st.start(stage_names[6])
@@ -434,18 +376,18 @@ def paper_study(
             "Tp1": sorted({k[1] for k in TABLE6}),
         },
     )
-    table6 = session.roc(hyps["dh1"], t6_opts, progress=st.bank)
+    table6 = session.roc(hyps["dh1"], t6_opts)
     c6 = computed()
-    table6_abs = session.roc(hyps["dh1_abs"], t6_opts, progress=st.bank)
+    table6_abs = session.roc(hyps["dh1_abs"], t6_opts)
     computed_total += c6 + computed()
     st.finish(stage_names[6], c6 + computed())
 
     # 7. DH2
     st.start(stage_names[7])
     d2_opts = RocOptions(faults=DH2_TARGETS, runs=runs)
-    dh2 = session.roc(hyps["dh2"], d2_opts, progress=st.bank)
+    dh2 = session.roc(hyps["dh2"], d2_opts)
     c7 = computed()
-    dh2_abs = session.roc(hyps["dh2_abs"], d2_opts, progress=st.bank)
+    dh2_abs = session.roc(hyps["dh2_abs"], d2_opts)
     computed_total += c7 + computed()
     st.finish(stage_names[7], c7 + computed())
 
@@ -454,8 +396,7 @@ def paper_study(
     st.start(stage_names[8])
     k3 = [by_res["K3"]]
     nf_k3, neg_k3 = session.compute(
-        [Request(scenario, NF, dm_runs, k3), Request(scenario, K3_SIGN_CASE, dm_runs, k3)],
-        progress=st.bank,
+        [Request(scenario, NF, dm_runs, k3), Request(scenario, K3_SIGN_CASE, dm_runs, k3)]
     )
     w = nf_k3.window(t.steady_start, t.t_end)
     m_nf = window_means(nf_k3.values, w)[:, nf_k3.names.index("K3")]
@@ -468,7 +409,7 @@ def paper_study(
 
     timings = dict(st.timings)
     timings["total_s"] = time.perf_counter() - t_start
-    return PaperStudy(
+    study = PaperStudy(
         scenario=scenario,
         runs=runs,
         dmatrix_runs=dm_runs,
@@ -487,136 +428,71 @@ def paper_study(
         timings=timings,
         runs_computed=computed_total,
     )
+    return dataclasses.replace(study, meta=study_meta(study))
 
 
-# --- a stand-in for the session, on today's study functions ------------------------------------
+# --- metadata --------------------------------------------------------------------------------
 
 
-class LocalSession:
-    """Scenario, registry, bank and executor, with the methods :func:`paper_study` calls.
+def _git_commit() -> str | None:
+    import ehafdi
 
-    Each method calls the study function the matching command calls (``run_dmatrix``,
-    ``roc_study``, ``residual_roc``), on this object's one bank and one executor, so the
-    report's numbers are those commands' numbers.
+    root = Path(ehafdi.__file__).resolve().parent.parent
+    if not (root / ".git").exists():
+        return None
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+dirty" if dirty else "")
 
-    Parameters
-    ----------
-    scenario
-        The study (default: the paper's scenario).
-    cache_dir
-        Bank root (default ``$EHAFDI_CACHE`` or the user cache directory).
-    jobs, scheduler
-        Where missing chunks run (:func:`ehafdi.bank.make_executor`); a local pool is started
-        on the first computation that misses a chunk and kept until :meth:`close`.
-    registry
-        Estimator registry (default: the installed estimators).
-    """
 
-    def __init__(
-        self,
-        scenario: Scenario | None = None,
-        *,
-        cache_dir: str | Path | None = None,
-        jobs: int | None = None,
-        scheduler: str | None = None,
-        registry: Any = None,
-    ) -> None:
-        from ehafdi.bank import ResidualBank, make_executor
+def study_meta(study: PaperStudy) -> dict[str, Any]:
+    """Scenario fingerprint, seeds, run ranges, versions, commit, machine, timings."""
+    from importlib.metadata import PackageNotFoundError, version
 
-        self.scenario = scenario or Scenario()
-        if registry is None:
-            from ehafdi.estimators.registry import load_registry
+    from ehafdi.bank.bank import scenario_fingerprint
+    from ehafdi.study.dmatrix import reference_seed
 
-            registry = load_registry()
-        self.registry = registry
-        self.bank = ResidualBank(cache_dir)
-        self.cache_dir = self.bank.root
-        self.jobs, self.scheduler = jobs, scheduler
-        self._executor = make_executor(None, scheduler) if scheduler is not None else None
-        if jobs is not None:
-            make_executor(jobs, None).shutdown()  # validates jobs now (a pool is made lazily)
-
-    def executor(self) -> Any:
-        """The session's executor, started on first need (``None``: compute in this process)."""
-        from ehafdi.bank import make_executor
-
-        if self._executor is None:
-            self._executor = make_executor(self.jobs, None)
-        return self._executor
-
-    def _executor_if_missing(self, requests: Sequence[Any]) -> Any:
-        if self._executor is None and self.bank.missing_runs(requests) == 0:
-            return None
-        return self.executor()
-
-    def close(self) -> None:
-        if self._executor is not None:
-            self._executor.shutdown()
-            self._executor = None
-
-    def __enter__(self) -> LocalSession:
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
-
-    def compute(self, requests: Sequence[Any], progress: Any = None) -> list[Any]:
-        self.bank.last_runs_computed = 0
-        ex = self._executor_if_missing(requests)
-        return self.bank.residuals_many(requests, executor=ex, progress=progress)
-
-    def dmatrix(self, *, runs: int, progress: Any = None) -> Any:
-        from ehafdi.study.dmatrix import run_dmatrix
-
-        self.bank.last_runs_computed = 0
-        study = run_dmatrix(
-            self.scenario,
-            runs=runs,
-            cache_dir=self.cache_dir,
-            executor=self._executor_or_lazy(),
-            registry=self.registry,
-            progress=progress,
-            chunk_runs=self.bank.chunk_runs,
-        )
-        self.bank.last_runs_computed = int(study.timings.get("runs_computed", 0))
-        return study
-
-    def _executor_or_lazy(self) -> Any:
-        from ehafdi.bank import InlineExecutor
-
-        if self._executor is not None:
-            return self._executor
-        if self.scheduler is None and self.jobs == 1:
-            return InlineExecutor()
-        return self.executor()
-
-    def roc(self, hyp: Any, options: Any, progress: Any = None) -> Any:
-        from ehafdi.study.roc import roc_study
-
-        self.bank.last_runs_computed = 0
-        return roc_study(
-            hyp,
-            scenario=self.scenario,
-            options=options,
-            registry=self.registry,
-            bank=self.bank,
-            executor=self._executor_or_lazy(),
-            progress=progress,
-        )
-
-    def residual_roc(
-        self, residual: str, faults: Sequence[FaultCase], *, runs: int, progress: Any = None
-    ) -> Any:
-        from ehafdi.study.roc import residual_roc
-
-        self.bank.last_runs_computed = 0
-        return residual_roc(
-            residual,
-            list(faults),
-            scenario=self.scenario,
-            runs=runs,
-            registry=self.registry,
-            bank=self.bank,
-            executor=self._executor_or_lazy(),
-            progress=progress,
-        )
+    fp = scenario_fingerprint(study.scenario)
+    sha = hashlib.sha256(json.dumps(fp, sort_keys=True).encode()).hexdigest()
+    versions = {"python": platform.python_version()}
+    for pkg in ("ehafdi", "numpy", "numba", "scipy", "matplotlib"):
+        try:
+            versions[pkg] = version(pkg)
+        except PackageNotFoundError:
+            versions[pkg] = "not installed"
+    seed = study.scenario.monte_carlo.seed
+    fig_runs = sorted({f.study.runs[0] for f in study.figures})
+    return {
+        "scenario": fp,
+        "scenario_sha256": sha,
+        "seed": seed,
+        "reference_seed": reference_seed(seed),
+        "run_ranges": {
+            "ROC cases (Figures 5-9, 12, 13; Tables 4-6)": f"0..{study.runs - 1}",
+            "D-matrix cases and K3 sign": f"0..{study.dmatrix_runs - 1}",
+            "NF reference block (seed + 1000003)": f"0..{study.dmatrix_runs - 1}",
+            "residual figures": ", ".join(str(r) for r in fig_runs),
+        },
+        "hypotheses": dict(study.hyp_paths),
+        "estimators": list(study.dh1.estimators),
+        "versions": versions,
+        "git_commit": _git_commit(),
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}",
+        "timings": {k: round(float(v), 3) for k, v in study.timings.items()},
+        "runs_computed": int(study.runs_computed),
+        "argv": list(sys.argv),
+    }

@@ -129,9 +129,10 @@ def test_report_agrees_with_dmatrix_and_roc_commands(setup):
 def test_a_real_claim_follows_its_evidence(setup):
     """Same study, one D-matrix row changed: the verdicts that read it change."""
     from ehafdi.reports.paper_report import build_claims
-    from ehafdi.study.paper_report import LocalSession, paper_study
+    from ehafdi.session import Session
+    from ehafdi.study.paper_report import paper_study
 
-    with LocalSession(SHORT, cache_dir=setup["root"] / "cache", jobs=1) as s:
+    with Session(SHORT, cache_dir=setup["root"] / "cache", jobs=1) as s:
         study = paper_study(s)  # warm: read from the bank the report filled
     doc = json.loads((setup["out"] / "report.json").read_text())
     page = {c["id"]: c["verdict"] for c in doc["claims"]}
