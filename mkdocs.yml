@@ -11,5 +11,6 @@ nav:
   - Hypotheses: hypotheses.md
   - D-matrix and isolation: dmatrix.md
   - ROC and thresholds: roc.md
+  - The paper, reproduced: paper.md
   - CLI reference: cli.md
   - Performance: performance.md

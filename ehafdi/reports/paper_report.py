@@ -1152,9 +1152,10 @@ def build_report(study: Any, out_dir: str | Path, meta: Mapping[str, Any] | None
         _about_section(meta),
     )
     lead = (
-        "Kumar, Ghosh & Bhattacharya's EHA fault-detection study, recomputed by ehafdi: the "
-        "paper's tables and figures beside ours, and each of its claims with a verdict computed "
-        "from the numbers of this run.",
+        "“Improved Fault Detection and Isolation of Small Faults using Multiple Residual "
+        "Generators and Complex Detection Hypotheses: Case Study of an Electro-Hydraulic "
+        "Aerospace Actuator”, recomputed by ehafdi: the paper's tables and figures beside ours, "
+        "and each of its claims with a verdict computed from the numbers of this run.",
         f"Scenario seed {sc.monte_carlo.seed}; {study.runs} runs per ROC case, "
         f"{study.dmatrix_runs} per D-matrix case. **{len(claims)} claims: {summary}.**",
     )

@@ -1,0 +1,87 @@
+"""Benchmark ``ehafdi paper``: cold (empty bank, empty numba cache) and warm wall time, with where
+the time goes (the report's own per-stage timings, and the figures and files written after).
+
+Every figure comes from the real command line in a subprocess, so start-up, imports and numba
+compilation count. CPU seconds of the process tree are printed beside wall seconds, and the load
+average before and after: on a shared machine the wall time grows with the load, the CPU time
+much less.
+
+Run:  python bench/bench_paper.py [--runs 400] [--warm 2] [--skip-cold] [--jobs N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+
+def run(args: list[str], env: dict[str, str]) -> tuple[float, float, dict]:
+    """Wall seconds, CPU seconds (children, user + sys) and report.json of one command."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t = time.perf_counter()
+    proc = subprocess.run(["ehafdi", *args], capture_output=True, text=True, env=env)
+    wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise SystemExit(f"ehafdi {' '.join(args)} failed:\n{proc.stderr}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu, json.loads(proc.stdout)
+
+
+def line(what: str, wall: float, cpu: float, doc: dict) -> str:
+    t = doc["meta"]["timings"]
+    study = t.get("total_s", float("nan"))
+    stages = ", ".join(f"{k} {v:.1f}" for k, v in t.items() if k != "total_s")
+    return (
+        f"{what}: {wall:.1f} s wall, {cpu:.1f} s CPU; study {study:.1f} s "
+        f"(stages: {stages}); figures + files {wall - study:.1f} s; "
+        f"{doc['meta']['runs_computed']} case-runs computed"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=None, help="runs per ROC case (default 400)")
+    ap.add_argument("--warm", type=int, default=2, help="warm repetitions")
+    ap.add_argument("--jobs", type=int, default=None, help="local workers (default: all)")
+    ap.add_argument("--skip-cold", action="store_true", help="only warm runs (reuse --cache)")
+    ap.add_argument("--cache", default=None, help="bank directory (default: a fresh one)")
+    a = ap.parse_args()
+    isa = subprocess.run(
+        "lscpu | grep -o 'avx512[a-z]*\\|avx2' | sort -u | tr '\\n' ' '",
+        shell=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, ISA "
+        f"{isa or 'unknown'}, Python {platform.python_version()}; load {os.getloadavg()}"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        bank = a.cache or str(Path(tmp) / "bank")
+        env = dict(os.environ)
+        if not a.skip_cold:
+            env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba")  # every kernel compiled
+        base = ["paper", "--json", "--cache-dir", bank]
+        if a.runs is not None:
+            base += ["--runs", str(a.runs)]
+        if a.jobs is not None:
+            base += ["--jobs", str(a.jobs)]
+        if not a.skip_cold:
+            w, c, doc = run([*base, "--out", str(Path(tmp) / "cold")], env)
+            print(line("cold (empty bank and numba caches)", w, c, doc), flush=True)
+        for i in range(a.warm):
+            w, c, doc = run([*base, "--out", str(Path(tmp) / f"warm{i}")], env)
+            print(line(f"warm {i + 1}", w, c, doc), flush=True)
+    print(f"load after: {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
