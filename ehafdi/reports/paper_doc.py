@@ -118,6 +118,7 @@ class Table:
     header: tuple[str, ...]
     rows: tuple[tuple[Cell, ...], ...]
     note: str = ""
+    fold: bool = False  # HTML: folded under its title (a <details> element, no JavaScript)
 
     def __post_init__(self) -> None:
         if not re.fullmatch(r"[a-z0-9][a-z0-9_-]*", self.id):
@@ -276,8 +277,10 @@ td.head{font-weight:600;background:#fafbfc;white-space:nowrap}
 td.differ{background:#fff1c2}td.ok{background:#dcf5e0}td.bad{background:#fde2e1}
 td.variant{background:#fff1c2}td.none{background:#eceff1;color:#555}
 .note{color:#444;font-size:.86rem;max-width:60rem}
-figure{margin:.6rem 0 1.2rem}figure img{max-width:100%;height:auto;border:1px solid #eee}
-figcaption{font-size:.86rem;color:#333;max-width:60rem}
+figure{display:inline-table;vertical-align:top;margin:.6rem 1.2rem 1.2rem 0}
+figure img{max-width:100%;height:auto;border:1px solid #eee;display:block}
+figcaption{display:table-caption;caption-side:bottom;font-size:.86rem;color:#333;padding-top:.3rem}
+details{margin:.4rem 0 .8rem}summary{cursor:pointer;font-weight:600}
 nav.toc{font-size:.9rem;columns:2;max-width:60rem}nav.toc a{text-decoration:none}
 .rule{border-left:4px solid #0969da;background:#f0f6ff;padding:.4rem .8rem;max-width:60rem}
 table.claims td:nth-child(2){min-width:20rem}table.claims td:nth-child(3){min-width:18rem}
@@ -288,7 +291,10 @@ _NUMERIC = re.compile(r"^[−+\-]?\d[\d.,]*(e[−+\-]?\d+)?( ?[%×])?$")
 
 def _html_table(t: Table, css_class: str = "") -> str:
     cls = f' class="{css_class}"' if css_class else ""
-    out = [f'<div class="wrap"><table id="t-{t.id}"{cls}>']
+    out = []
+    if t.fold:
+        out.append(f"<details><summary>{inline_html(t.title)} ({len(t.rows)} rows)</summary>")
+    out.append(f'<div class="wrap"><table id="t-{t.id}"{cls}>')
     out.append(f"<caption>{inline_html(t.title)}</caption>" if t.title else "")
     out.append("<thead><tr>" + "".join(f"<th>{inline_html(h)}</th>" for h in t.header))
     out.append("</tr></thead><tbody>")
@@ -305,6 +311,8 @@ def _html_table(t: Table, css_class: str = "") -> str:
     if t.note:
         out.append(f'<p class="note">{inline_html(t.note)}</p>')
     out.append(f'<p class="note">CSV: <a href="{t.csv_path}">{t.csv_path}</a></p>')
+    if t.fold:
+        out.append("</details>")
     return "\n".join(x for x in out if x)
 
 

@@ -145,7 +145,8 @@ def joint_roc_figure(
         ax.tick_params(labelsize=6)
         ax.grid(alpha=0.3, lw=0.5)
         ax.legend(fontsize=5.5, loc="lower right")
-    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.13, top=0.9, wspace=0.25)
+    left = 0.12 if len(grids) == 1 else 0.07  # room for the P_D label of a lone panel
+    fig.subplots_adjust(left=left, right=0.98, bottom=0.13, top=0.9, wspace=0.25)
     return fig
 
 

@@ -686,6 +686,7 @@ def _dmatrix_section(study: Any) -> Section:
             )
             for e in eff
         ),
+        fold=True,
     )
     blocks: list[Any] = [
         Text(
@@ -829,7 +830,8 @@ def _single_section(study: Any, out: Path) -> Section:
             residual_roc_figure(rr[r], f"ROC of {r} > T against NF, per sample"),
             out,
             f"fig{n}",
-            f"Figure {n}: ROC of {r} at F1 = {', '.join(rr[r].auc)} (per sample; thresholds "
+            f"Figure {n}: ROC of {r} at F1 = "
+            f"{', '.join(lab.split('=')[1] for lab in rr[r].auc)} V (per sample; thresholds "
             "along the lines).",
         )
         for n, r in ((5, "Rx3"), (6, "Rx1"))
@@ -884,6 +886,12 @@ def _paper_table(
     return Table(tid, title, tuple(header), tuple(rows))
 
 
+def _hyp_name(path: str) -> str:
+    """``hypotheses/dh1.hyp`` for a shipped file, else the path as given."""
+    p = Path(path)
+    return f"{p.parent.name}/{p.name}" if p.parent.name == "hypotheses" else str(path)
+
+
 def _rec_line(name: str, grid: Any, rate: str, acc: Any) -> str:
     rec = grid.recommend(rate, acc)
     best = rec or grid.best(rate, acc)
@@ -912,7 +920,7 @@ def _dh1_section(study: Any, out: Path) -> Section:
     dh1, acc = study.dh1, study.dh1.acceptance
     blocks: list[Any] = [
         Text(
-            f"`{dh1.path}`: `{dh1.expression}`; {dh1.runs} runs per case, FAS "
+            f"`{_hyp_name(dh1.path)}`: `{dh1.expression}`; {dh1.runs} runs per case, FAS "
             f"{{{', '.join(c.label for c in dh1.fas)}}}. Per sample: the fraction of the window "
             f"[{dh1.windows['sample'][0]:g} s, {dh1.windows['sample'][1]:g} s) on which DH1 "
             "holds, averaged over runs (the paper's reading), with a t-interval over runs. Per "
@@ -1013,7 +1021,7 @@ def _dh2_section(study: Any, out: Path) -> Section:
                 items.append(_rec_line(name, g, rate, acc))
     blocks: list[Any] = [
         Text(
-            f"`{study.dh2.path}`: `{study.dh2.expression}`; the variant "
+            f"`{_hyp_name(study.dh2.path)}`: `{study.dh2.expression}`; the variant "
             f"`{study.dh2_abs.expression}`. {study.dh2.runs} runs per case, FAS {{NF}}."
         ),
         Bullets(tuple(items)),
