@@ -128,6 +128,7 @@ class PaperStudy:
     hyp_paths: Mapping[str, str]
     timings: Mapping[str, float] = field(default_factory=dict)
     runs_computed: int = 0
+    stage_runs: Mapping[str, int] = field(default_factory=dict)  # case-runs computed per stage
     meta: Mapping[str, Any] = field(default_factory=dict)  # study_meta(): provenance
 
 
@@ -167,6 +168,7 @@ class _Stages:
         self.base = 0  # runs done by the finished stages
         self.current = ""
         self.timings: dict[str, float] = {}
+        self.runs: dict[str, int] = {}  # case-runs the bank computed in each stage
         self._t0 = 0.0
         self._last = 0
 
@@ -190,6 +192,7 @@ class _Stages:
 
     def finish(self, name: str, computed: int) -> None:
         self.timings[name] = time.perf_counter() - self._t0
+        self.runs[name] = int(computed)
         self.base += computed
 
 
@@ -264,12 +267,19 @@ def paper_study(
             scenario.monte_carlo, seed=reference_seed(scenario.monte_carlo.seed)
         ),
     )
-    one = ["Rx3"]  # read back one row per request: the call is for computing, not reading
-    plan = [Request(scenario, c, runs, e13, residuals=one) for c in roc_cases]
+
+    # read back one row per estimator (the call is for computing, not reading; an estimator
+    # none of whose residuals is named would be dropped from the request, and not computed)
+    def rows(estimators: Sequence[Any]) -> list[str]:
+        return [e.residuals[0] for e in estimators]
+
+    plan = [Request(scenario, c, runs, e13, residuals=rows(e13)) for c in roc_cases]
     dm_cases = [NF, *(FaultCase(c, FAULTS[c].largest) for c in FAULTS)]
-    plan += [Request(scenario, c, dm_runs, ests, residuals=one) for c in dm_cases]
-    plan.append(Request(ref_sc, NF, dm_runs, ests, residuals=one))
-    plan += [Request(scenario, c, fig_run + 1, ests, residuals=one) for c in FIGURE_CASES.values()]
+    plan += [Request(scenario, c, dm_runs, ests, residuals=rows(ests)) for c in dm_cases]
+    plan.append(Request(ref_sc, NF, dm_runs, ests, residuals=rows(ests)))
+    plan += [
+        Request(scenario, c, fig_run + 1, ests, residuals=rows(ests)) for c in FIGURE_CASES.values()
+    ]
     plan.append(Request(scenario, K3_SIGN_CASE, dm_runs, [by_res["K3"]]))
     stage_names = [
         "residual bank",
@@ -427,6 +437,7 @@ def paper_study(
         hyp_paths={k: str(p) for k, p in hyp_paths.items()},
         timings=timings,
         runs_computed=computed_total,
+        stage_runs=dict(st.runs),
     )
     return dataclasses.replace(study, meta=study_meta(study))
 
@@ -494,5 +505,6 @@ def study_meta(study: PaperStudy) -> dict[str, Any]:
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}",
         "timings": {k: round(float(v), 3) for k, v in study.timings.items()},
         "runs_computed": int(study.runs_computed),
+        "stage_runs": dict(study.stage_runs),
         "argv": list(sys.argv),
     }

@@ -76,6 +76,10 @@ def test_report_structure_on_a_reduced_scenario(setup):
     assert verdicts <= {"reproduced", "reproduced in a variant", "not reproduced"}
     meta = doc["meta"]
     assert meta["seed"] == 11 and meta["scenario_sha256"] and meta["versions"]["numpy"]
+    # the first bank call computed every run the studies read: no stage after it computes any
+    stages = list(meta["stage_runs"].items())
+    assert stages[0][0] == "residual bank" and stages[0][1] == meta["runs_computed"] > 0
+    assert all(n == 0 for _, n in stages[1:]), stages
     assert "paper:" in setup["stderr"]  # plain progress lines (stderr is not a terminal)
     # the summary leads with the claims and ends with where the report is
     lines = setup["stdout"].splitlines()
