@@ -129,6 +129,7 @@ class PaperStudy:
     timings: Mapping[str, float] = field(default_factory=dict)
     runs_computed: int = 0
     stage_runs: Mapping[str, int] = field(default_factory=dict)  # case-runs computed per stage
+    git_commit: str | None = None  # HEAD (+dirty) of the source checkout when the study started
     meta: Mapping[str, Any] = field(default_factory=dict)  # study_meta(): provenance
 
 
@@ -231,6 +232,7 @@ def paper_study(
     options = options or PaperOptions()
     scenario = session.scenario
     t_start = time.perf_counter()
+    commit = _git_commit()  # the code that computes, read before it does
     paper_cases(scenario)
     runs = options.runs if options.runs is not None else scenario.monte_carlo.runs
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 2:
@@ -438,6 +440,7 @@ def paper_study(
         timings=timings,
         runs_computed=computed_total,
         stage_runs=dict(st.runs),
+        git_commit=commit,
     )
     return dataclasses.replace(study, meta=study_meta(study))
 
@@ -501,7 +504,7 @@ def study_meta(study: PaperStudy) -> dict[str, Any]:
         "hypotheses": dict(study.hyp_paths),
         "estimators": list(study.dh1.estimators),
         "versions": versions,
-        "git_commit": _git_commit(),
+        "git_commit": study.git_commit,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}",
         "timings": {k: round(float(v), 3) for k, v in study.timings.items()},
         "runs_computed": int(study.runs_computed),
