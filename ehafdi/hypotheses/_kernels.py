@@ -254,3 +254,209 @@ def grid_cuts(grid, s, right, nan_cut, out):
             for j in range(g):
                 c += grid[j] < v
         out[i] = c
+
+
+@nb.njit(cache=True, nogil=True)
+def cusum(d, und, w, out):
+    """Page's one-sided CUSUM over rows of d = x - nu: g = max(0, g + d[k]), g = 0 at the start.
+
+    ``und`` (rows, w) marks undefined samples of the first ``w``: they are skipped (out is 0
+    there, g carries over). ``0.0 if v < 0.0 else v`` is the max: a NaN propagates (and then
+    compares false in every threshold test), the same rule in the stream and the naive loop.
+    """
+    rows, m = d.shape
+    for r in range(rows):
+        g = 0.0
+        dr = d[r]
+        orow = out[r]
+        for k in range(m):
+            if k < w and und[r, k]:
+                orow[k] = 0.0
+                continue
+            v = g + dr[k]
+            g = 0.0 if v < 0.0 else v
+            orow[k] = g
+
+
+@nb.njit(cache=True, nogil=True)
+def cusum_scalar(x, nu, und, w, out):
+    """:func:`cusum` of d = x - nu for a scalar nu, forming x[k] - nu in the loop (the same IEEE
+    subtraction as numpy's, so the same bits, without a temporary array).
+
+    Past the first ``w`` samples, four rows advance together: four independent recursions in
+    flight hide the add-and-select latency of one (the same operations per row, so the same bits).
+    """
+    rows, m = x.shape
+    r = 0
+    while r < rows:
+        if r + 4 <= rows and w <= m:
+            g0 = g1 = g2 = g3 = 0.0
+            for k in range(w):  # the warm-up prefix, row by row (undefined samples skipped)
+                if not und[r, k]:
+                    v = g0 + (x[r, k] - nu)
+                    g0 = 0.0 if v < 0.0 else v
+                out[r, k] = g0 if not und[r, k] else 0.0
+                if not und[r + 1, k]:
+                    v = g1 + (x[r + 1, k] - nu)
+                    g1 = 0.0 if v < 0.0 else v
+                out[r + 1, k] = g1 if not und[r + 1, k] else 0.0
+                if not und[r + 2, k]:
+                    v = g2 + (x[r + 2, k] - nu)
+                    g2 = 0.0 if v < 0.0 else v
+                out[r + 2, k] = g2 if not und[r + 2, k] else 0.0
+                if not und[r + 3, k]:
+                    v = g3 + (x[r + 3, k] - nu)
+                    g3 = 0.0 if v < 0.0 else v
+                out[r + 3, k] = g3 if not und[r + 3, k] else 0.0
+            x0, x1, x2, x3 = x[r], x[r + 1], x[r + 2], x[r + 3]
+            o0, o1, o2, o3 = out[r], out[r + 1], out[r + 2], out[r + 3]
+            for k in range(w, m):
+                v0 = g0 + (x0[k] - nu)
+                v1 = g1 + (x1[k] - nu)
+                v2 = g2 + (x2[k] - nu)
+                v3 = g3 + (x3[k] - nu)
+                g0 = 0.0 if v0 < 0.0 else v0
+                g1 = 0.0 if v1 < 0.0 else v1
+                g2 = 0.0 if v2 < 0.0 else v2
+                g3 = 0.0 if v3 < 0.0 else v3
+                o0[k] = g0
+                o1[k] = g1
+                o2[k] = g2
+                o3[k] = g3
+            r += 4
+            continue
+        g = 0.0
+        xr = x[r]
+        orow = out[r]
+        for k in range(m):
+            if k < w and und[r, k]:
+                orow[k] = 0.0
+                continue
+            v = g + (xr[k] - nu)
+            g = 0.0 if v < 0.0 else v
+            orow[k] = g
+        r += 1
+
+
+@nb.njit(cache=True, nogil=True)
+def ewma(x, lam, und, w, out):
+    """z = lam * x[k] + (1 - lam) * z over rows, z = 0 at the start; lam has x's shape.
+
+    Undefined samples (``und`` over the first ``w``) are skipped like :func:`cusum`'s. No fma
+    (numba does not contract without fastmath), so the stream's Python floats give the same bits.
+    """
+    rows, m = x.shape
+    for r in range(rows):
+        z = 0.0
+        xr = x[r]
+        lr = lam[r]
+        orow = out[r]
+        for k in range(m):
+            if k < w and und[r, k]:
+                orow[k] = 0.0
+                continue
+            a = lr[k]
+            z = a * xr[k] + (1.0 - a) * z
+            orow[k] = z
+
+
+@nb.njit(cache=True, nogil=True)
+def window_glr(x, n, out):
+    """out[r, k] = max over m = 1..n of s_m * s_m / (2 m), s_m = x[k] + ... + x[k-m+1] added
+    newest first, for k >= n-1; else 0. A later m replaces the best only when strictly larger."""
+    rows, m_ = x.shape
+    for r in range(rows):
+        xr = x[r]
+        orow = out[r]
+        for k in range(m_):
+            if k < n - 1:
+                orow[k] = 0.0
+                continue
+            s = 0.0
+            best = 0.0
+            for m in range(1, n + 1):
+                s += xr[k - m + 1]
+                v = s * s / (2.0 * m)
+                if m == 1 or v > best:
+                    best = v
+            orow[k] = best
+
+
+@nb.njit(cache=True, nogil=True)
+def window_std(x, n, out):
+    """out[r, k] = the population standard deviation of x[r, k-n+1..k] for k >= n-1; else 0.
+
+    Two passes, both oldest first: the mean (summed from 0.0, divided by n), then the mean
+    square deviation; sqrt is IEEE (correctly rounded), like Python's math.sqrt.
+    """
+    rows, m = x.shape
+    for r in range(rows):
+        xr = x[r]
+        orow = out[r]
+        for k in range(m):
+            if k < n - 1:
+                orow[k] = 0.0
+                continue
+            s = 0.0
+            for i in range(k - n + 1, k + 1):
+                s += xr[i]
+            mu = s / n
+            q = 0.0
+            for i in range(k - n + 1, k + 1):
+                dd = xr[i] - mu
+                q += dd * dd
+            orow[k] = np.sqrt(q / n)
+
+
+@nb.njit(cache=True, nogil=True)
+def window_any(b, n, out):
+    """out[r, k] = b true at some sample k-n+1..k (false for k < n-1): the last true's age < n."""
+    rows, m = b.shape
+    for r in range(rows):
+        last = -n  # index of the latest true sample; -n: none yet
+        for k in range(m):
+            if b[r, k]:
+                last = k
+            out[r, k] = k >= n - 1 and k - last < n
+
+
+@nb.njit(cache=True, nogil=True)
+def running_any(b, out):
+    """out[r, k] = b true at some sample 0..k (latch)."""
+    rows, m = b.shape
+    for r in range(rows):
+        on = False
+        for k in range(m):
+            on = on or b[r, k]
+            out[r, k] = on
+
+
+@nb.njit(cache=True, nogil=True)
+def grid_cuts_rows(grid, s, k0, right, nan_cut, out):
+    """:func:`grid_cuts` of the columns k0.. of every row of a 2-D ``s`` (any strides) into the
+    same columns of ``out``; columns before k0 are left as they are.
+
+    The cut walks from the previous sample's cut (``grid`` strictly ascending): the same count
+    of grid values below ``s``, in one or two comparisons per sample for a smooth statistic
+    such as a CUSUM, and never more than the grid size.
+    """
+    g = grid.size
+    rows, m = s.shape
+    for r in range(rows):
+        c = 0
+        for k in range(k0, m):
+            v = s[r, k]
+            if v != v:
+                out[r, k] = nan_cut
+                continue
+            if right:  # c = #{j: grid[j] <= v}
+                while c < g and grid[c] <= v:
+                    c += 1
+                while c > 0 and not (grid[c - 1] <= v):
+                    c -= 1
+            else:  # c = #{j: grid[j] < v}
+                while c < g and grid[c] < v:
+                    c += 1
+                while c > 0 and not (grid[c - 1] < v):
+                    c -= 1
+            out[r, k] = c

@@ -36,7 +36,7 @@ import numpy as np
 
 from ehafdi.errors import HypothesisError
 from ehafdi.hypotheses import ast
-from ehafdi.hypotheses.compile import Batch, _check_threads, prepare_signals, run_blocks
+from ehafdi.hypotheses.batch import Batch, check_threads, prepare_signals, run_blocks
 
 __all__ = ["Plan", "Sweep", "plan", "sweep"]
 
@@ -104,11 +104,27 @@ def _has_residual(node: ast.Node) -> bool:
     return any(isinstance(n, ast.Residual) for n in ast.walk(node))
 
 
+def _strip(node: ast.Node) -> ast.Node:
+    """``node`` with any let uses around it removed (a let is its body)."""
+    while isinstance(node, ast.Let):
+        node = node.body
+    return node
+
+
+def _has_warmup(node: ast.Node) -> bool:
+    """True when ``node`` may be undefined at some sample (a window or rise inside it)."""
+    return any(
+        isinstance(n, ast.Call) and n.func not in ("abs", "cusum", "ewma", "latch")
+        for n in ast.walk(node)
+    )
+
+
 def _polarity(tree: ast.Node, t: str) -> tuple[int | None, str | None]:
     """+1 if the decision only gets truer as ``t`` decreases, -1 as it increases; else a reason."""
     found: set[int] = set()
 
     def visit(node: ast.Node, pol: int) -> None:
+        node = _strip(node)
         if t not in _thresholds_in(node):
             return
         if isinstance(node, ast.Not):
@@ -116,8 +132,17 @@ def _polarity(tree: ast.Node, t: str) -> tuple[int | None, str | None]:
         elif isinstance(node, (ast.And, ast.Or)):
             visit(node.left, pol)
             visit(node.right, pol)
-        elif isinstance(node, ast.Call) and node.func == "consec":
-            visit(node.args[0], pol)  # a windowed and keeps the direction of its argument
+        elif isinstance(node, ast.Call) and node.func in ("consec", "once"):
+            visit(node.args[0], pol)  # a windowed and / or keeps the direction of its argument
+        elif isinstance(node, ast.Call) and node.func == "latch":
+            if _has_warmup(node.args[0]):
+                raise _NotOnePass(
+                    f"{t} is inside latch() of a decision with a warm-up (latch reaches back "
+                    "into samples where its argument may be undefined)"
+                )
+            visit(node.args[0], pol)  # a running or keeps the direction of its argument
+        elif isinstance(node, ast.Call) and node.func == "rise":
+            raise _NotOnePass(f"{t} is inside rise(), which is not monotone in a threshold")
         elif isinstance(node, ast.Compare):
             in_left, in_right = t in _thresholds_in(node.left), t in _thresholds_in(node.right)
             if in_left and in_right:
@@ -127,6 +152,7 @@ def _polarity(tree: ast.Node, t: str) -> tuple[int | None, str | None]:
                 if in_left
                 else (node.right, node.left, _FLIP[node.op])
             )  # now "side op other", side holds t
+            side = _strip(side)
             if isinstance(side, ast.Threshold):
                 # t op S: 't > S' grows truer as t increases
                 found.add(-pol if op in (">", ">=") else pol)
@@ -150,6 +176,7 @@ def _polarity(tree: ast.Node, t: str) -> tuple[int | None, str | None]:
 
 def _conjuncts(node: ast.Node, neg: bool = False) -> list[tuple[ast.Node, bool]]:
     """The top-level conjunction as (node, negated) leaves, pushing ~ through & and |."""
+    node = _strip(node)
     if isinstance(node, ast.Not):
         return _conjuncts(node.operand, not neg)
     if (isinstance(node, ast.And) and not neg) or (isinstance(node, ast.Or) and neg):
@@ -207,12 +234,15 @@ def plan(tree: ast.Node, swept: tuple[str, ...]) -> Plan:
 class _Cuts:
     """Cut evaluation of one threshold's factor (valid past the warm-up, where all is defined)."""
 
-    def __init__(self, batch: Batch, t: str, grid: np.ndarray, shape: tuple[int, int]):
+    def __init__(self, batch: Batch, t: str, grid: np.ndarray, shape: tuple[int, int], lo: int = 0):
         self.batch = batch
         self.t = t
         self.grid = grid
         self.G = len(grid)
         self.shape = shape  # (rows, n_samples)
+        # cuts are needed from sample lo on (a factor with no window over t: only the counted
+        # samples); earlier entries are left 0 and never read
+        self.lo = lo
 
     def const(self, node: ast.Node) -> np.ndarray:
         data, _ = self.batch.value(node)
@@ -220,6 +250,7 @@ class _Cuts:
 
     def cut(self, node: ast.Node):
         """('const', bool array) or ('cut', int32 array, prefix: bool)."""
+        node = _strip(node)
         if self.t not in _thresholds_in(node):
             return ("const", self.const(node))
         if isinstance(node, ast.Not):
@@ -231,17 +262,23 @@ class _Cuts:
             return self.combine(
                 isinstance(node, ast.And), self.cut(node.left), self.cut(node.right)
             )
-        if isinstance(node, ast.Call) and node.func == "consec":
+        if isinstance(node, ast.Call) and node.func in ("consec", "once", "latch"):
             inner = self.cut(node.args[0])
             if inner[0] == "const":  # the argument does not depend on t after all
                 return ("const", self.const(node))
             _, c, prefix = inner
+            largest = (node.func != "consec") == prefix
+            if node.func == "latch":
+                # a running or from sample 0 (its argument has no warm-up: all cuts are valid)
+                acc = np.maximum if largest else np.minimum
+                return ("cut", acc.accumulate(c, axis=-1).astype(np.int32), prefix)
             n = self.batch.windows[id(node.args[1])]
             out = np.empty_like(c)
-            # Kleene and over the window = the window's smallest prefix cut (largest suffix cut)
+            # Kleene and over the window = the window's smallest prefix cut (largest suffix
+            # cut); Kleene or (once) = the largest prefix cut (smallest suffix cut)
             from ehafdi.hypotheses import _kernels
 
-            _kernels.window_extreme(c, n, not prefix, out)
+            _kernels.window_extreme(c, n, largest, out)
             return ("cut", out, prefix)
         if isinstance(node, ast.Compare):
             return self.compare(node)
@@ -270,6 +307,7 @@ class _Cuts:
         side, other, op = (
             (node.left, node.right, node.op) if in_left else (node.right, node.left, _FLIP[node.op])
         )  # "side op other", side holds t
+        side = _strip(side)
         if isinstance(side, ast.Threshold):
             s = np.asarray(self.const(other), dtype=np.float64)
             # "t op S" at grid index j is "g[j] op S": g[j] < S for j < searchsorted(g, S, left)
@@ -279,20 +317,35 @@ class _Cuts:
             else:  # g[j] > S for j >= searchsorted(g, S, right); >= uses left
                 right = op == ">"
                 prefix, nan_cut = False, self.G  # NaN compares false against every threshold
-            if len(self.grid) <= _LINEAR_CUTS:  # a linear count beats a binary search per sample
+            if self.lo and s.shape == self.shape and len(self.grid) <= _LINEAR_CUTS:
                 from ehafdi.hypotheses import _kernels
 
-                flat = np.ascontiguousarray(s).reshape(-1)
-                c = np.empty(flat.shape, dtype=np.int32)
+                c = np.empty(self.shape, dtype=np.int32)
+                c[:, : self.lo] = 0  # never read (the factor is pointwise)
                 grid = np.ascontiguousarray(self.grid, dtype=np.float64)
-                _kernels.grid_cuts(grid, flat, right, nan_cut, c)
-                return ("cut", c.reshape(s.shape), prefix)
-            c = np.searchsorted(self.grid, s, side="right" if right else "left").astype(np.int32)
-            nan = np.isnan(s)
-            if nan.any():
-                c[nan] = nan_cut
-            return ("cut", c, prefix)
-        # side is count(b, n): "count op K" with K constant
+                _kernels.grid_cuts_rows(grid, s, self.lo, right, nan_cut, c)
+                return ("cut", c, prefix)
+            return ("cut", self._grid_cuts(s, right, nan_cut), prefix)
+        return self._count_compare(node, side, other, op)
+
+    def _grid_cuts(self, s: np.ndarray, right: bool, nan_cut: int) -> np.ndarray:
+        """The cut of ``s`` in the grid (int32, s's shape): how many grid values lie below."""
+        if len(self.grid) <= _LINEAR_CUTS:  # a linear count beats a binary search per sample
+            from ehafdi.hypotheses import _kernels
+
+            flat = np.ascontiguousarray(s).reshape(-1)
+            c = np.empty(flat.shape, dtype=np.int32)
+            grid = np.ascontiguousarray(self.grid, dtype=np.float64)
+            _kernels.grid_cuts(grid, flat, right, nan_cut, c)
+            return c.reshape(s.shape)
+        c = np.searchsorted(self.grid, s, side="right" if right else "left").astype(np.int32)
+        nan = np.isnan(s)
+        if nan.any():
+            c[nan] = nan_cut
+        return c
+
+    def _count_compare(self, node: ast.Compare, side: ast.Node, other: ast.Node, op: str):
+        """``count(b, n) op K`` with K constant, as a cut."""
         k_value = float(np.asarray(self.batch.value(other)[0]))
         n = self.batch.windows[id(side.args[1])]
         inner = self.cut(side.args[0])
@@ -345,6 +398,8 @@ def _check_grid(hyp, grid: Mapping[str, Any], fixed: Mapping[str, float] | None)
             v = np.asarray(grid[name], dtype=np.float64)
         except (TypeError, ValueError):
             raise HypothesisError(f"grid values of {name} must be numbers") from None
+        if v.ndim == 1 and v.size and np.isfinite(v).all():
+            hyp.check_params(name, v)
         if v.ndim != 1 or v.size == 0 or not np.isfinite(v).all() or np.any(np.diff(v) <= 0):
             raise HypothesisError(
                 f"grid values of {name} must be a non-empty, strictly ascending list of finite numbers"
@@ -355,7 +410,8 @@ def _check_grid(hyp, grid: Mapping[str, Any], fixed: Mapping[str, float] | None)
         raise HypothesisError(
             f"threshold(s) {', '.join(missing)} neither swept nor fixed (pass fixed={{...}})"
         )
-    fixed_values = hyp.check_thresholds({**fixed, **{a: 0.0 for a in axes}})
+    placeholders = {a: float(v[0]) for a, v in zip(axes, values, strict=True)}  # range-checked
+    fixed_values = hyp.check_thresholds({**fixed, **placeholders})
     return axes, tuple(values), {k: fixed_values[k] for k in fixed}
 
 
@@ -418,14 +474,15 @@ def sweep(
     k0, k1, _ = window.indices(n)
     k1 = max(k0, k1)
     window_abs = (k0, k1)
-    windows = hyp.resolve_windows(rate)
+    windows = hyp.fit_windows(n, rate)
     warm = min(hyp.warmup(rate), n)
     the_plan = plan(hyp.tree, axes)
     rows = math.prod(lead)
     flat = {k: np.broadcast_to(v, (*lead, n)).reshape(rows, n) for k, v in arrays.items()}
     # A decision at sample k reads samples k − warm … k only (trailing windows), so a window past
     # the warm-up needs the samples from k0 − warm on: evaluate only those, shift indices back.
-    lo = k0 - warm if k0 > warm else 0
+    # (not so for a recursion such as cusum: its value at k depends on every earlier sample)
+    lo = k0 - warm if k0 > warm and not hyp.stateful else 0
     if lo:
         flat = {k: v[:, lo:k1] for k, v in flat.items()}
         n, k0, k1 = k1 - lo, k0 - lo, k1 - lo
@@ -494,12 +551,23 @@ def _main(
     """Samples k0..k1-1 (all past the warm-up): one-pass cuts and joint counting."""
     from ehafdi.hypotheses import _kernels
 
-    threads = _check_threads(threads)
+    threads = check_threads(threads)
 
     direct = the_plan.direct
     onepass = the_plan.onepass
     dims = [len(grid_of[t]) for t in onepass]
     cells = math.prod(g + 1 for g in dims)
+    # a factor with no window or latch over its threshold has cuts that depend on their own
+    # sample only: they are computed on the counted samples k0..k1 alone
+    temporal = ("consec", "once", "latch", "count")
+    pointwise = {
+        t: not any(
+            isinstance(n, ast.Call) and n.func in temporal and t in _thresholds_in(n)
+            for node, _ in the_plan.factors[t]
+            for n in ast.walk(node)
+        )
+        for t in onepass
+    }
     # blocks of runs: bounded working memory, and at least two per thread to balance them
     chunk = max(1, min(_CHUNK_SAMPLES // n, -(-rows // (2 * threads))))
     for combo in itertools.product(*(range(len(grid_of[t])) for t in direct)):
@@ -514,7 +582,7 @@ def _main(
         def block(r0: int, r1: int, thresholds=thresholds, index=index) -> None:
             batch = Batch({k: v[r0:r1] for k, v in flat.items()}, thresholds, windows, n)
             sub = (r1 - r0, n)
-            psi = np.ones(sub, dtype=bool)
+            psi = np.ones(sub, dtype=bool) if the_plan.rest or not onepass else None
             for node, neg in the_plan.rest:
                 data = np.broadcast_to(batch.value(node)[0], sub)
                 psi &= ~data if neg else data
@@ -527,7 +595,7 @@ def _main(
                 return
             cuts = np.empty((len(onepass), *sub), dtype=np.int32)
             for a, t in enumerate(onepass):
-                ev = _Cuts(batch, t, grid_of[t], sub)
+                ev = _Cuts(batch, t, grid_of[t], sub, lo=k0 if pointwise[t] else 0)
                 acc = None
                 for node, neg in the_plan.factors[t]:
                     cur = ev.cut(node)
@@ -540,8 +608,11 @@ def _main(
                 if acc[0] == "const":  # the factor turned out not to depend on t
                     acc = ("cut", np.where(acc[1], G, 0).astype(np.int32), True)
                 _, c, prefix = acc
-                cuts[a] = c if prefix else G - c  # suffix [c, G) is prefix [0, G-c) reversed
-            cuts[0] = np.where(psi, cuts[0], 0)  # threshold-free conjuncts gate every grid point
+                # suffix [c, G) is prefix [0, G-c) reversed; only samples k0..k1 are counted
+                c = c[:, k0:k1]
+                cuts[a][:, k0:k1] = c if prefix else G - c
+            if psi is not None:  # threshold-free conjuncts gate every grid point
+                cuts[0][:, k0:k1] = np.where(psi[:, k0:k1], cuts[0][:, k0:k1], 0)
             hist = np.zeros((r1 - r0, cells), dtype=np.int64)
             firsts = np.full((r1 - r0, cells), n, dtype=np.int64)
             _kernels.joint_histogram(cuts, np.asarray(dims, dtype=np.int64), k0, k1, hist, firsts)
