@@ -11,6 +11,7 @@ nav:
   - Hypotheses: hypotheses.md
   - D-matrix and isolation: dmatrix.md
   - ROC and thresholds: roc.md
+  - The assembled system: system.md
   - The paper, reproduced: paper.md
   - CLI reference: cli.md
   - Performance: performance.md

@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 
 from ehafdi.errors import ConfigError
-from ehafdi.paper_tables import K3_SIGN_CASE as _K3
-from ehafdi.paper_tables import TABLE4, TABLE5, TABLE6
-from ehafdi.paper_tables import TABLE6_FAS as _T6FAS
+from ehafdi.paper import K3_SIGN_CASE as _K3
+from ehafdi.paper import TABLE4, TABLE5, TABLE6
+from ehafdi.paper import TABLE6_FAS as _T6FAS
 from ehafdi.reports.paper_claims import (
     VERDICT_RULE,
     AllEqual,

@@ -35,15 +35,15 @@ from typing import Any
 import numpy as np
 
 from ehafdi.errors import ConfigError
-from ehafdi.paper_tables import (
+from ehafdi.paper import (
     DH1_ABS_TEXT,
     RESIDUAL_ROC_MAGNITUDES,
     TABLE6,
 )
-from ehafdi.paper_tables import DH2_TARGETS as _DH2
-from ehafdi.paper_tables import FIGURE_CASES as _FIG
-from ehafdi.paper_tables import K3_SIGN_CASE as _K3
-from ehafdi.paper_tables import TABLE6_FAS as _T6FAS
+from ehafdi.paper import DH2_TARGETS as _DH2
+from ehafdi.paper import FIGURE_CASES as _FIG
+from ehafdi.paper import K3_SIGN_CASE as _K3
+from ehafdi.paper import TABLE6_FAS as _T6FAS
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
 
 __all__ = [
