@@ -12,5 +12,6 @@ nav:
   - D-matrix and isolation: dmatrix.md
   - ROC and thresholds: roc.md
   - The assembled system: system.md
+  - The paper, reproduced: paper.md
   - CLI reference: cli.md
   - Performance: performance.md

@@ -26,6 +26,7 @@ COMMAND_MODULES = [
     "system",
     "design",
     "evaluate",
+    "paper_report",
 ]
 
 app = typer.Typer(
