@@ -18,7 +18,8 @@ through the bank, so a repeated study (``residuals`` included) is read from the 
 Public API (stable; other packages build on it)
 -----------------------------------------------
 ``Session(scenario=None, *, registry=None, plugin_dirs=(), cache_dir=None, storage=None,
-chunk_runs=8, bank=None, jobs=None, scheduler=None, executor=None, progress=None)``
+chunk_runs=8, bank=None, jobs=None, scheduler=None, executor=None, progress=None,
+max_memory=None)``
 
 Attributes: ``scenario``, ``registry`` (loaded on first use), ``bank`` (made on first use),
 ``progress``, ``jobs``, ``scheduler``; ``parallel`` (whether missing chunks run in other
@@ -42,6 +43,8 @@ processes). Methods:
   are :class:`ehafdi.study.roc.RocOptions` fields)
 * ``residual_roc(residual, faults, *, runs=None, window=None, deadline=None, level=0.95)`` →
   :class:`ehafdi.study.roc.ResidualRoc`
+* ``check_memory(nbytes, what, param="runs")``: a :class:`ConfigError` when a study would hold
+  more than ``max_memory`` bytes (every study checks its size this way before any work).
 * ``close()`` (also on leaving a ``with`` block): shuts down an executor the session made.
 
 A fault is a :class:`~ehafdi.scenario.FaultCase` or its text (``"F1=0.09"``, ``"NF"``). Errors
@@ -71,7 +74,53 @@ if TYPE_CHECKING:
     from ehafdi.study.residuals import ResidualStudy
     from ehafdi.study.roc import ResidualRoc, RocOptions, RocStudy
 
-__all__ = ["Session", "as_fault"]
+__all__ = ["Session", "as_fault", "default_max_memory", "human_bytes", "parse_bytes"]
+
+
+def human_bytes(n: float) -> str:
+    """``1536`` → ``"1.5 KiB"`` (binary units)."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if abs(n) < 1024 or unit == "TiB":
+            return f"{int(n)} B" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} TiB"  # pragma: no cover (the loop returns)
+
+
+def parse_bytes(text: str, param: str = "max_memory") -> int:
+    """``"64GiB"``, ``"512 MiB"``, ``"2e9"`` → bytes (a ConfigError naming ``param`` otherwise)."""
+    import re
+
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*([KMGT]i?B?|B)?\s*", text or "")
+    if m is None:
+        raise ConfigError(
+            f"{param} {text[:40]!r}: expected a size such as 64GiB, 512MiB or 2e9 (bytes)",
+            param=param,
+        )
+    scale = {"": 1, "B": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+    unit = (m.group(2) or "").rstrip("B").rstrip("i") or ""
+    value = float(m.group(1)) * scale[unit]
+    if not 0 < value < 2**62:
+        raise ConfigError(f"{param} {text!r}: expected a size > 0 and < 4 EiB", param=param)
+    return int(value)
+
+
+def default_max_memory() -> int:
+    """The memory a study may hold: ``$EHAFDI_MAX_MEMORY`` (``"64GiB"``), else 80 % of the
+    memory available now (``MemAvailable`` of ``/proc/meminfo``), else 8 GiB."""
+    import os
+
+    env = os.environ.get("EHAFDI_MAX_MEMORY")
+    if env:
+        return parse_bytes(env, "EHAFDI_MAX_MEMORY")
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    # 80 %: the interpreter, numba and the workers need the rest
+                    return int(int(line.split()[1]) * 1024 * 0.8)
+    except OSError:
+        pass
+    return 8 * 2**30
 
 
 def as_fault(fault: FaultCase | str, scenario: Scenario, param: str = "fault") -> FaultCase:
@@ -95,7 +144,14 @@ def as_fault(fault: FaultCase | str, scenario: Scenario, param: str = "fault") -
         raise ConfigError(
             f"{param} {fault!r}: expected a FaultCase or text such as F1=0.09 or NF", param=param
         )
-    return validate_fault(fault, scenario)
+    try:
+        return validate_fault(fault, scenario)
+    except ConfigError as exc:
+        if param == "fault":
+            raise
+        text = str(exc)
+        text = param + text[len("fault") :] if text.startswith("fault") else f"{param}: {text}"
+        raise ConfigError(text, param=param) from None
 
 
 def _positive_int(value: Any, param: str, minimum: int = 1) -> int:
@@ -131,6 +187,9 @@ class Session:
         A ready :class:`concurrent.futures.Executor` (the caller shuts it down).
     progress
         ``progress(stage, done, total)`` (:class:`ehafdi.progress.Progress`).
+    max_memory
+        Bytes a study may hold in memory (default :func:`default_max_memory`); a study whose
+        estimate is larger is refused before any work (:meth:`check_memory`).
     """
 
     def __init__(
@@ -147,6 +206,7 @@ class Session:
         scheduler: str | None = None,
         executor: Executor | None = None,
         progress: Progress | None = None,
+        max_memory: int | None = None,
     ) -> None:
         if scenario is None:
             scenario = Scenario()
@@ -173,7 +233,10 @@ class Session:
             )
         if chunk_runs is not None:
             chunk_runs = _positive_int(chunk_runs, "chunk_runs")
+        if max_memory is not None:
+            max_memory = _positive_int(max_memory, "max_memory")
         self.scenario: Scenario = scenario
+        self.max_memory: int | None = max_memory
         self.jobs = jobs
         self.scheduler = scheduler
         self.progress: Progress = progress if progress is not None else silent
@@ -233,6 +296,38 @@ class Session:
                 self._own_executor = make_executor(None, self.scheduler)
             return self._own_executor
         return None
+
+    def check_memory(self, nbytes: float, what: str, param: str = "runs") -> None:
+        """Refuse a study that would hold ``nbytes`` (an estimate) in memory, before any work.
+
+        Raises
+        ------
+        ConfigError
+            Naming ``param``, the estimate (``what`` says of what) and the limit, and how to
+            raise the limit where a big study is meant.
+        """
+        limit = self.max_memory if self.max_memory is not None else default_max_memory()
+        if nbytes > limit:
+            raise ConfigError(
+                f"{param}: {what} needs about {human_bytes(nbytes)} of memory, more than the "
+                f"limit of {human_bytes(limit)}; expected a smaller study, or raise max_memory "
+                f"(or $EHAFDI_MAX_MEMORY) where a big study is meant",
+                param=param,
+            )
+
+    def requests_bytes(self, requests: Sequence[Request]) -> float:
+        """Estimated bytes of the residuals ``requests`` return (float64, every run at once)."""
+        total = 0.0
+        for r in requests:
+            n_runs = r.runs if isinstance(r.runs, int) else len(r.runs)
+            names = (
+                list(r.residuals)
+                if r.residuals is not None
+                else [n for e in r.estimators for n in type(e).residuals]
+            )
+            n_out = round(r.scenario.timing.t_end * r.scenario.timing.output_rate)
+            total += float(n_runs) * max(1, len(names)) * n_out * 8
+        return total
 
     def close(self) -> None:
         """Shut down the executor the session made (a Dask client); the session stays usable."""
@@ -302,6 +397,12 @@ class Session:
         """
         from ehafdi.bank import make_executor
 
+        from ehafdi.scenario.checks import check_for_residuals
+
+        for sc in {id(r.scenario): r.scenario for r in requests}.values():
+            check_for_residuals(sc)
+        n_runs = sum(r.runs if isinstance(r.runs, int) else len(r.runs) for r in requests)
+        self.check_memory(self.requests_bytes(requests), f"{n_runs} case-runs of residuals")
         ex = self.executor()
         jobs = self.jobs
         return self.bank.residuals_many(

@@ -13,8 +13,13 @@ from typing import Any
 import typer
 
 __all__ = [
+    "MAX_MEMORY_HELP",
     "PARAM_FLAGS",
+    "check_choice",
+    "check_level",
+    "check_output",
     "check_seed_and_runs",
+    "one_fault",
     "echo_json",
     "make_session",
     "print_written",
@@ -70,6 +75,96 @@ def check_seed_and_runs(seed: int | None, runs: int) -> None:
         raise ConfigError(f"--runs {runs}: expected a positive number of runs")
 
 
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+"""What matplotlib's Agg backend writes for every ``--plot``."""
+
+MAX_MEMORY_HELP = (
+    "Memory a study may hold, e.g. 64GiB (default: $EHAFDI_MAX_MEMORY or 80 % of the memory "
+    "available); a bigger study is refused before it starts."
+)
+
+
+def check_output(path: Path | None, option: str, suffixes: Iterable[str]) -> None:
+    """ConfigError unless ``path`` (when given) ends in one of ``suffixes`` and can be written:
+    its folder exists and is writable, and the path itself is not a folder. Checked before any
+    work, so a long study never fails at its last step."""
+    import os
+
+    from ehafdi.errors import ConfigError
+
+    if path is None:
+        return
+    suffixes = tuple(suffixes)
+    p = Path(path)
+    if p.suffix.lower() not in suffixes:
+        raise ConfigError(
+            f"{option} {_short(str(p))}: expected a file name ending in {' or '.join(suffixes)}"
+        )
+    if p.is_dir():
+        raise ConfigError(f"{option} {_short(str(p))}: is a folder; expected a file name")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise ConfigError(
+            f"{option} {_short(str(p))}: folder {_short(str(parent))} does not exist; "
+            f"expected a file in an existing folder"
+        )
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"{option} {_short(str(p))}: folder {_short(str(parent))} is not writable")
+
+
+def check_level(level: float, option: str = "--level") -> None:
+    """ConfigError unless ``0 < level < 1`` (a confidence level)."""
+    import math
+
+    from ehafdi.errors import ConfigError
+
+    if not (math.isfinite(level) and 0.0 < level < 1.0):
+        raise ConfigError(f"{option} {level!r}: expected a confidence level between 0 and 1, e.g. 0.95")
+
+
+def check_choice(value: str, choices: Iterable[str], option: str) -> None:
+    """ConfigError unless ``value`` is one of ``choices``."""
+    from ehafdi.errors import ConfigError
+
+    choices = tuple(choices)
+    if value not in choices:
+        raise ConfigError(f"{option} {_short(value)!r}: expected one of {', '.join(choices)}")
+
+
+def one_fault(values: list[str] | None, default: str, option: str = "--fault") -> str:
+    """The one ``--fault`` of a single-case command; a repeated option is an error, not last-wins."""
+    from ehafdi.errors import ConfigError
+
+    values = list(values or ())
+    if len(values) > 1:
+        raise ConfigError(
+            f"{option} given {len(values)} times ({', '.join(_short(v, 20) for v in values)}); "
+            f"expected one fault case"
+        )
+    return values[0] if values else default
+
+
+def unique_faults(values: Iterable[str], option: str = "--fault") -> None:
+    """ConfigError when two ``--fault`` values name the same fault code (F1=0.1 and F1=0.2):
+    a per-fault magnitude given twice is ambiguous, not last-wins."""
+    from ehafdi.errors import ConfigError
+
+    seen: dict[str, str] = {}
+    for v in values:
+        code = v.split("=", 1)[0].strip().upper()
+        if code in seen:
+            raise ConfigError(
+                f"{option} {_short(v, 30)}: {code} is already given ({_short(seen[code], 30)}); "
+                f"expected each fault once"
+            )
+        seen[code] = v
+
+
+def _short(text: str, limit: int = 80) -> str:
+    """``text`` cut to ``limit`` characters (an echoed value never floods the one error line)."""
+    return text if len(text) <= limit else f"{text[:limit]}… ({len(text)} characters)"
+
+
 PARAM_FLAGS: dict[str, str] = {
     # library parameter (ConfigError.param) → the option that sets it
     "scenario": "--scenario",
@@ -89,6 +184,10 @@ PARAM_FLAGS: dict[str, str] = {
     "jobs": "--jobs",
     "scheduler": "--scheduler",
     "cache_dir": "--cache-dir",
+    "max_memory": "--max-memory",
+    "level": "--level",
+    "sample_method": "--sample-interval",
+    "run_method": "--run-interval",
 }
 """How :func:`ehafdi.cli.app.main` renames a library error's parameter to the flag that set it."""
 
@@ -101,15 +200,21 @@ def make_session(
     jobs: int | None = None,
     scheduler: str | None = None,
     progress: Any = None,
+    max_memory: str | None = None,
 ) -> Any:
     """The one :class:`ehafdi.session.Session` a command runs its study on.
 
     ``scenario`` is loaded (a TOML path, default the paper's); ``plugins`` are extra plugin
-    folders. Nothing is built until the study needs it (registry, bank, executor).
+    folders; ``max_memory`` the ``--max-memory`` text (``64GiB``). Nothing is built until the
+    study needs it (registry, bank, executor).
     """
     from ehafdi.errors import ConfigError
     from ehafdi.scenario import load_scenario
-    from ehafdi.session import Session
+    from ehafdi.session import Session, parse_bytes
+
+    limit = parse_bytes(max_memory, "--max-memory") if max_memory is not None else None
+    if cache_dir is not None and Path(cache_dir).exists() and not Path(cache_dir).is_dir():
+        raise ConfigError(f"--cache-dir {_short(str(cache_dir))}: is a file; expected a folder")
 
     if jobs is not None and scheduler is not None:
         raise ConfigError("give --jobs or --scheduler, not both")
@@ -122,6 +227,7 @@ def make_session(
         jobs=jobs,
         scheduler=scheduler,
         progress=progress,
+        max_memory=limit,
     )
 
 

@@ -34,8 +34,24 @@ app = typer.Typer(
 )
 
 
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            v = version("ehafdi")
+        except PackageNotFoundError:  # running from a source tree that is not installed
+            from ehafdi import __version__ as v
+        typer.echo(f"ehafdi {v}")
+        raise typer.Exit()
+
+
 @app.callback()
-def _root() -> None:
+def _root(
+    show_version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
     """ehafdi: numba EHA plant, dual-EKF residuals, D-matrix, isolation logic, hypotheses, ROC."""
 
 
@@ -67,7 +83,10 @@ def main() -> None:
         from ehafdi.cli._common import PARAM_FLAGS
 
         flag = PARAM_FLAGS.get(exc.param or "")
-        _print_error(exc.for_option(flag) if flag else exc)
+        exc = exc.for_option(flag) if flag else exc
+        if "raise max_memory" in str(exc):  # the library's parameter is this option here
+            exc = ConfigError(str(exc).replace("raise max_memory", "raise --max-memory"))
+        _print_error(exc)
         sys.exit(2)
     except EhafdiError as exc:
         _print_error(exc)
@@ -81,10 +100,42 @@ def main() -> None:
         raise
 
 
+HEAD_MAX = 400
+"""Characters of an error's first line kept (a value echoed from a huge input is cut)."""
+
+EXCERPT_WIDTH = 96
+"""Columns of a source excerpt shown under an error (a window around the carets)."""
+
+
+def error_text(exc: EhafdiError) -> str:
+    """The text printed for ``exc``: its first line cut to :data:`HEAD_MAX` characters, and a
+    source excerpt (line and carets) cut to a window of :data:`EXCERPT_WIDTH` columns around
+    the carets, so a 1 MB source line is never echoed whole."""
+    lines = exc.render().split("\n")
+    head = lines[0]
+    if len(head) > HEAD_MAX:
+        head = f"{head[:HEAD_MAX]}… ({len(head)} characters)"
+    rest = lines[1:]
+    if len(rest) == 2 and rest[1].strip().startswith("^") and len(rest[0]) > 4 + EXCERPT_WIDTH:
+        text, carets = rest[0][4:], rest[1][4:]  # render() indents both by 4
+        col = carets.index("^")
+        width = len(carets) - col
+        start = max(0, col - EXCERPT_WIDTH // 2)
+        left = "…" if start > 0 else ""
+        right = "…" if len(text) > start + EXCERPT_WIDTH else ""
+        shown = text[start : start + EXCERPT_WIDTH]
+        pad = len(left) + col - start
+        rest = [
+            f"    {left}{shown}{right}",
+            "    " + " " * pad + "^" * max(1, min(width, EXCERPT_WIDTH - (col - start))),
+        ]
+    return "\n".join([head, *rest])
+
+
 def _print_error(exc: EhafdiError) -> None:
     from rich.console import Console
     from rich.markup import escape
 
     Console(stderr=True, highlight=False, soft_wrap=True).print(
-        f"[red]error:[/red] {escape(exc.render())}"
+        f"[red]error:[/red] {escape(error_text(exc))}"
     )

@@ -23,6 +23,14 @@ def _human(n: float) -> str:
     return f"{n:.1f} GiB"
 
 
+def _check_cache_dir(cache_dir: Path | None) -> None:
+    """A ``--cache-dir`` that exists must be a folder (a file there is never the bank)."""
+    from ehafdi.errors import ConfigError
+
+    if cache_dir is not None and cache_dir.exists() and not cache_dir.is_dir():
+        raise ConfigError(f"--cache-dir {cache_dir}: is a file; expected a folder (the cache)")
+
+
 def register(app: typer.Typer) -> None:
     """Add the ``bank`` command group to ``app``."""
     bank_app = typer.Typer(help="The residual bank's on-disk cache.", no_args_is_help=True)
@@ -33,6 +41,7 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print as JSON."),
     ) -> None:
         """Entries (case × estimator), chunks and bytes in the cache."""
+        _check_cache_dir(cache_dir)
         info = make_session(cache_dir=cache_dir).bank.info()
         if as_json:
             echo_json(info, indent=1)
@@ -61,6 +70,7 @@ def register(app: typer.Typer) -> None:
     @bank_app.command("clear")
     def clear_cmd(cache_dir: Path | None = _CACHE) -> None:
         """Remove every cached residual chunk (only ehafdi's own folder inside the cache)."""
+        _check_cache_dir(cache_dir)
         bank = make_session(cache_dir=cache_dir).bank
         freed = bank.clear()
         typer.echo(f"cleared {bank.root}: {_human(freed)} freed")

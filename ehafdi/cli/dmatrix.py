@@ -6,7 +6,17 @@ from pathlib import Path
 
 import typer
 
-from ehafdi.cli._common import echo_json, make_session, print_written, split_names, stdout_console
+from ehafdi.cli._common import (
+    MAX_MEMORY_HELP,
+    PLOT_SUFFIXES,
+    check_output,
+    echo_json,
+    make_session,
+    print_written,
+    split_names,
+    stdout_console,
+    unique_faults,
+)
 from ehafdi.cli._progress import ProgressBar
 
 __all__ = ["StudyOptions", "register", "run_study"]
@@ -24,7 +34,10 @@ class StudyOptions:
         help="Magnitude for a fault (repeatable; default: the largest of Table 1).",
     )
     residuals = typer.Option(
-        None, "--residuals", metavar="Rx1,Rp1,...", help="Residual columns (default: the paper's)."
+        None,
+        "--residuals",
+        metavar="Rx1,Rp1,...",
+        help="Residual columns (default: every registered one, the paper's ten first).",
     )
     jobs = typer.Option(None, "--jobs", help="Local worker processes (default: all cores).")
     scheduler = typer.Option(
@@ -34,6 +47,7 @@ class StudyOptions:
         None, "--cache-dir", help="Residual cache (default: $EHAFDI_CACHE or the user cache)."
     )
     plugins = typer.Option(None, "--plugins", metavar="DIR", help="Also load plugins from DIR.")
+    max_memory = typer.Option(None, "--max-memory", help=MAX_MEMORY_HELP)
 
 
 def run_study(
@@ -48,11 +62,13 @@ def run_study(
     quiet: bool,
     *,
     logic: bool = False,
+    max_memory: str | None = None,
 ):
     """Validate the shared options, build the Session, run its ``dmatrix`` (or ``logic``) study."""
     from ehafdi.errors import ConfigError
     from ehafdi.scenario import parse_fault
 
+    unique_faults(fault or ())
     cases = []
     for text in fault or ():
         case = parse_fault(text)
@@ -70,6 +86,7 @@ def run_study(
             jobs=jobs,
             scheduler=scheduler,
             progress=bar,
+            max_memory=max_memory,
         )
         with session:
             study = session.logic if logic else session.dmatrix
@@ -93,17 +110,17 @@ def register(app: typer.Typer) -> None:
         scheduler: str | None = StudyOptions.scheduler,
         cache_dir: Path | None = StudyOptions.cache_dir,
         plugins: list[Path] | None = StudyOptions.plugins,
+        max_memory: str | None = StudyOptions.max_memory,
     ) -> None:
         """The D-matrix of the scenario (like the paper's Table 2) and the non-isolable groups."""
-        from ehafdi.reports.dmatrix import check_output_path, plot_heatmap, write_csv
+        from ehafdi.reports.dmatrix import plot_heatmap, write_csv
 
-        if csv_file is not None:
-            check_output_path(csv_file, "--csv", (".csv",))
-        if plot is not None:
-            check_output_path(plot, "--plot", (".png", ".pdf", ".svg"))
+        check_output(csv_file, "--csv", (".csv",))
+        check_output(plot, "--plot", PLOT_SUFFIXES)
         study = run_study(
-            scenario, runs, fault, residuals, jobs, scheduler, cache_dir, plugins, as_json
-        )
+            scenario, runs, fault, residuals, jobs, scheduler, cache_dir, plugins, as_json,
+            max_memory=max_memory,
+        )  # fmt: skip
         doc = study.to_json()
         if csv_file is not None:
             doc["csv"] = str(write_csv(study.dmatrix, csv_file))

@@ -30,13 +30,18 @@ def register(app: typer.Typer) -> None:
         "--residuals",
         help="Comma-separated known residual names (default: those of the registered estimators).",
     )
-    plugins_opt = typer.Option([], "--plugin-dir", help="Also load estimator plugins from DIR.")
+    # --plugins as on every other command; --plugin-dir, its old name, stays as a hidden alias
+    plugins_opt = typer.Option(
+        [], "--plugins", metavar="DIR", help="Also load estimator plugins from DIR."
+    )
+    old_opt = typer.Option([], "--plugin-dir", hidden=True)
 
     @group.command("check")
     def check(
         files: list[Path] = typer.Argument(..., help=".hyp files to check."),
         residuals: str | None = residuals_opt,
         plugin_dir: list[Path] = plugins_opt,
+        old_plugin_dir: list[Path] = old_opt,
         as_json: bool = typer.Option(False, "--json", help="Print JSON."),
     ) -> None:
         """Parse and check each file: exit 0 when all are valid, else one error per bad file, exit 2."""
@@ -45,7 +50,7 @@ def register(app: typer.Typer) -> None:
         from ehafdi.reports.hyp import check_line
         from ehafdi.study.hyp import check_files
 
-        results = check_files(files, _known(residuals, plugin_dir))
+        results = check_files(files, _known(residuals, [*plugin_dir, *old_plugin_dir]))
         bad = [r for r in results if not r["valid"]]
         if as_json:
             echo_json(results, indent=2)
@@ -66,6 +71,7 @@ def register(app: typer.Typer) -> None:
         file: Path = typer.Argument(..., help="A .hyp file."),
         residuals: str | None = residuals_opt,
         plugin_dir: list[Path] = plugins_opt,
+        old_plugin_dir: list[Path] = old_opt,
         rate: float | None = typer.Option(
             None, "--rate", help="Residual sample rate in Hz, to convert duration windows."
         ),
@@ -75,7 +81,7 @@ def register(app: typer.Typer) -> None:
         from ehafdi.reports.hyp import explain_lines
         from ehafdi.study.hyp import explain_file
 
-        info = explain_file(file, _known(residuals, plugin_dir), rate)
+        info = explain_file(file, _known(residuals, [*plugin_dir, *old_plugin_dir]), rate)
         if as_json:
             echo_json(info, indent=2)
             return

@@ -32,6 +32,7 @@ def register(app: typer.Typer) -> None:
         scheduler: str | None = StudyOptions.scheduler,
         cache_dir: Path | None = StudyOptions.cache_dir,
         plugins: list[Path] | None = StudyOptions.plugins,
+        max_memory: str | None = StudyOptions.max_memory,
     ) -> None:
         """Shortest isolating conjunction per fault group, with exonerations (¬), like Table 3."""
         from ehafdi.errors import ConfigError
@@ -50,7 +51,7 @@ def register(app: typer.Typer) -> None:
         else:
             result = run_study(
                 scenario, runs, fault, residuals, jobs, scheduler, cache_dir, plugins, as_json,
-                logic=True,
+                logic=True, max_memory=max_memory,
             )  # fmt: skip
             study = result.dmatrix
             dm = study.dmatrix

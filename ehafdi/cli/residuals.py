@@ -8,9 +8,13 @@ from pathlib import Path
 import typer
 
 from ehafdi.cli._common import (
+    MAX_MEMORY_HELP,
+    PLOT_SUFFIXES,
+    check_output,
     check_seed_and_runs,
     echo_json,
     make_session,
+    one_fault,
     print_written,
     split_names,
     stdout_console,
@@ -25,7 +29,9 @@ def register(app: typer.Typer) -> None:
 
     @app.command("residuals")
     def residuals_cmd(
-        fault: str = typer.Option("F1=0.09", "--fault", help="Fault case, e.g. F1=0.09 or NF."),
+        fault_opt: list[str] | None = typer.Option(
+            None, "--fault", help="Fault case, e.g. F1=0.09 or NF (default F1=0.09)."
+        ),
         estimators: str | None = typer.Option(
             None,
             "--estimators",
@@ -68,22 +74,26 @@ def register(app: typer.Typer) -> None:
         cache_dir: Path | None = typer.Option(
             None, "--cache-dir", help="Residual cache (default: $EHAFDI_CACHE or the user cache)."
         ),
+        max_memory: str | None = typer.Option(None, "--max-memory", help=MAX_MEMORY_HELP),
     ) -> None:
         """Residual mean and σ over the steady window, fault vs the same seed without fault."""
         from ehafdi.cli.estimators import print_load_errors
         from ehafdi.reports.residuals import check_plot_path
         from ehafdi.study.residuals import check_out_path, estimator_configs, save_study
 
+        fault = one_fault(fault_opt, "F1=0.09")
         check_seed_and_runs(seed, runs)
         names = None if estimators is None else split_names(estimators, "--estimators", "E1,E3")
         if out is not None:
             check_out_path(out, "--out")
+            check_output(out, "--out", (".npz",))
         if plot is not None:
             check_plot_path(plot, "--plot")
+            check_output(plot, "--plot", PLOT_SUFFIXES)
         with ProgressBar(disable=as_json) as progress:
             session = make_session(
                 scenario=scenario, plugins=plugins, cache_dir=cache_dir, jobs=jobs,
-                progress=progress,
+                progress=progress, max_memory=max_memory,
             )  # fmt: skip
             session.fault(fault)  # a bad --fault fails before the plugins load
             registry = session.registry

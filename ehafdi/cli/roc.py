@@ -2,13 +2,24 @@
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 from typing import Any
 
 import typer
 
-from ehafdi.cli._common import echo_json, make_session, stdout_console
+from ehafdi.cli._common import (
+    MAX_MEMORY_HELP,
+    PLOT_SUFFIXES,
+    _short,
+    check_choice,
+    check_level,
+    check_output,
+    echo_json,
+    make_session,
+    stdout_console,
+)
 from ehafdi.cli._progress import ProgressBar
 
 __all__ = ["parse_duration", "parse_fault_list", "parse_sweep", "parse_window", "register"]
@@ -22,8 +33,12 @@ def parse_duration(text: str, option: str) -> float:
 
     m = _DUR.match(text)
     if m is None:
-        raise ConfigError(f"{option} {text!r}: expected a duration such as 2s, 2 or 500ms")
+        raise ConfigError(
+            f"{option} {_short(text, 40)!r}: expected a duration such as 2s, 2 or 500ms"
+        )
     value = float(m.group(1))
+    if not math.isfinite(value):
+        raise ConfigError(f"{option} {_short(text, 40)!r}: expected a finite duration")
     return value / 1000.0 if m.group(2) == "ms" else value
 
 
@@ -33,7 +48,7 @@ def parse_window(text: str) -> tuple[float, float]:
 
     parts = text.split(":")
     if len(parts) != 2:
-        raise ConfigError(f"--window {text!r}: expected START:END such as 8s:12s")
+        raise ConfigError(f"--window {_short(text, 40)!r}: expected START:END such as 8s:12s")
     t0, t1 = (parse_duration(p, "--window") for p in parts)
     return t0, t1
 
@@ -44,12 +59,34 @@ def parse_fault_list(text: str, option: str) -> list:
     from ehafdi.scenario import parse_fault
 
     if "=" not in text:
-        return [parse_fault(text)]
+        return [_parse_one(text, option)]
     code, mags = text.split("=", 1)
     items = [m.strip() for m in mags.split(",")]
     if not all(items):
-        raise ConfigError(f"{option} {text!r}: expected CODE=m1,m2,... such as F1=0.07,0.09")
-    return [parse_fault(f"{code}={m}") for m in items]
+        raise ConfigError(
+            f"{option} {_short(text, 40)!r}: expected CODE=m1,m2,... such as F1=0.07,0.09"
+        )
+    cases = [_parse_one(f"{code}={m}", option) for m in items]
+    seen = set()
+    for c in cases:
+        if c in seen:
+            raise ConfigError(f"{option} {_short(text, 40)}: {c.label} is given twice")
+        seen.add(c)
+    return cases
+
+
+def _parse_one(text: str, option: str):
+    """One fault case, the error naming ``option``."""
+    from ehafdi.errors import ConfigError
+    from ehafdi.scenario import parse_fault
+
+    try:
+        return parse_fault(text)
+    except ConfigError as exc:
+        msg = str(exc)
+        raise ConfigError(
+            msg.replace("fault", option, 1) if msg.startswith("fault") else f"{option}: {msg}"
+        ) from None
 
 
 def parse_sweep(text: str) -> tuple[str, tuple[float, ...]]:
@@ -59,24 +96,43 @@ def parse_sweep(text: str) -> tuple[str, tuple[float, ...]]:
     from ehafdi.errors import ConfigError
 
     if "=" not in text:
-        raise ConfigError(f"--sweep {text!r}: expected NAME=v1,v2,... or NAME=start:stop:step")
+        raise ConfigError(
+            f"--sweep {_short(text, 40)!r}: expected NAME=v1,v2,... or NAME=start:stop:step"
+        )
+    from ehafdi.hypotheses.files import MAX_SWEEP_VALUES
+
     name, spec = (s.strip() for s in text.split("=", 1))
     try:
         if ":" in spec:
             a, b, step = (float(x) for x in spec.split(":"))
-            if step <= 0 or b < a:
+            if not all(map(math.isfinite, (a, b, step))) or step <= 0 or b < a:
                 raise ValueError
             n = int(np.floor((b - a) / step + 1e-9)) + 1
+            if n > MAX_SWEEP_VALUES:  # counted before a value is made
+                raise OverflowError(n)
             # values from integer multiples of the step (no accumulated rounding)
             vals = tuple(round(a + i * step, 12) for i in range(n))
         else:
-            vals = tuple(float(x) for x in spec.split(",") if x.strip())
+            items = [x for x in spec.split(",") if x.strip()]
+            if len(items) > MAX_SWEEP_VALUES:
+                raise OverflowError(len(items))
+            vals = tuple(float(x) for x in items)
+            if not all(map(math.isfinite, vals)):
+                raise ValueError
+    except OverflowError as exc:
+        raise ConfigError(
+            f"--sweep {_short(text, 40)}: {exc.args[0]} values; expected at most "
+            f"{MAX_SWEEP_VALUES} (the limit of a .hyp sweep line)"
+        ) from None
     except ValueError:
         raise ConfigError(
-            f"--sweep {text!r}: expected NAME=v1,v2,... or NAME=start:stop:step with step > 0"
+            f"--sweep {_short(text, 40)!r}: expected NAME=v1,v2,... or NAME=start:stop:step "
+            f"with finite values and step > 0"
         ) from None
     if not vals:
-        raise ConfigError(f"--sweep {text!r}: the sweep has no values; expected at least one")
+        raise ConfigError(
+            f"--sweep {_short(text, 40)!r}: the sweep has no values; expected at least one"
+        )
     return name, vals
 
 
@@ -132,6 +188,10 @@ def register(app: typer.Typer) -> None:
         plugins: list[Path] | None = typer.Option(
             None, "--plugins", metavar="DIR", help="Also load estimator plugins from DIR."
         ),
+        tables: bool = typer.Option(
+            False, "--tables", help="Also print the full threshold grids (P_D, P_FA per cell)."
+        ),
+        max_memory: str | None = typer.Option(None, "--max-memory", help=MAX_MEMORY_HELP),
     ) -> None:
         """P_D and P_FA per sample and per run over a hypothesis's threshold grid (or one residual)."""
         from ehafdi.errors import ConfigError
@@ -139,11 +199,25 @@ def register(app: typer.Typer) -> None:
 
         if (hyp is None) == (residual is None):
             raise ConfigError("give exactly one of --hyp FILE or --residual NAME")
-        if rate not in RATES:
-            raise ConfigError(f"--rate {rate!r}: expected one of {', '.join(RATES)}")
+        check_choice(rate, RATES, "--rate")
+        check_level(level, "--level")
+        from ehafdi.analysis.intervals import BINOMIAL_METHODS, RUN_MEAN_METHODS
+
+        check_choice(run_interval, BINOMIAL_METHODS, "--run-interval")
+        check_choice(sample_interval, RUN_MEAN_METHODS, "--sample-interval")
+        for value, option in ((pd_min, "--pd-min"), (pfa_max, "--pfa-max")):
+            if not 0.0 <= value <= 1.0:
+                raise ConfigError(f"{option} {value!r}: expected a probability in [0, 1]")
+        if runs is not None and runs < 2:
+            raise ConfigError(f"--runs {runs}: expected at least 2 runs (intervals need two)")
+        check_output(csv_path, "--csv", (".csv",))
+        check_output(plot, "--plot", PLOT_SUFFIXES)
         if hyp is not None and not hyp.is_file():
-            raise ConfigError(f"--hyp {hyp}: no such file")
+            raise ConfigError(f"--hyp {_short(str(hyp))}: no such file")
         faults = [c for f in fault or () for c in parse_fault_list(f, "--fault")] or None
+        if faults and len(set(faults)) < len(faults):
+            dup = next(c for c in faults if faults.count(c) > 1)
+            raise ConfigError(f"--fault {dup.label}: given twice; expected each case once")
         win = parse_window(window) if window is not None else None
         dl = parse_duration(deadline, "--deadline") if deadline is not None else None
         if residual is not None:
@@ -151,6 +225,8 @@ def register(app: typer.Typer) -> None:
                 raise ConfigError("--residual compares against NF only; drop --fas")
             if sweep:
                 raise ConfigError("--residual chooses its own threshold grid; drop --sweep")
+            if tables:
+                raise ConfigError("--tables is for --hyp (the threshold grids); drop it")
         else:
             fas_cases = None
             if fas:
@@ -161,13 +237,18 @@ def register(app: typer.Typer) -> None:
                         ["all"] if f.strip().lower() == "all" else parse_fault_list(f, "--fas")
                     )
                 )
+            parsed = [parse_sweep(s) for s in sweep or ()]
+            names = [n for n, _ in parsed]
+            if len(set(names)) < len(names):
+                dup = next(n for n in names if names.count(n) > 1)
+                raise ConfigError(f"--sweep {dup}: given twice; expected each threshold once")
             options = RocOptions(
                 faults=tuple(faults) if faults else None,
                 fas=fas_cases,
                 runs=runs,
                 window=win,
                 deadline=dl,
-                sweeps=dict(parse_sweep(s) for s in sweep or ()),
+                sweeps=dict(parsed),
                 level=level,
                 acceptance=Acceptance(pd_min, pfa_max, "bounds" if on_bounds else "estimate"),
                 sample_method=sample_interval,
@@ -182,6 +263,7 @@ def register(app: typer.Typer) -> None:
                 jobs=jobs,
                 scheduler=scheduler,
                 progress=bar,
+                max_memory=max_memory,
             )
             with session:
                 if hyp is not None:

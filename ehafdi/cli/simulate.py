@@ -6,7 +6,16 @@ from pathlib import Path
 
 import typer
 
-from ehafdi.cli._common import check_seed_and_runs, echo_json, make_session, print_written
+from ehafdi.cli._common import (
+    MAX_MEMORY_HELP,
+    PLOT_SUFFIXES,
+    check_output,
+    check_seed_and_runs,
+    echo_json,
+    make_session,
+    one_fault,
+    print_written,
+)
 
 __all__ = ["register"]
 
@@ -19,7 +28,9 @@ def register(app: typer.Typer) -> None:
         scenario: Path | None = typer.Option(
             None, "--scenario", help="Scenario TOML (default: the paper's scenario)."
         ),
-        fault: str = typer.Option("NF", "--fault", help="Fault case, e.g. F1=0.09 or NF."),
+        fault: list[str] | None = typer.Option(
+            None, "--fault", help="Fault case, e.g. F1=0.09 or NF (default NF)."
+        ),
         seed: int | None = typer.Option(None, "--seed", help="Override monte_carlo.seed."),
         runs: int = typer.Option(1, "--runs", help="Number of runs (indices 0..N-1)."),
         out: Path | None = typer.Option(None, "--out", help="Write the signals to FILE.npz."),
@@ -27,13 +38,18 @@ def register(app: typer.Typer) -> None:
             None, "--plot", help="Plot x_c/x_m, P_mm, i_cm of run 0 to FILE.png."
         ),
         as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+        max_memory: str | None = typer.Option(None, "--max-memory", help=MAX_MEMORY_HELP),
     ) -> None:
         """Simulate the EHA; print ranges and time in saturation / dead zone."""
         from ehafdi.reports.simulate import plot_simulation, save_npz, summarize
 
-        session = make_session(scenario=scenario)
+        case = one_fault(fault, "NF")
         check_seed_and_runs(seed, runs)
-        sim = session.simulate(fault, runs, seed=seed)
+        check_output(out, "--out", (".npz",))
+        check_output(plot, "--plot", PLOT_SUFFIXES)
+        session = make_session(scenario=scenario, max_memory=max_memory)
+        session.fault(case)  # a bad --fault fails before any run
+        sim = session.simulate(case, runs, seed=seed)
         summary = summarize(sim)
         if out is not None:
             summary["npz"] = str(save_npz(sim, out))

@@ -16,7 +16,35 @@ from ehafdi.errors import ConfigError
 if TYPE_CHECKING:
     from ehafdi.scenario.spec import Scenario
 
-__all__ = ["FIELD_RULES", "SENSOR_SPAN", "check_field", "validate_scenario", "validate_section"]
+__all__ = [
+    "FIELD_RULES",
+    "SENSOR_SPAN",
+    "check_field",
+    "check_for_residuals",
+    "validate_scenario",
+    "validate_section",
+]
+
+
+def check_for_residuals(sc: Scenario) -> None:
+    """Checks a residual study adds to the scenario's own: every sensor noise σ > 0.
+
+    A σ of 0 is a valid plant (noise-free measurements) but makes the filters' measurement
+    covariance singular, and the residuals (normalised by it) NaN.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``scenario`` and the key (``sensors.sigma_x_m = 0.0``).
+    """
+    for key in ("sigma_x_m", "sigma_P_mm", "sigma_i_cm"):
+        value = getattr(sc.sensors, key)
+        if not value > 0.0:
+            raise ConfigError(
+                f"scenario: sensors.{key} = {value!r}: residual studies need a sensor noise "
+                f"σ > 0 (the filters' measurement covariance; 0 gives NaN residuals)",
+                param="scenario",
+            )
 
 
 def _pos(what: str) -> tuple[str, float | None, bool, str]:

@@ -60,10 +60,22 @@ def equilibrium(scenario: Scenario) -> Equilibrium:
     s0 = Q0 / (p.Co * math.sqrt(drop))
     d_a = s0 + math.copysign(p.dead_zone, s0) if s0 != 0.0 else 0.0
     i_c = d_a / p.rks
-    if abs(i_c) >= p.i_max or abs(Q0) >= p.Q_max:
+    if abs(p.dead_zone / p.rks) >= p.i_max:
+        # the dead zone alone saturates the valve current, whatever the position
         raise ConfigError(
-            f"reference.x0 = {x0!r}: holding it needs i_c = {i_c:.4g} mA, Q_d = {Q0:.4g} cm³/s, "
-            "beyond the saturation limits plant.i_max / plant.Q_max"
+            f"plant.dead_zone = {p.dead_zone!r}: the valve needs i_c ≥ dead_zone / plant.rks = "
+            f"{p.dead_zone / p.rks:.4g} mA to open, beyond plant.i_max = {p.i_max!r}; expected "
+            f"plant.dead_zone < {p.i_max * p.rks:.4g} mA"
+        )
+    if abs(Q0) >= p.Q_max:
+        raise ConfigError(
+            f"reference.x0 = {x0!r}: holding it needs Q_d = {Q0:.4g} cm³/s, beyond "
+            f"plant.Q_max = {p.Q_max!r}; expected a position the valve's flow can hold"
+        )
+    if abs(i_c) >= p.i_max:
+        raise ConfigError(
+            f"reference.x0 = {x0!r}: holding it needs i_c = {i_c:.4g} mA (with plant.dead_zone = "
+            f"{p.dead_zone!r}), beyond plant.i_max = {p.i_max!r}; expected a smaller x0"
         )
     x_n = i_c / p.K_v - p.K_p * p.K_pfb * x0
     return Equilibrium(x=x0, v=0.0, P_m=P0, d_a=d_a, d_b=0.0, x_n=x_n, i_c=i_c, Q_d=Q0)

@@ -35,6 +35,21 @@ __all__ = [
 
 _FAULT_RE = re.compile(r"^\s*([A-Za-z0-9_]+)\s*=\s*(.*?)\s*$")
 
+K_SD_MAX_FACTOR = 2.0
+"""F4 may at most double the seal stiffness K_SD: the paper's F4 goes to +12.5 %; beyond twice
+the nominal the loaded pressure leaves the supply range (F4 = +5000 puts P_m at 264 ksc with
+P_s = 210 ksc)."""
+
+BETA_MAX = 17000.0
+"""Largest effective bulk modulus after F5 [kgf/cm²]: about 1.7 GPa, degassed mineral oil in a
+rigid line (entrained air and hose compliance only lower it). F5 = +1e9 made the plant stiff
+beyond its RK4 step and gave NaN signals."""
+
+
+def _shown(text: str, limit: int = 40) -> str:
+    """``repr(text)``, cut to ``limit`` characters (an echoed value never floods the line)."""
+    return repr(text) if len(text) <= limit else f"{text[:limit]!r}… ({len(text)} characters)"
+
 
 def parse_fault(text: str) -> FaultCase:
     """Parse ``"F1=0.09"`` (or ``"NF"``) into a :class:`FaultCase`; magnitudes in Table 1 units.
@@ -44,6 +59,8 @@ def parse_fault(text: str) -> FaultCase:
     ConfigError
         Unknown code (lists F1–F5), a magnitude that is not a finite number, bad syntax.
     """
+    if not isinstance(text, str):
+        raise ConfigError(f"fault {text!r}: expected text such as F1=0.09 or NF")
     s = text.strip()
     if s.upper() == "NF":
         return NF
@@ -51,22 +68,23 @@ def parse_fault(text: str) -> FaultCase:
     codes = ", ".join(f"{c} ({FAULTS[c].description}, {FAULTS[c].unit})" for c in FAULTS)
     if m is None:
         raise ConfigError(
-            f"fault {text!r}: expected CODE=MAGNITUDE such as F1=0.09 (codes: {codes}) or NF"
+            f"fault {_shown(text)}: expected CODE=MAGNITUDE such as F1=0.09 (codes: {codes}) or NF"
         )
     code, mag = m.group(1).upper(), m.group(2)
     if code not in FAULTS:
         raise ConfigError(
-            f"fault {text!r}: unknown fault code {m.group(1)!r}; expected one of {codes}"
+            f"fault {_shown(text)}: unknown fault code {_shown(m.group(1), 10)}; "
+            f"expected one of {codes}"
         )
     try:
         value = float(mag)
     except ValueError:
         raise ConfigError(
-            f"fault {text!r}: magnitude {mag!r} is not a number; expected e.g. "
+            f"fault {_shown(text)}: magnitude {_shown(mag, 20)} is not a number; expected e.g. "
             f"{code}={FAULTS[code].largest:g} [{FAULTS[code].unit}]"
         ) from None
     if not math.isfinite(value):
-        raise ConfigError(f"fault {text!r}: magnitude must be a finite number")
+        raise ConfigError(f"fault {_shown(text)}: magnitude must be a finite number")
     return FaultCase(code, value)
 
 
@@ -85,25 +103,33 @@ def validate_fault(case: FaultCase, scenario: Scenario) -> FaultCase:
         return case
     if case.fault not in FAULTS:
         codes = ", ".join(FAULTS)
-        raise ConfigError(f"fault {case.fault!r}: unknown fault code; expected one of {codes}")
+        raise ConfigError(
+            f"fault {case.fault!r}: unknown fault code; expected one of {codes}", param="fault"
+        )
     mag = case.magnitude
     info = FAULTS[case.fault]
     if not _is_number(mag) or not math.isfinite(mag):
-        raise ConfigError(f"fault {case.label}: magnitude must be a finite number")
-    if case.fault == "F4" and scenario.plant.K_SD + mag <= 0.0:
+        raise ConfigError(f"fault {case.label}: magnitude must be a finite number", param="fault")
+    k_sd, beta = scenario.plant.K_SD, scenario.plant.beta
+    if case.fault == "F4" and not 0.0 < k_sd + mag <= K_SD_MAX_FACTOR * k_sd:
         raise ConfigError(
-            f"fault {case.label}: K_SD would be {scenario.plant.K_SD + mag:g} {info.unit} after the "
-            f"fault; expected a magnitude > {-scenario.plant.K_SD:g} (K_SD stays positive)"
+            f"fault {case.label}: K_SD would be {k_sd + mag:g} {info.unit} after the fault; "
+            f"expected {-k_sd:g} < magnitude ≤ {(K_SD_MAX_FACTOR - 1) * k_sd:g} {info.unit} "
+            f"(K_SD stays positive and at most {K_SD_MAX_FACTOR:g}× its {k_sd:g})",
+            param="fault",
         )
-    if case.fault == "F5" and scenario.plant.beta + mag <= 0.0:
+    if case.fault == "F5" and not 0.0 < beta + mag <= max(BETA_MAX, beta):
         raise ConfigError(
-            f"fault {case.label}: β would be {scenario.plant.beta + mag:g} {info.unit} after the "
-            f"fault; expected a magnitude > {-scenario.plant.beta:g} (β stays positive)"
+            f"fault {case.label}: β would be {beta + mag:g} {info.unit} after the fault; "
+            f"expected {-beta:g} < magnitude ≤ {max(BETA_MAX, beta) - beta:g} {info.unit} "
+            f"(β stays positive and at most {BETA_MAX:g} {info.unit}, about 1.7 GPa, degassed oil)",
+            param="fault",
         )
     if case.fault in SENSOR_SPAN and abs(mag) >= SENSOR_SPAN[case.fault]:
         span = SENSOR_SPAN[case.fault]
         raise ConfigError(
             f"fault {case.label}: a bias of {mag:g} {info.unit} takes {info.variable} out of its "
-            f"sensor span; expected |magnitude| < {span:g} {info.unit}"
+            f"sensor span; expected |magnitude| < {span:g} {info.unit}",
+            param="fault",
         )
     return case

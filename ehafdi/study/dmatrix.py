@@ -118,7 +118,8 @@ def fault_cases(
 
 
 def select_residuals(registry: Any, residuals: Sequence[str] | None) -> list[str]:
-    """The residual columns: the paper's ten by default (those registered), else ``residuals``.
+    """The residual columns: by default every registered residual, the paper's ten first (in
+    Table 2's order), then the others (plugins) in registry order; else ``residuals``.
 
     Unknown names raise the registry's :class:`PluginError` (with a close match, if any).
     """
@@ -129,12 +130,13 @@ def select_residuals(registry: Any, residuals: Sequence[str] | None) -> list[str
             if r not in names:
                 names.append(r)
         return names
-    known = set(registry.residual_names())
+    registered = list(registry.residual_names())
+    known = set(registered)
     names = [r for r in RESIDUALS if r in known]
+    names += [r for r in registered if r not in names]
     if not names:
         raise ConfigError(
-            "residuals: none of the paper's residuals is registered; name the residuals to "
-            "tabulate",
+            "residuals: no residual is registered; expected an estimator plugin or the built-ins",
             param="residuals",
         )
     return names

@@ -293,6 +293,41 @@ def _window_slices(
     return sample_win, run_win, onset_idx
 
 
+def _check_rate_options(options: RocOptions, overrides: Mapping[str, Any]) -> None:
+    """Level and interval methods, checked before any run (they are used after the bank)."""
+    from ehafdi.analysis.intervals import BINOMIAL_METHODS, RUN_MEAN_METHODS
+
+    level = overrides.get("level", options.level)
+    if not (isinstance(level, int | float) and math.isfinite(level) and 0.0 < level < 1.0):
+        raise ConfigError(f"level {level!r}: expected a confidence level in (0, 1)", param="level")
+    for key, methods in (("sample_method", RUN_MEAN_METHODS), ("run_method", BINOMIAL_METHODS)):
+        value = overrides.get(key, getattr(options, key))
+        if value not in methods:
+            raise ConfigError(f"{key} {value!r}: expected one of {', '.join(methods)}", param=key)
+
+
+def _hyp_line(hyp: Any, keyword: str, code: str | None) -> str:
+    """``"FILE:LINE"`` of the ``keyword`` line (``fas``, ``magnitudes``) naming ``code``, or the
+    file alone: where a case that came from the .hyp file is written."""
+    path = str(getattr(hyp, "path", "") or hyp.name)
+    for i, line in enumerate(str(getattr(hyp, "source", "")).splitlines(), 1):
+        words = line.replace(",", " ").replace("=", " ").split()
+        if words[:1] == [keyword] and (code is None or code in words or (code == "NF")):
+            return f"{path}:{i}"
+    return path
+
+
+def _validate_from_hyp(case: FaultCase, scenario: Scenario, hyp: Any, keyword: str) -> None:
+    """``validate_fault`` for a case the .hyp file gave, the error naming its file and line."""
+    from ehafdi.scenario import validate_fault
+
+    try:
+        validate_fault(case, scenario)
+    except ConfigError as exc:
+        where = _hyp_line(hyp, keyword, case.fault)
+        raise ConfigError(f"{where}: {keyword} {exc}") from None
+
+
 def roc_of(
     session: Session, hyp: Any, options: RocOptions | None = None, **overrides: Any
 ) -> RocStudy:
@@ -321,6 +356,7 @@ def roc_of(
         the run, a sweep with no values), a residual no registered estimator produces.
     """
     options = options or RocOptions()
+    _check_rate_options(options, overrides)
     if overrides:
         known = {f.name for f in fields(RocOptions)}
         bad = sorted(set(overrides) - known)
@@ -387,10 +423,13 @@ def roc_of(
         raise ConfigError(f"{path or hyp.name}: the hypothesis has no threshold to sweep")
 
     # --- cases -----------------------------------------------------------------------------
+    from_hyp_cases = options.faults is None and bool(getattr(hyp, "magnitudes", None))
     if options.faults is not None:
         cases = tuple(options.faults)
-    elif getattr(hyp, "magnitudes", None):
+    elif from_hyp_cases:
         cases = tuple(FaultCase(f, m) for f, mags in hyp.magnitudes.items() for m in mags)
+        for c in cases:
+            _validate_from_hyp(c, scenario, hyp, "magnitudes")
     else:
         cases = tuple(FaultCase(f, m) for f in targets for m in default_magnitudes(f))
     if not cases:
@@ -406,7 +445,15 @@ def roc_of(
             )
         validate_fault(c, scenario)
     fas_in = options.fas if options.fas is not None else (getattr(hyp, "fas", None) or (NF,))
-    fas = expand_fas(fas_in, targets)
+    if options.fas is None and getattr(hyp, "fas", None):
+        for c in hyp.fas:
+            _validate_from_hyp(c, scenario, hyp, "fas")
+        try:
+            fas = expand_fas(fas_in, targets)
+        except ConfigError as exc:
+            raise ConfigError(f"{_hyp_line(hyp, 'fas', None)}: {exc}") from None
+    else:
+        fas = expand_fas(fas_in, targets)
     for c in fas:
         validate_fault(c, scenario)
 
@@ -436,6 +483,13 @@ def roc_of(
     # only the rows the hypothesis reads are read from the bank (and verified)
     wanted = list(compiled.residuals)
     requests = [Request(scenario, c, runs, estimators, residuals=wanted) for c in all_cases]
+    n_grid = math.prod(len(v) for v in grid.values())
+    # every case's residuals at once, plus its sweep counts: alarms and first alarm (int64) per
+    # run and grid point, for two windows
+    need = session.requests_bytes(requests) + len(all_cases) * 2 * 2 * 8.0 * runs * n_grid
+    session.check_memory(
+        need, f"{len(all_cases)} cases × {runs} runs × a grid of {n_grid} points", "runs"
+    )
     t0 = time.perf_counter()
     warm = _compile_sweep_meanwhile(compiled, grid, scenario, session.parallel)
     sets = session.compute(requests)

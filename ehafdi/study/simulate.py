@@ -35,7 +35,15 @@ def simulate_study(
         States and measurements ``(n_runs, n_signals, n)`` at the output rate.
     """
     from ehafdi.plant import simulate
+    from ehafdi.plant.simulate import MEASUREMENTS, STATES
 
     if isinstance(runs, int) and not isinstance(runs, bool) and runs < 1:
         raise ConfigError(f"runs {runs!r}: expected a positive number of runs", param="runs")
-    return simulate(session.scenario, session.fault(fault), runs)
+    case = session.fault(fault)
+    n_runs = runs if isinstance(runs, int) else len(runs)
+    t = session.scenario.timing
+    n_out = round(t.t_end * t.output_rate)
+    # measurements and states kept, plus the 3 sensor and 6 process noise streams drawn per run
+    per_run = (len(MEASUREMENTS) + len(STATES) + 9) * n_out * 8
+    session.check_memory(float(n_runs) * per_run, f"{n_runs} simulated runs")
+    return simulate(session.scenario, case, runs)
