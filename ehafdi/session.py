@@ -396,7 +396,6 @@ class Session:
         Progress is reported as stage ``"residuals"`` (case-runs computed of those missing).
         """
         from ehafdi.bank import make_executor
-
         from ehafdi.scenario.checks import check_for_residuals
 
         for sc in {id(r.scenario): r.scenario for r in requests}.values():

@@ -19,9 +19,9 @@ __all__ = [
     "check_level",
     "check_output",
     "check_seed_and_runs",
-    "one_fault",
     "echo_json",
     "make_session",
+    "one_fault",
     "print_written",
     "split_names",
     "stderr_console",
@@ -109,7 +109,9 @@ def check_output(path: Path | None, option: str, suffixes: Iterable[str]) -> Non
             f"expected a file in an existing folder"
         )
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise ConfigError(f"{option} {_short(str(p))}: folder {_short(str(parent))} is not writable")
+        raise ConfigError(
+            f"{option} {_short(str(p))}: folder {_short(str(parent))} is not writable"
+        )
 
 
 def check_level(level: float, option: str = "--level") -> None:
@@ -119,7 +121,9 @@ def check_level(level: float, option: str = "--level") -> None:
     from ehafdi.errors import ConfigError
 
     if not (math.isfinite(level) and 0.0 < level < 1.0):
-        raise ConfigError(f"{option} {level!r}: expected a confidence level between 0 and 1, e.g. 0.95")
+        raise ConfigError(
+            f"{option} {level!r}: expected a confidence level between 0 and 1, e.g. 0.95"
+        )
 
 
 def check_choice(value: str, choices: Iterable[str], option: str) -> None:

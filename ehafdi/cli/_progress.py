@@ -22,8 +22,11 @@ class ProgressBar:
     Parameters
     ----------
     disable
-        No bar at all (e.g. for ``--json``); there is none either when stderr is not a terminal,
-        not even the blank line rich leaves behind.
+        No bar at all (e.g. for ``--json``). When stderr is not a terminal (a log, a pipe) there
+        is no bar but plain lines instead, one every ``every`` seconds and one when a stage
+        ends: ``simulating: 16/48 runs (33 %), 1.20 runs/s, ETA 27 s``.
+    every
+        Seconds between plain lines (default 5).
     labels
         Text in front of the bar per stage (default: the stage's name; ``"residuals"`` reads
         ``simulating``).
@@ -38,7 +41,12 @@ class ProgressBar:
         *,
         labels: Mapping[str, str] | None = None,
         units: Mapping[str, str] | None = None,
+        every: float = 5.0,
+        stream: Any = None,
     ) -> None:
+        import sys
+        import time
+
         from rich.console import Console
         from rich.progress import (
             BarColumn,
@@ -57,6 +65,14 @@ class ProgressBar:
                 return f"{speed:.2f} {unit}/s" if speed else f"– {unit}/s"
 
         console = Console(stderr=True)
+        self._stream = stream if stream is not None else sys.stderr
+        self._plain = not disable and not console.is_terminal
+        self._every = every
+        self._clock = time.monotonic
+        self._stage_start = 0.0
+        self._stage_done0 = 0
+        self._last_line = -1e9
+        self._closed = True
         self.bar = Progress(
             TextColumn("{task.description}"),
             BarColumn(),
@@ -84,9 +100,15 @@ class ProgressBar:
     def __call__(self, stage: str, done: int, total: int) -> None:
         """``progress(stage, done, total)``."""
         if stage == "done":
+            if self._plain:
+                self._finish()
             return
         what = self.labels.get(stage, stage)
         unit = self.units.get(stage, "steps")
+        if self._plain:
+            self._line(what, unit, done, total)
+            self._done, self._what = done, what
+            return
         if self.task is None:
             self.task = self.bar.add_task(what, total=total, completed=done, unit=unit)
         elif done < self._done or what != self._what:  # a new stage: its own rate and time left
@@ -94,3 +116,50 @@ class ProgressBar:
         else:
             self.bar.update(self.task, completed=done, total=total, description=what, unit=unit)
         self._done, self._what = done, what
+
+    def _line(self, what: str, unit: str, done: int, total: int) -> None:
+        """A plain progress line, at most every ``every`` seconds and at a stage's end."""
+        now = self._clock()
+        if self._what != what or done < self._done:  # a new stage
+            self._finish()
+            self._stage_start, self._stage_done0, self._last_line = now, done, -1e9
+        finished = total > 0 and done >= total
+        if not finished and now - self._last_line < self._every:
+            return
+        if finished and self._done >= total and self._what == what:
+            return  # the end of this stage is already printed
+        self._last_line = now
+        self._closed = finished
+        elapsed = now - self._stage_start
+        rate = (done - self._stage_done0) / elapsed if elapsed > 0 else 0.0
+        pct = f" ({100.0 * done / total:.0f} %)" if total > 0 else ""
+        parts = [f"{what}: {done}/{total} {unit}{pct}"]
+        if rate > 0:
+            parts.append(f"{rate:.2f} {unit}/s")
+            if not finished:
+                parts.append(f"ETA {_duration((total - done) / rate)}")
+        if finished:
+            parts.append(f"done in {_duration(elapsed)}")
+        self._stream.write(", ".join(parts) + "\n")
+        self._stream.flush()
+
+    def _finish(self) -> None:
+        """The closing line of a stage that stopped short of its total (a stage counting the
+        items it starts, like the sweep)."""
+        if self._what and self._last_line > -1e9 and not self._closed:
+            elapsed = self._clock() - self._stage_start
+            self._stream.write(f"{self._what}: done in {_duration(elapsed)}\n")
+            self._stream.flush()
+        self._closed = True
+
+
+def _duration(seconds: float) -> str:
+    """``75`` → ``"1 min 15 s"``; ``4.2`` → ``"4 s"``."""
+    s = round(seconds)
+    if s < 60:
+        return f"{s} s"
+    m, s = divmod(s, 60)
+    if m < 60:
+        return f"{m} min {s:02d} s"
+    h, m = divmod(m, 60)
+    return f"{h} h {m:02d} min"

@@ -56,7 +56,6 @@ def parse_window(text: str) -> tuple[float, float]:
 def parse_fault_list(text: str, option: str) -> list:
     """``"F1=0.07,0.09"`` → two :class:`FaultCase`; ``"NF"`` → ``[NF]``."""
     from ehafdi.errors import ConfigError
-    from ehafdi.scenario import parse_fault
 
     if "=" not in text:
         return [_parse_one(text, option)]
@@ -273,7 +272,7 @@ def register(app: typer.Typer) -> None:
                         residual, faults or [], runs=runs, window=win, deadline=dl, level=level
                     )
         if hyp is not None:
-            _outputs(study, rate, as_json, csv_path, plot)
+            _outputs(study, rate, as_json, csv_path, plot, tables)
         else:
             _residual_outputs(roc, rate, as_json, csv_path, plot)
 
@@ -286,8 +285,18 @@ def _print_wrote(con: Any, csv_path: Path | None, plot: Path | None) -> None:
             con.print(f"wrote {what} {path}")
 
 
-def _outputs(study, rate: str, as_json: bool, csv_path: Path | None, plot: Path | None) -> None:
-    from ehafdi.reports.roc import build_tables, plot_roc, rich_tables, study_json, summary_lines
+def _outputs(
+    study, rate: str, as_json: bool, csv_path: Path | None, plot: Path | None, tables: bool
+) -> None:
+    from ehafdi.reports.roc import (
+        SUMMARY_WIDTH,
+        build_tables,
+        plot_roc,
+        rich_tables,
+        study_json,
+        summary_lines,
+        summary_renderables,
+    )
 
     if csv_path is not None:
         from ehafdi.reports.roc import write_csv
@@ -300,15 +309,19 @@ def _outputs(study, rate: str, as_json: bool, csv_path: Path | None, plot: Path 
         return
     from rich.markup import escape
 
-    con = stdout_console(width=200)  # piped: wide enough for a 13-column table
-    tables = build_tables(study, rate)
-    if len(study.fas) > 1:  # each FAS case side by side with the maximum (Table 6)
-        for case in study.fas:
-            tables += build_tables(study, rate, case.label)
-    for t in rich_tables(tables):
-        con.print(t)
-    for line in summary_lines(study):
-        con.print(escape(line))
+    con = stdout_console(width=SUMMARY_WIDTH)
+    width = min(con.width, 200)
+    for r in summary_renderables(study, width):  # the answer first
+        con.print(r)
+    if tables:  # the full grids, split into column blocks that fit the console
+        grids = build_tables(study, rate)
+        if len(study.fas) > 1:  # each FAS case side by side with the maximum (Table 6)
+            for case in study.fas:
+                grids += build_tables(study, rate, case.label)
+        for t in rich_tables(grids, width):
+            con.print(t)
+        for line in summary_lines(study):
+            con.print(escape(line), overflow="fold")
     _print_wrote(con, csv_path, plot)
 
 

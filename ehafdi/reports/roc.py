@@ -32,6 +32,7 @@ __all__ = [
     "rich_tables",
     "study_json",
     "summary_lines",
+    "summary_renderables",
     "write_csv",
     "write_residual_csv",
 ]
@@ -143,27 +144,44 @@ def study_recommendation(
     )
 
 
-def rich_tables(tables: Sequence[RocTable]) -> list[Any]:
-    """rich ``Table`` renderables; acceptable cells on green, the recommended one marked ★."""
+def rich_tables(tables: Sequence[RocTable], width: int | None = None) -> list[Any]:
+    """rich ``Table`` renderables; acceptable cells on green, the recommended one marked ★.
+
+    With ``width``, a grid wider than that is split into column blocks (each repeating the row
+    thresholds) so no cell is cut.
+    """
     from rich.table import Table
 
     out = []
     for t in tables:
-        tab = Table(title=t.title, title_justify="left", show_lines=False)
         corner = f"{t.row_axis} \\ {t.col_axis}" if t.col_axis else t.row_axis
-        tab.add_column(corner, justify="right", style="bold")
-        for v in t.col_values or ("P_D, P_FA",):
-            tab.add_column(f"{v:g}" if isinstance(v, float) else str(v), justify="center")
-        for i, rv in enumerate(t.row_values):
-            row = []
-            for j, cell in enumerate(t.cells[i]):
-                star = t.recommended == (i, j)
-                text = f"★ {cell}" if star else cell
-                if t.accepted[i][j]:
-                    text = f"[bold black on green]{text}[/]"
-                row.append(text)
-            tab.add_row(f"{rv:g}", *row)
-        out.append(tab)
+        heads = [f"{v:g}" if isinstance(v, float) else str(v) for v in t.col_values] or [
+            "P_D, P_FA"
+        ]
+        n_cols = len(heads)
+        blocks = [range(n_cols)]
+        if width is not None:
+            cell = max(len(c) for row in t.cells for c in row) + 2  # "★ " on the recommended
+            cell = max(cell, *(len(h) for h in heads))
+            first = max(len(corner), *(len(f"{v:g}") for v in t.row_values))
+            per = max(1, (width - first - 4) // (cell + 3))
+            blocks = [range(i, min(i + per, n_cols)) for i in range(0, n_cols, per)]
+        for b, cols in enumerate(blocks):
+            part = f" (columns {b + 1} of {len(blocks)})" if len(blocks) > 1 else ""
+            tab = Table(title=t.title + part, title_justify="left", show_lines=False)
+            tab.add_column(corner, justify="right", style="bold", no_wrap=True)
+            for j in cols:
+                tab.add_column(heads[j], justify="center", no_wrap=True)
+            for i, rv in enumerate(t.row_values):
+                row = []
+                for j in cols:
+                    cell_text = t.cells[i][j]
+                    text = f"★ {cell_text}" if t.recommended == (i, j) else cell_text
+                    if t.accepted[i][j]:
+                        text = f"[bold black on green]{text}[/]"
+                    row.append(text)
+                tab.add_row(f"{rv:g}", *row)
+            out.append(tab)
     return out
 
 
@@ -221,19 +239,19 @@ def summary_lines(study: Any) -> list[str]:
         for rate in RATES:
             rec = grid.recommend(rate, study.acceptance)
             if rec is not None:
-                lines.append(
-                    f"{grid.target}, {rate}: recommended {rec.paper_label()} — {_rec_text(rec, grid, rate)}"
-                )
+                lines.append(f"{grid.target}, {rate}: recommended {_rec_text(rec, grid, rate)}")
             else:
                 best = grid.best(rate, study.acceptance)
                 lines.append(
                     f"{grid.target}, {rate}: no acceptable point; best with P_FA < "
                     f"{study.acceptance.pfa_max:g}: "
-                    + (f"{best.paper_label()} — {_rec_text(best, grid, rate)}" if best else "none")
+                    + (_rec_text(best, grid, rate) if best else "none")
                 )
             front = grid.pareto(rate, study.acceptance)
             lines.append(
-                f"{grid.target}, {rate}: Pareto front ({len(front)} points, ascending P_FA): "
+                f"{grid.target}, {rate}: Pareto front ({len(front)} "
+                f"point{'s' if len(front) != 1 else ''}, ascending P_FA; each (thresholds..., "
+                f"P_FA, P_D)): "
                 + ", ".join(p.paper_label() for p in front[:12])
                 + (" ..." if len(front) > 12 else "")
             )
@@ -251,6 +269,158 @@ def summary_lines(study: Any) -> list[str]:
                 f"(P_FA ≥ {CEILING_MIN_PFA:g})"
             )
     return lines
+
+
+SUMMARY_WIDTH = 100
+"""Columns the default ``ehafdi roc`` summary is laid out to fit."""
+
+
+def _ci(lo: float, hi: float) -> str:
+    return f"{_fmt(lo)}–{_fmt(hi)}"
+
+
+def _extent(grid: GridRoc, mask: np.ndarray) -> str:
+    """``"12 of 574: Tx3 0.05–0.07, Tp1 1.2–4.2"``: how many grid points are acceptable and
+    the range of each threshold over them."""
+    n, total = int(mask.sum()), int(mask.size)
+    if n == 0:
+        return f"0 of {total} grid points"
+    idx = np.nonzero(mask)
+    parts = []
+    for a, vals, ix in zip(grid.axes, grid.values, idx, strict=True):
+        v = np.asarray(vals)[ix]
+        lo, hi = float(v.min()), float(v.max())
+        parts.append(f"{a} {lo:g}" if lo == hi else f"{a} {lo:g}–{hi:g}")
+    point = "grid point" if total == 1 else "grid points"
+    return f"{n} of {total} {point}: " + ", ".join(parts)
+
+
+def _wrap(text: str, width: int, indent: str = "  ") -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, width, subsequent_indent=indent, break_on_hyphens=False) or [""]
+
+
+def summary_renderables(study: Any, width: int = SUMMARY_WIDTH) -> list[Any]:
+    """The default ``ehafdi roc`` output, leading with the answer and fitting ``width`` columns.
+
+    1. One table: per target case and rate, the recommended thresholds (or, where no point is
+       acceptable, the best with P_FA below the limit, marked), P_D and P_FA with their
+       intervals and, per run, the detection delay (median / 90th percentile).
+    2. The acceptable region per case and rate: how many grid points, the range of each
+       threshold; the white-Gaussian ceiling where there is one.
+    3. The set-up (runs, FAS, windows, intervals, tunings), wrapped to ``width``.
+
+    Every cell wraps (``overflow="fold"``) rather than being cut; the full grids are
+    :func:`build_tables` (``--tables``), :func:`write_csv` and :func:`study_json`.
+    """
+    from rich import box
+    from rich.table import Table
+    from rich.text import Text
+
+    acc = study.acceptance
+    lvl = f"{study.level:.0%}"
+    tab = Table(
+        title=f"{study.name}: recommended thresholds (acceptable: {acc.describe()})",
+        title_justify="left",
+        box=box.SIMPLE_HEAD,
+        pad_edge=False,
+    )
+    tab.add_column("case", overflow="fold")
+    tab.add_column("rate", overflow="fold")
+    tab.add_column("thresholds", overflow="fold")
+    tab.add_column(f"P_D ({lvl} CI)", overflow="fold", justify="right")
+    tab.add_column(f"P_FA ({lvl} CI)", overflow="fold", justify="right")
+    tab.add_column("delay s", overflow="fold", justify="right")
+    region = Table(
+        title="acceptable region",
+        title_justify="left",
+        box=box.SIMPLE_HEAD,
+        pad_edge=False,
+    )
+    region.add_column("case", overflow="fold")
+    region.add_column("rate", overflow="fold")
+    region.add_column("grid points meeting the rule: threshold ranges", overflow="fold")
+    notes = False
+    for grid in study.grids:
+        for k, rate in enumerate(RATES):
+            rec = grid.recommend(rate, acc)
+            case = grid.target if k == 0 else ""
+            pd, pfa = grid.pd(rate), grid.pfa(rate)
+            region.add_row(case, f"per {rate}", _extent(grid, acc.mask(pd, pfa)))
+            point, mark = rec, ""
+            if rec is None:
+                point, mark = grid.best(rate, acc), "†"
+                notes = True
+            if point is None:
+                tab.add_row(case, rate + mark, f"none with P_FA < {acc.pfa_max:g}", "", "", "")
+                continue
+            th = ", ".join(f"{a}={v:g}" for a, v in point.thresholds.items())
+            delay = ""
+            if rate == "run" and grid.detection.delays is not None:
+                d = grid.detection.delays
+                delay = f"{d.median[point.index]:.2f}/{d.p90[point.index]:.2f}"
+            tab.add_row(
+                case,
+                rate + mark,
+                th,
+                f"{_fmt(point.pd)} ({_ci(point.pd_lo, point.pd_hi)})",
+                f"{_fmt(point.pfa)} ({_ci(point.pfa_lo, point.pfa_hi)})",
+                delay,
+            )
+    out: list[Any] = [tab]
+    if not notes:
+        out += [
+            Text(line)
+            for line in _wrap(
+                "delay s: detection delay from the onset, median/90th percentile over detected "
+                "runs",
+                width,
+            )
+        ]
+    if notes:
+        out += [
+            Text(line)
+            for line in _wrap(
+                f"† no grid point meets the rule at this rate; shown: the largest P_D with "
+                f"P_FA < {acc.pfa_max:g}. delay s: detection delay from the onset, median/90th "
+                f"percentile over detected runs",
+                width,
+            )
+        ]
+    out.append(region)
+    for grid in study.grids:
+        ceiling = study.ceilings.get(grid.target)
+        if ceiling is None:
+            continue
+        ex = ceiling_excess(study, grid)
+        text = (
+            f"ceiling {grid.target} (per sample, white Gaussian noise): consec("
+            f"{ceiling.residual} > {ceiling.threshold}, {ceiling.n}) at the measured shift "
+            f"{ceiling.shift:.4g} = {ceiling.shift / ceiling.sigma:.2f} σ allows P_D ≤ "
+            f"{float(ceiling.pd(acc.pfa_max)):.3f} at P_FA = {acc.pfa_max:g}; grid points above "
+            f"it beyond their intervals: {int((ex > 0).sum())} of {int(np.isfinite(ex).sum())} "
+            f"checked (P_FA ≥ {CEILING_MIN_PFA:g})"
+        )
+        out += [Text(line) for line in _wrap(text, width)]
+    w = study.windows
+    setup = (
+        f"set-up: {study.path or 'inline'}, {study.expression}; {study.runs} "
+        f"run{'s' if study.runs != 1 else ''} per case (the same runs under every case); FAS "
+        f"{', '.join(c.label for c in study.fas)}; per-sample window [{w['sample'][0]:g} s, "
+        f"{w['sample'][1]:g} s), per-run window [{w['run'][0]:g} s, {w['run'][1]:g} s) from "
+        f"the onset; intervals: per-sample {study.grids[0].detection.sample.method}, per-run "
+        f"{study.grids[0].detection.run.method}; tunings: "
+        + "; ".join(f"{e['estimator']} {_compact(e.get('config', {}))}" for e in study.estimators)
+    )
+    out += [Text(line) for line in _wrap(setup, width)]
+    out += [
+        Text(line)
+        for line in _wrap(
+            "full grids: --tables (P_D, P_FA per grid point), --csv FILE, --json", width
+        )
+    ]
+    return out
 
 
 def _compact(cfg: dict[str, Any]) -> str:
