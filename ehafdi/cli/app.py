@@ -108,10 +108,15 @@ EXCERPT_WIDTH = 96
 
 
 def error_text(exc: EhafdiError) -> str:
-    """The text printed for ``exc``: its first line cut to :data:`HEAD_MAX` characters, and a
-    source excerpt (line and carets) cut to a window of :data:`EXCERPT_WIDTH` columns around
-    the carets, so a 1 MB source line is never echoed whole."""
-    lines = exc.render().split("\n")
+    """The text printed for ``exc`` (:func:`cut_message` of its rendering)."""
+    return cut_message(exc.render())
+
+
+def cut_message(rendered: str) -> str:
+    """An error's text with its first line cut to :data:`HEAD_MAX` characters, and a source
+    excerpt (line and carets) cut to a window of :data:`EXCERPT_WIDTH` columns around the
+    carets, so a 1 MB source line is never echoed whole."""
+    lines = rendered.split("\n")
     head = lines[0]
     if len(head) > HEAD_MAX:
         head = f"{head[:HEAD_MAX]}… ({len(head)} characters)"

@@ -47,6 +47,7 @@ def register(app: typer.Typer) -> None:
         """Parse and check each file: exit 0 when all are valid, else one error per bad file, exit 2."""
         from rich.markup import escape
 
+        from ehafdi.cli.app import cut_message
         from ehafdi.reports.hyp import check_line
         from ehafdi.study.hyp import check_files
 
@@ -60,7 +61,9 @@ def register(app: typer.Typer) -> None:
                 if r["valid"]:
                     typer.echo(check_line(r))
                 else:
-                    err_console.print(f"[red]error:[/red] {escape(r['error']['text'])}")
+                    err_console.print(
+                        f"[red]error:[/red] {escape(cut_message(r['error']['text']))}"
+                    )
         if bad:
             # SystemExit, not typer.Exit: app.main() runs click with standalone_mode=False, which
             # turns typer.Exit into a return value that main() drops

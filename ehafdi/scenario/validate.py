@@ -60,7 +60,7 @@ def parse_fault(text: str) -> FaultCase:
         Unknown code (lists F1–F5), a magnitude that is not a finite number, bad syntax.
     """
     if not isinstance(text, str):
-        raise ConfigError(f"fault {text!r}: expected text such as F1=0.09 or NF")
+        raise ConfigError(f"fault {text!r}: expected text such as F1=0.09 or NF", param="fault")
     s = text.strip()
     if s.upper() == "NF":
         return NF
@@ -68,23 +68,26 @@ def parse_fault(text: str) -> FaultCase:
     codes = ", ".join(f"{c} ({FAULTS[c].description}, {FAULTS[c].unit})" for c in FAULTS)
     if m is None:
         raise ConfigError(
-            f"fault {_shown(text)}: expected CODE=MAGNITUDE such as F1=0.09 (codes: {codes}) or NF"
+            f"fault {_shown(text)}: expected CODE=MAGNITUDE such as F1=0.09 (codes: {codes}) or NF",
+            param="fault",
         )
     code, mag = m.group(1).upper(), m.group(2)
     if code not in FAULTS:
         raise ConfigError(
             f"fault {_shown(text)}: unknown fault code {_shown(m.group(1), 10)}; "
-            f"expected one of {codes}"
+            f"expected one of {codes}",
+            param="fault",
         )
     try:
         value = float(mag)
     except ValueError:
         raise ConfigError(
             f"fault {_shown(text)}: magnitude {_shown(mag, 20)} is not a number; expected e.g. "
-            f"{code}={FAULTS[code].largest:g} [{FAULTS[code].unit}]"
+            f"{code}={FAULTS[code].largest:g} [{FAULTS[code].unit}]",
+            param="fault",
         ) from None
     if not math.isfinite(value):
-        raise ConfigError(f"fault {_shown(text)}: magnitude must be a finite number")
+        raise ConfigError(f"fault {_shown(text)}: magnitude must be a finite number", param="fault")
     return FaultCase(code, value)
 
 
