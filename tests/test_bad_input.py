@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DH1 = str(ROOT / "hypotheses" / "dh1.hyp")
 
 
-class WorkStarted(Exception):  # noqa: N818 (a signal, not an error)
+class WorkStarted(Exception):
     """Raised by the guard where a simulation or the bank would start."""
 
 

@@ -98,7 +98,7 @@ def check_output(path: Path | None, option: str, suffixes: Iterable[str]) -> Non
     p = Path(path)
     if p.suffix.lower() not in suffixes:
         raise ConfigError(
-            f"{option} {_short(str(p))}: expected a file name ending in {' or '.join(suffixes)}"
+            f"{option} {_short(str(p))}: expected a file ending in {' or '.join(suffixes)}"
         )
     if p.is_dir():
         raise ConfigError(f"{option} {_short(str(p))}: is a folder; expected a file name")

@@ -71,8 +71,9 @@ class ProgressBar:
         self._clock = time.monotonic
         self._stage_start = 0.0
         self._stage_done0 = 0
-        self._last_line = -1e9
+        self._last_line = 0.0
         self._closed = True
+        self._printed = False
         self.bar = Progress(
             TextColumn("{task.description}"),
             BarColumn(),
@@ -118,18 +119,27 @@ class ProgressBar:
         self._done, self._what = done, what
 
     def _line(self, what: str, unit: str, done: int, total: int) -> None:
-        """A plain progress line, at most every ``every`` seconds and at a stage's end."""
+        """A plain progress line every ``every`` seconds of a stage, and its closing line; a
+        stage shorter than ``every`` prints nothing (a quick command stays quiet)."""
         now = self._clock()
-        if self._what != what or done < self._done:  # a new stage
+        if self._what != what or done < self._done or self._stage_start == 0.0:  # a new stage
             self._finish()
-            self._stage_start, self._stage_done0, self._last_line = now, done, -1e9
+            self._stage_start, self._stage_done0, self._last_line = now, done, now
+            self._closed = False
+            self._printed = False
         finished = total > 0 and done >= total
-        if not finished and now - self._last_line < self._every:
+        if finished:
+            if self._printed and not self._closed:
+                self._write(what, unit, done, total, now, finished=True)
+            self._closed = True
             return
-        if finished and self._done >= total and self._what == what:
-            return  # the end of this stage is already printed
-        self._last_line = now
-        self._closed = finished
+        if now - self._last_line >= self._every:
+            self._write(what, unit, done, total, now, finished=False)
+
+    def _write(
+        self, what: str, unit: str, done: int, total: int, now: float, *, finished: bool
+    ) -> None:
+        self._last_line, self._printed = now, True
         elapsed = now - self._stage_start
         rate = (done - self._stage_done0) / elapsed if elapsed > 0 else 0.0
         pct = f" ({100.0 * done / total:.0f} %)" if total > 0 else ""
@@ -138,15 +148,17 @@ class ProgressBar:
             parts.append(f"{rate:.2f} {unit}/s")
             if not finished:
                 parts.append(f"ETA {_duration((total - done) / rate)}")
+        elif not finished:
+            parts.append(f"{_duration(elapsed)} so far")
         if finished:
             parts.append(f"done in {_duration(elapsed)}")
         self._stream.write(", ".join(parts) + "\n")
         self._stream.flush()
 
     def _finish(self) -> None:
-        """The closing line of a stage that stopped short of its total (a stage counting the
-        items it starts, like the sweep)."""
-        if self._what and self._last_line > -1e9 and not self._closed:
+        """The closing line of a stage that printed lines but stopped short of its total (a
+        stage counting the items it starts, like the sweep)."""
+        if self._printed and not self._closed:
             elapsed = self._clock() - self._stage_start
             self._stream.write(f"{self._what}: done in {_duration(elapsed)}\n")
             self._stream.flush()

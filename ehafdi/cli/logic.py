@@ -78,7 +78,7 @@ def register(app: typer.Typer) -> None:
         if as_json:
             echo_json(doc, indent=1)
             return
-        con = stdout_console(width=160)
+        con = stdout_console(width=100)
         con.print(logic_table(logic))
         groups = logic.non_isolable
         if groups:

@@ -100,6 +100,7 @@ def effects_table(dm: DMatrix) -> Any:
 
     t = Table(title=f"Effects: Δ · z_rr · z_ps · P_D (per run, P_FA = {dm.rule.alpha:g})")
     t.add_column("FC")
+    t.add_column("quantity")  # every row labelled: which number is which
     for r in dm.residuals:
         t.add_column(r, justify="right")
     for i, _f in enumerate(dm.faults):
@@ -110,9 +111,10 @@ def effects_table(dm: DMatrix) -> Any:
                 f"{dm.p_detect[i, j]:.2f}"
             )
             cells.append(f"[bold]{txt}[/bold]" if dm.matrix[i, j] else txt)
-        t.add_row(dm.cases[i], *cells, end_section=True)
+        t.add_row(dm.cases[i], "Δ\nz_rr\nz_ps\nP_D", *cells, end_section=True)
     t.add_row(
-        "NF sd_rr\nNF σ_s",
+        "NF",
+        "sd_rr\nσ_s",
         *(f"{_fmt(a)}\n{_fmt(b)}" for a, b in zip(dm.sd_rr, dm.sigma_s, strict=True)),
     )
     return t
@@ -126,7 +128,7 @@ def logic_table(logic: IsolationLogic, *, compare_paper: bool = True) -> Any:
     t.add_column("FC")
     t.add_column("Logic")
     t.add_column("Literals", justify="right")
-    t.add_column("Alternatives (same length)")
+    t.add_column("Alternatives (same length)", overflow="fold")
     if compare_paper:
         t.add_column("Table 3")
     for g in logic.groups:

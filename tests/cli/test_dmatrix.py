@@ -47,9 +47,10 @@ def test_dmatrix_json_structure_and_exact_zeros(short_toml, cache, cli):
     doc = json.loads(out)
     assert {"faults", "residuals", "matrix", "effect", "non_isolable"} <= set(doc)
     assert doc["faults"] == ["F1", "F2", "F3", "F4", "F5", "NF"]
-    assert doc["residuals"] == [*E1, *E2, *E3]
+    # every registered residual, the paper's ten first (an installed plugin's after them)
+    assert doc["residuals"][:10] == [*E1, *E2, *E3]
     m = np.array(doc["matrix"])
-    assert m.shape == (6, 10) and set(np.unique(m)) <= {0, 1}
+    assert m.shape == (6, len(doc["residuals"])) and set(np.unique(m)) <= {0, 1}
     # F3 (current-sensor bias) never reaches E1 and E3: their inputs are bit-identical to NF
     f3 = doc["faults"].index("F3")
     for r in (*E1, *E3):
@@ -83,7 +84,10 @@ def test_table_effects_csv_and_plot(short_toml, cache, tmp_path, cli):
     assert "D-matrix" in out and "non-isolable groups" in out and "Effects" in out
     assert "agreement with the paper's Table 2" in out
     rows = csv_file.read_text().splitlines()
-    assert rows[0].startswith("fault,case,residual,entry") and len(rows) == 1 + 6 * 10
+    # one row per fault case and residual: the paper's ten and any installed plugin's
+    n_res = len({r.split(",")[2] for r in rows[1:]})
+    assert n_res >= 10
+    assert rows[0].startswith("fault,case,residual,entry") and len(rows) == 1 + 6 * n_res
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -248,3 +252,37 @@ def test_default_scenario_reproduces_table2_structure(tmp_path):
                 assert rule.holds(dm.matrix[i], dm.residuals) == (f in g.faults)
             assert not rule.holds(zero, dm.residuals)
     assert agree >= 50  # Table 2 has 60 cells; the feasibility study found 53-56 reproducible
+
+
+def test_plugin_residual_is_a_column_by_default_and_logic_uses_it(short_toml, cache, tmp_path, cli):
+    """A plugin residual is a residual like any other: a D-matrix column without --residuals,
+    and the isolation logic may use it."""
+    from cli_plugin_fakes import DIFF
+
+    plug = tmp_path / "plug"
+    plug.mkdir()
+    (plug / "diff.py").write_text(DIFF)
+    code, out, err = cli("dmatrix", *base(short_toml, cache), "--plugins", str(plug), "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["residuals"][:10] == [*E1, *E2, *E3] and "Rdx" in doc["residuals"]
+    j = doc["residuals"].index("Rdx")
+    # Rdx = x_m − x_c moves by exactly the F1 bias (0.11 V at F1's largest magnitude)
+    assert doc["matrix"][doc["faults"].index("F1")][j] == 1
+    assert doc["matrix"][doc["faults"].index("NF")][j] == 0
+    # the table shows the column too, and the paper's comparison stays on the paper's columns
+    code, out, err = cli("dmatrix", *base(short_toml, cache), "--plugins", str(plug))
+    assert code == 0, err
+    assert "Rdx" in out and "agreement with the paper's Table 2" in out
+    # logic with the plugin residual and the paper's Rp1: F1 is isolated by Rdx
+    code, out, err = cli(
+        "logic", *base(short_toml, cache), "--plugins", str(plug), "--residuals", "Rdx,Rp1,Rp2",
+        "--json",
+    )  # fmt: skip
+    assert code == 0, err
+    logic = json.loads(out)
+    assert logic["residuals"] == ["Rdx", "Rp1", "Rp2"]
+    assert "Rdx" in json.dumps(logic["groups"])
+    code, out, err = cli("logic", *base(short_toml, cache), "--plugins", str(plug), "--json")
+    assert code == 0, err
+    assert "Rdx" in json.loads(out)["residuals"]  # the default columns include it
