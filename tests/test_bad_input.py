@@ -219,9 +219,9 @@ RESULTS: dict[int, bool] = {}
 
 @pytest.mark.parametrize("i", range(len(CASES)), ids=_ids())
 def test_bad_input(i, guard, tmp_path, monkeypatch, capsys):
-    kind, args, must = CASES[i]
+    _kind, args, must = CASES[i]
     files = _files(tmp_path)
-    code, out, err = run_cli(monkeypatch, capsys, _argv(args, files))
+    code, _out, err = run_cli(monkeypatch, capsys, _argv(args, files))
     ok = code == 2 and one_line_error(err) and must in err.split("\n")[0]
     cached = [p for p in guard.rglob("*") if p.is_file()] if guard.exists() else []
     ok = ok and not cached

@@ -41,7 +41,7 @@ def _version(value: bool) -> None:
         try:
             v = version("ehafdi")
         except PackageNotFoundError:  # running from a source tree that is not installed
-            from ehafdi import __version__ as v
+            v = "(not installed: version unknown)"
         typer.echo(f"ehafdi {v}")
         raise typer.Exit()
 

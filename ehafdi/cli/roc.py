@@ -98,7 +98,7 @@ def parse_sweep(text: str) -> tuple[str, tuple[float, ...]]:
         raise ConfigError(
             f"--sweep {_short(text, 40)!r}: expected NAME=v1,v2,... or NAME=start:stop:step"
         )
-    from ehafdi.hypotheses.files import MAX_SWEEP_VALUES
+    from ehafdi.study.roc import MAX_SWEEP_VALUES
 
     name, spec = (s.strip() for s in text.split("=", 1))
     try:
@@ -200,7 +200,7 @@ def register(app: typer.Typer) -> None:
             raise ConfigError("give exactly one of --hyp FILE or --residual NAME")
         check_choice(rate, RATES, "--rate")
         check_level(level, "--level")
-        from ehafdi.analysis.intervals import BINOMIAL_METHODS, RUN_MEAN_METHODS
+        from ehafdi.study.roc import BINOMIAL_METHODS, RUN_MEAN_METHODS
 
         check_choice(run_interval, BINOMIAL_METHODS, "--run-interval")
         check_choice(sample_interval, RUN_MEAN_METHODS, "--sample-interval")

@@ -417,7 +417,7 @@ def summary_renderables(study: Any, width: int = SUMMARY_WIDTH) -> list[Any]:
     out += [
         Text(line)
         for line in _wrap(
-            "full grids: --tables (P_D, P_FA per grid point), --csv FILE, --json", width
+            "full grids: --tables (P_D and P_FA at every grid point), --csv FILE, --json", width
         )
     ]
     return out

@@ -39,8 +39,10 @@ from ehafdi.analysis.roc import (
     shift_and_sigma,
     sweep_counts,
 )
+from ehafdi.analysis.intervals import BINOMIAL_METHODS, RUN_MEAN_METHODS
 from ehafdi.errors import ConfigError, HypothesisError
 from ehafdi.hypotheses import query
+from ehafdi.hypotheses.files import MAX_SWEEP_VALUES
 from ehafdi.hypotheses.sweep import Sweep
 from ehafdi.paper import ROC_MAGNITUDES
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
@@ -50,7 +52,10 @@ if TYPE_CHECKING:
     from ehafdi.session import Session
 
 __all__ = [
+    "BINOMIAL_METHODS",
+    "MAX_SWEEP_VALUES",
     "PAPER_MAGNITUDES",
+    "RUN_MEAN_METHODS",
     "RATES",
     "Acceptance",
     "Ceiling",
@@ -295,8 +300,6 @@ def _window_slices(
 
 def _check_rate_options(options: RocOptions, overrides: Mapping[str, Any]) -> None:
     """Level and interval methods, checked before any run (they are used after the bank)."""
-    from ehafdi.analysis.intervals import BINOMIAL_METHODS, RUN_MEAN_METHODS
-
     level = overrides.get("level", options.level)
     if not (isinstance(level, int | float) and math.isfinite(level) and 0.0 < level < 1.0):
         raise ConfigError(f"level {level!r}: expected a confidence level in (0, 1)", param="level")

@@ -219,6 +219,7 @@ def test_cli_tables_json_csv_plot(tmp_path, roc_cli):
         "NF",
         "--fas",
         "F2=5",
+        "--tables",
     )
     assert code == 0, err
     assert "P_D, P_FA" in out and "per-sample" in out and "per-run" in out
@@ -237,6 +238,32 @@ def test_cli_tables_json_csv_plot(tmp_path, roc_cli):
     assert set(t["rates"]) == {"sample", "run"}
     assert np.asarray(t["rates"]["run"]["pd"]["estimate"]).shape == (5, 2)
     assert "delay_median" in t["rates"]["run"] and "ceiling" in t
+
+
+def _fits(out: str, width: int = 100) -> None:
+    lines = out.splitlines()
+    assert all(len(line) <= width for line in lines), max(lines, key=len)
+    assert "…" not in out  # no cell cut (rich marks a truncated cell with an ellipsis)
+
+
+def test_default_output_leads_with_the_answer_and_fits_100_columns(roc_cli):
+    """Piped, the output is laid out for 100 columns: the recommendation first, every number
+    whole; the full grids only with --tables, split into column blocks that fit too."""
+    sweeps = ["--sweep", "Tx3=0:0.2:0.005", "--sweep", "Tp1=0.3:4.2:0.3"]  # dh1's 41 × 14 grid
+    args = ["--hyp", f"{HYP}/dh1.hyp", "--runs", "12", "--jobs", "1", *sweeps]
+    code, out, err = roc_cli(*args)
+    assert code == 0, err
+    _fits(out)
+    first = out.splitlines()[0]
+    assert first.startswith("DH1: recommended thresholds (acceptable: P_D > 0.9 and P_FA < 0.1)")
+    # a row per target case and rate, with both intervals; the grids are not printed
+    assert "F1=+0.07" in out and "F1=+0.09" in out and "(95% CI)" in out
+    assert "acceptable region" in out and "of 574 grid points" in out
+    assert "P_D, P_FA" not in out and "--tables" in out
+    code, out, err = roc_cli(*args, "--tables")
+    assert code == 0, err
+    _fits(out)
+    assert "(columns 1 of" in out and "P_D, P_FA" in out
 
 
 def test_cli_single_residual_roc(tmp_path, roc_cli):
