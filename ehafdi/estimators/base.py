@@ -31,7 +31,7 @@ import importlib.util
 import math
 import sys
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
@@ -53,11 +53,42 @@ class EstimatorConfig:
 
     ``PRESETS`` maps a tuning name to field overrides of the defaults (``"default"`` is always
     ``{}``); :meth:`preset` builds one, and ``ehafdi residuals --preset`` picks one by name.
+    Presets live here, on the Config class (the registry refuses ``PRESETS`` on the Estimator
+    class, where nothing would read them, and builds every preset once at registration).
+
+    Every config is checked on construction by :meth:`validate` (so ``--set``, presets and
+    ``dataclasses.replace`` are all checked): override it to state a field's range.
     """
 
     rate: float | None = None  # estimator rate [Hz]
 
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"default": {}}
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Check the values; raise :class:`~ehafdi.errors.ConfigError` naming the field.
+
+        The default: every number (and every number in a tuple) is finite, and ``rate``, when
+        given, is positive. Override it (calling ``super().validate()``) to add a plugin's
+        ranges, e.g. a time constant ``tau > 0``::
+
+            def validate(self):
+                super().validate()
+                if not self.tau > 0:
+                    raise ConfigError(f"tau = {self.tau!r}: expected a time constant > 0 s")
+        """
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            items = value if isinstance(value, tuple | list) else (value,)
+            for v in items:
+                if isinstance(v, float) and not math.isfinite(v):
+                    raise ConfigError(f"{f.name} = {value!r}: expected a finite number")
+        if self.rate is not None and not (
+            isinstance(self.rate, int | float) and math.isfinite(self.rate) and self.rate > 0
+        ):
+            raise ConfigError(f"rate = {self.rate!r}: expected a positive number of Hz or None")
 
     @classmethod
     def preset(cls, name: str) -> EstimatorConfig:
@@ -112,13 +143,25 @@ class Estimator(ABC):
         Residual names ``run`` produces, in order; unique across all registered estimators.
     Config
         Frozen dataclass of tunables, a subclass of :class:`EstimatorConfig`; ``Config()`` must
-        give the default tuning.
+        give the default tuning; its ``PRESETS`` are the named tunings.
+    units
+        Optional: residual name → unit (``{"Rx9": "V"}``), shown in tables and on plot axes
+        (a residual without one is shown as dimensionless, ``-``).
+    descriptions
+        Optional: residual name → a short description (``"x_m minus its prediction"``).
     """
 
     name: ClassVar[str]
     consumes: ClassVar[tuple[str, ...]]
     residuals: ClassVar[tuple[str, ...]]
     Config: ClassVar[type[EstimatorConfig]] = EstimatorConfig
+    units: ClassVar[Mapping[str, str]] = {}
+    descriptions: ClassVar[Mapping[str, str]] = {}
+
+    @classmethod
+    def unit_of(cls, residual: str) -> str:
+        """The unit of ``residual`` (``"-"`` when the estimator gives none)."""
+        return cls.units.get(residual, "-")
 
     def __init__(self, scenario: Scenario, config: EstimatorConfig | None = None) -> None:
         if config is not None and not isinstance(config, self.Config):

@@ -21,7 +21,7 @@ import difflib
 import math
 import os
 import sysconfig
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -79,6 +79,8 @@ class EstimatorInfo:
             "residuals": list(self.cls.residuals),
             "config": _config_defaults(self.cls),
             "presets": sorted(getattr(self.cls.Config, "PRESETS", {"default": {}})),
+            "units": {r: self.cls.unit_of(r) for r in self.cls.residuals},
+            "descriptions": dict(getattr(self.cls, "descriptions", {})),
         }
 
 
@@ -139,6 +141,29 @@ def _validate_class(cls: Any, who: str) -> None:
             f"{label} ({name}): Config must be a frozen dataclass subclassing EstimatorConfig, "
             f"got {config!r}"
         )
+    if "PRESETS" in vars(cls):
+        raise PluginError(
+            f"{label} ({name}): PRESETS is set on the Estimator class, where nothing reads it; "
+            f"expected it on its Config class ({name}.Config.PRESETS)"
+        )
+    for preset in getattr(config, "PRESETS", {}):
+        try:
+            config.preset(preset)
+        except Exception as exc:  # a preset that cannot be built is the plugin's bug
+            raise PluginError(f"{label} ({name}): preset {preset!r} is invalid: {exc}") from None
+    for attr in ("units", "descriptions"):
+        val = getattr(cls, attr, {})
+        if not (
+            isinstance(val, Mapping)
+            and all(isinstance(k, str) and isinstance(v, str) for k, v in val.items())
+        ):
+            raise PluginError(f"{label} ({name}): {attr} must map residual names to text")
+        extra = sorted(set(val) - set(cls.residuals))
+        if extra:
+            raise PluginError(
+                f"{label} ({name}): {attr} names {extra}, which it does not produce "
+                f"(residuals: {list(cls.residuals)})"
+            )
 
 
 class Registry:

@@ -53,7 +53,8 @@ def stats_rows(study: ResidualStudy) -> tuple[tuple[str, ...], list[tuple[str, .
                 _g(s.fault_mean),
                 _g(s.fault_std),
                 "= NF" if s.identical and not study.case.is_nominal else _g(s.shift),
-                _g(s.shift_se, 2),
+                # one run has no run-to-run spread: say so rather than print nan
+                _g(s.shift_se, 2) if math.isfinite(s.shift_se) else "– (1 run)",
                 _g(s.effect, 3),
             )
         )

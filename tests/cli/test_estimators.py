@@ -86,3 +86,84 @@ def test_a_real_process_prints_one_line_and_exits_2(tmp_path, cli_process, one_e
     proc = cli_process("estimators", "--plugins", str(d), env=env)
     assert proc.returncode == 2, proc.stderr
     assert "plugin 'raises'" in one_error_line(proc.stderr)
+
+
+# --- presets, config validation, residual units -------------------------------------------------
+
+TUNED = """
+from dataclasses import dataclass
+from ehafdi.errors import ConfigError
+from ehafdi.estimators import Estimator, EstimatorConfig
+
+@dataclass(frozen=True)
+class Cfg(EstimatorConfig):
+    tau: float = 0.5  # low-pass time constant [s]
+    PRESETS = {"default": {}, "slow": {"tau": 2.0}}
+
+    def validate(self):
+        super().validate()
+        if not self.tau > 0:
+            raise ConfigError(f"tau = {self.tau!r}: expected a time constant > 0 s")
+
+class Tuned(Estimator):
+    name = "P1"
+    consumes = ("x_m", "x_c")
+    residuals = ("Rt",)
+    Config = Cfg
+    units = {"Rt": "V"}
+    descriptions = {"Rt": "x_m minus x_c, low-passed"}
+
+    def run(self, measurements):
+        u = self.inputs(measurements)
+        return self.output((u["x_m"] - u["x_c"])[:, None, :], u)
+
+def register(registry):
+    registry.add(Tuned)
+"""
+
+PRESETS_ON_CLASS = TUNED.replace(
+    "    Config = Cfg\n", '    Config = Cfg\n    PRESETS = {"fast": {"tau": 0.1}}\n'
+)
+BAD_PRESET = TUNED.replace('"slow": {"tau": 2.0}', '"slow": {"tau": -2.0}')
+BAD_UNITS = TUNED.replace('units = {"Rt": "V"}', 'units = {"Rq": "V"}')
+
+
+def test_units_descriptions_and_presets_listed(tmp_path, cli):
+    d = plugin_dir(tmp_path / "p", tuned=TUNED)
+    code, out, err = cli("estimators", "--plugins", str(d), "--json")
+    assert code == 0, err
+    (p1,) = [e for e in json.loads(out)["estimators"] if e["name"] == "P1"]
+    assert p1["units"] == {"Rt": "V"} and p1["descriptions"] == {"Rt": "x_m minus x_c, low-passed"}
+    assert p1["presets"] == ["default", "slow"] and p1["config"] == {"rate": None, "tau": 0.5}
+
+
+@pytest.mark.parametrize(
+    "source, needle",
+    [
+        (PRESETS_ON_CLASS, "PRESETS is set on the Estimator class"),
+        (BAD_PRESET, "preset 'slow' is invalid: tau = -2.0"),
+        (BAD_UNITS, "units names ['Rq']"),
+    ],
+)
+def test_misplaced_or_invalid_presets_and_units_are_load_errors(
+    source, needle, tmp_path, cli, one_error_line
+):
+    d = plugin_dir(tmp_path / "p", tuned=source)
+    code, out, err = cli("estimators", "--plugins", str(d))
+    assert code == 2
+    line = one_error_line(err)
+    assert needle in line and "P1" in line
+
+
+@pytest.mark.parametrize(
+    "setting, needle",
+    [("P1.tau=-1", "tau = -1.0: expected a time constant > 0 s"), ("P1.tau=nan", "finite")],
+)
+def test_set_is_validated_by_the_config_hook(setting, needle, tmp_path, cli, one_error_line):
+    d = plugin_dir(tmp_path / "p", tuned=TUNED)
+    code, _, err = cli(
+        "residuals", "--plugins", str(d), "--estimators", "P1", "--set", setting, "--jobs", "1"
+    )
+    assert code == 2
+    line = one_error_line(err)
+    assert line.startswith("error: --set") and needle in line

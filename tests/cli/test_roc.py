@@ -24,7 +24,7 @@ from ehafdi.study.roc import RocOptions, expand_fas
 HYP = "hypotheses"
 RATE = 1000.0
 
-# per-sample σ and fault shifts of the synthetic residuals (notes/feasibility-roc.md §1, slow K)
+# per-sample σ and fault shifts of the synthetic residuals (docs/estimators.md, slow K)
 SIGMA = {"Rx1": 0.05, "Rp1": 2.0, "K1": 5.0, "B1": 89.0, "Rx3": 0.05, "K3": 5.0}
 SHIFT = {  # residual → fault → shift per unit magnitude at full size
     "Rx3": {"F1": 0.42, "F2": -0.0133, "F4": -0.00105},
