@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ehafdi.analysis.intervals import BINOMIAL_METHODS, RUN_MEAN_METHODS
 from ehafdi.analysis.roc import (
     RATES,
     Acceptance,
@@ -39,7 +40,6 @@ from ehafdi.analysis.roc import (
     shift_and_sigma,
     sweep_counts,
 )
-from ehafdi.analysis.intervals import BINOMIAL_METHODS, RUN_MEAN_METHODS
 from ehafdi.errors import ConfigError, HypothesisError
 from ehafdi.hypotheses import query
 from ehafdi.hypotheses.files import MAX_SWEEP_VALUES
@@ -55,8 +55,8 @@ __all__ = [
     "BINOMIAL_METHODS",
     "MAX_SWEEP_VALUES",
     "PAPER_MAGNITUDES",
-    "RUN_MEAN_METHODS",
     "RATES",
+    "RUN_MEAN_METHODS",
     "Acceptance",
     "Ceiling",
     "ResidualRoc",

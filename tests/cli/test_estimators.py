@@ -149,7 +149,7 @@ def test_misplaced_or_invalid_presets_and_units_are_load_errors(
     source, needle, tmp_path, cli, one_error_line
 ):
     d = plugin_dir(tmp_path / "p", tuned=source)
-    code, out, err = cli("estimators", "--plugins", str(d))
+    code, _out, err = cli("estimators", "--plugins", str(d))
     assert code == 2
     line = one_error_line(err)
     assert needle in line and "P1" in line
