@@ -168,34 +168,56 @@ def write_csv(dm: DMatrix, path: str | Path) -> Path:
 
 
 def plot_heatmap(dm: DMatrix, path: str | Path) -> Path:
-    """Heatmap of |z_ps| (log colour scale) with the 0/1 entry written in each cell."""
+    """The 0/1 D-matrix as a heatmap coloured by the decision itself (so colour and digit always
+    agree), the cell's |Δ| / NF σ written small under the digit, and the cells that differ from
+    the paper's Table 2 outlined in red with a ``*``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.colors import LogNorm
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch, Rectangle
 
-    z = np.abs(dm.z_ps)
-    z = np.where(np.isfinite(z), z, np.nanmax(z[np.isfinite(z)]) if np.isfinite(z).any() else 1)
-    zc = np.clip(z, 1e-3, None)
-    fig, ax = plt.subplots(figsize=(1.0 + 0.75 * len(dm.residuals), 1.2 + 0.5 * len(dm.faults)))
-    im = ax.imshow(zc, cmap="viridis", norm=LogNorm(vmin=1e-3, vmax=max(1.0, float(zc.max()))))
+    m = np.asarray(dm.matrix, int)
+    fig, ax = plt.subplots(figsize=(1.6 + 0.75 * len(dm.residuals), 1.6 + 0.55 * len(dm.faults)))
+    ax.imshow(m, cmap=ListedColormap(["#f2f2f2", "#2b6cb0"]), vmin=0, vmax=1)
     ax.set_xticks(range(len(dm.residuals)), dm.residuals)
     ax.set_yticks(range(len(dm.faults)), dm.cases)
-    for i in range(len(dm.faults)):
-        for j in range(len(dm.residuals)):
-            light = float(im.norm(zc[i, j])) < 0.6  # dark end of viridis: white text
+    z = np.abs(dm.z_ps)
+    n_diff = 0
+    for i, f in enumerate(dm.faults):
+        for j, r in enumerate(dm.residuals):
+            v = int(m[i, j])
+            p = _paper_cell(dm, f, r)
+            differs = p is not None and p != v
+            n_diff += differs
             ax.text(
-                j,
-                i,
-                str(int(dm.matrix[i, j])),
-                ha="center",
-                va="center",
-                color="white" if light else "black",
-                fontweight="bold" if dm.matrix[i, j] else "normal",
-            )
-    fig.colorbar(im, ax=ax, label="|Δ| / NF per-sample σ")
-    ax.set_title(f"D-matrix: {dm.n_runs} runs, window {dm.window[0]:g}–{dm.window[1]:g} s")
+                j, i - 0.08, f"{v}*" if differs else str(v), ha="center", va="center",
+                color="white" if v else "black", fontweight="bold", fontsize=11,
+            )  # fmt: skip
+            zt = f"{z[i, j]:.2g}" if np.isfinite(z[i, j]) else "inf"
+            ax.text(
+                j, i + 0.28, zt, ha="center", va="center", fontsize=6.5,
+                color="#dddddd" if v else "#555555",
+            )  # fmt: skip
+            if differs:
+                ax.add_patch(
+                    Rectangle((j - 0.46, i - 0.46), 0.92, 0.92, fill=False, ec="red", lw=2)
+                )
+    handles = [
+        Patch(color="#2b6cb0", label="1: the residual responds (the rule's decision)"),
+        Patch(color="#f2f2f2", label="0: it does not"),
+        Patch(fill=False, ec="red", lw=2, label=f"* differs from the paper's Table 2 ({n_diff})"),
+    ]
+    ax.legend(
+        handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=3, fontsize=8,
+        frameon=False,
+    )  # fmt: skip
+    ax.set_title(
+        f"D-matrix: {dm.n_runs} runs, window {dm.window[0]:g}–{dm.window[1]:g} s "
+        f"(small: |Δ| / NF per-sample σ)",
+        fontsize=10,
+    )
     fig.tight_layout()
     p = Path(path)
     fig.savefig(p, dpi=120)
