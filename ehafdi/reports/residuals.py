@@ -10,7 +10,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from ehafdi.errors import ConfigError
 
@@ -18,7 +20,14 @@ if TYPE_CHECKING:  # types only: reports draw what a study returned, they run no
     from ehafdi.estimators.registry import Registry
     from ehafdi.study.residuals import ResidualStudy
 
-__all__ = ["check_plot_path", "estimator_rows", "plot_residual_grid", "stats_rows"]
+__all__ = [
+    "RESIDUAL_UNITS",
+    "check_plot_path",
+    "estimator_rows",
+    "plot_residual_grid",
+    "residual_unit",
+    "stats_rows",
+]
 
 STATS_HEADERS = (
     "residual",
@@ -80,6 +89,27 @@ def check_plot_path(path: str | Path, what: str = "path") -> Path:
     return p
 
 
+RESIDUAL_UNITS = {"Rx": "V", "Rp": "ksc", "K": "kgf·m/deg", "B": "kgf/cm²"}
+"""Units of the paper's residuals by their prefix: measurement residuals (measured − predicted
+x_m, P_mm) and parameter residuals (nominal − estimated K_SD, β)."""
+
+
+def residual_unit(name: str, registry: Any = None) -> str:
+    """The unit of a residual: the estimator's ``units`` (a plugin's), else the paper's by the
+    name's prefix (``Rx3`` → V), else ``-``."""
+    if registry is not None:
+        try:
+            unit = registry.get(registry.owner_of(name)).unit_of(name)
+        except Exception:  # an unknown name: fall back to the prefix
+            unit = "-"
+        if unit != "-":
+            return unit
+    import re
+
+    m = re.fullmatch(r"(Rx|Rp|K|B)[0-9]+", name)
+    return RESIDUAL_UNITS[m.group(1)] if m else "-"
+
+
 def plot_residual_grid(
     study: ResidualStudy,
     path: str | Path,
@@ -120,36 +150,68 @@ def plot_residual_grid(
             raise ConfigError(f"plot: no residual {n!r}; residuals are {list(study.fault.names)}")
     if not 0 <= run < study.fault.n_runs:
         raise ConfigError(f"plot: run {run} out of range 0..{study.fault.n_runs - 1}")
-    rows: list[list[str]] = []
-    for est in study.estimators:
-        mine = [n for n in names if study.stat(n).estimator == est]
-        if mine:
-            rows.append(mine)
-    ncols = max(len(r) for r in rows)
-    fig = Figure(figsize=(3.2 * ncols, 2.3 * len(rows)), layout="constrained")
+    # estimator by estimator, filled row-major: no empty panel but the ones the legend uses
+    names = [n for est in study.estimators for n in names if study.stat(n).estimator == est]
+    ncols = min(4, len(names))
+    nrows = -(-len(names) // ncols)
+    fig = Figure(figsize=(3.3 * ncols, 2.4 * nrows + 0.6), layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(len(rows), ncols, squeeze=False, sharex=True)
+    axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True)
     t = study.fault.time
     ft = study.scenario.faults
-    for i, row in enumerate(rows):
-        for j in range(ncols):
-            ax = axes[i][j]
-            if j >= len(row):
-                ax.set_axis_off()
-                continue
-            name = row[j]
-            ax.plot(t, study.nominal[name][run], color="0.6", lw=0.6, label="NF")
-            if not study.case.is_nominal:
-                ax.plot(t, study.fault[name][run], color="C3", lw=0.6, label=study.case.label)
-                # The ramp: the fault grows linearly from onset to full size (Section 3.1).
-                ax.axvspan(ft.onset, ft.full, color="C1", alpha=0.15, lw=0)
-            for edge in study.window:
-                ax.axvline(edge, color="k", ls="--", lw=0.5)
-            ax.set_title(f"{name} ({study.stat(name).estimator})", fontsize=9)
-            ax.tick_params(labelsize=7, labelbottom=True)
-            ax.set_xlabel("t [s]", fontsize=7)
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside upper right", fontsize=8, ncols=2)
+    # a 0.1 s centred moving mean shows the shift under the per-sample noise
+    width = max(1, round(0.1 * study.fault.rate))
+    kernel = np.ones(width) / width
+
+    counts = np.convolve(np.ones(len(study.fault.time)), kernel, mode="same")
+
+    def smooth(x: np.ndarray) -> np.ndarray:  # the mean of the samples inside, at the ends too
+        return np.convolve(x, kernel, mode="same") / counts
+
+    for k, name in enumerate(names):
+        ax = axes[k // ncols][k % ncols]
+        nf = study.nominal[name][run]
+        if not study.case.is_nominal:
+            fx = study.fault[name][run]
+            ax.plot(t, fx, color="C3", lw=0.5, alpha=0.45)
+            # The ramp: the fault grows linearly from onset to full size (Section 3.1).
+            ax.axvspan(ft.onset, ft.full, color="C1", alpha=0.15, lw=0)
+        ax.plot(t, nf, color="0.35", lw=0.5, alpha=0.45)  # NF drawn over the fault
+        if not study.case.is_nominal:
+            ax.plot(t, smooth(fx), color="C3", lw=1.4)
+        ax.plot(t, smooth(nf), color="k", lw=1.1)
+        for edge in study.window:
+            ax.axvline(edge, color="k", ls="--", lw=0.6)
+        ax.set_title(f"{name} ({study.stat(name).estimator})", fontsize=9)
+        ax.set_ylabel(f"{name} [{residual_unit(name)}]", fontsize=7)
+        ax.tick_params(labelsize=7, labelbottom=True)
+        ax.set_xlabel("t [s]", fontsize=7)
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = [
+        Line2D([], [], color="0.35", lw=0.8, label="NF (same run), per sample"),
+        Line2D([], [], color="k", lw=1.1, label="NF, 0.1 s moving mean"),
+    ]
+    if not study.case.is_nominal:
+        handles += [
+            Line2D([], [], color="C3", lw=0.8, alpha=0.6, label=f"{study.case.label}, per sample"),
+            Line2D([], [], color="C3", lw=1.4, label=f"{study.case.label}, 0.1 s moving mean"),
+            Patch(color="C1", alpha=0.3, label=f"fault ramp {ft.onset:g}–{ft.full:g} s"),
+        ]
+    handles.append(
+        Line2D(
+            [], [], color="k", ls="--", lw=0.6,
+            label=f"steady window {study.window[0]:g}–{study.window[1]:g} s (statistics)",
+        )
+    )  # fmt: skip
+    spare = [axes[k // ncols][k % ncols] for k in range(len(names), nrows * ncols)]
+    for ax in spare:
+        ax.set_axis_off()
+    if spare:  # the legend fills the empty panels
+        spare[0].legend(handles=handles, loc="center left", fontsize=7, frameon=False)
+    else:
+        fig.legend(handles=handles, loc="outside lower center", fontsize=7, ncols=3)
     title = f"Effect of {study.case.label} on residuals (run {study.runs[run]}, seed {study.seed})"
     fig.suptitle(title, fontsize=10)
     try:
