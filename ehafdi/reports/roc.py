@@ -574,88 +574,141 @@ def _save(plt: Any, fig: Any, path: str | Path, what: str = "path") -> None:
         plt.close(fig)
 
 
-def plot_roc(study: Any, path: str | Path, rate: str = "sample", what: str = "path") -> None:
-    """Joint ROC plots (Figures 7–9, 12, 13): one panel per target magnitude.
+def _label_spread(
+    ax: Any,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    texts: list[str],
+    color: Any,
+    taken: list[tuple[float, float]],
+    span: tuple[float, float],
+) -> None:
+    """Annotate points, skipping any closer than 4 % of the axes to a label already placed (so
+    labels of coinciding points do not pile up, e.g. at the origin)."""
+    for x, y, t in zip(xs, ys, texts, strict=True):
+        if not (np.isfinite(x) and np.isfinite(y)):
+            continue
+        u, v = x / span[0], y / span[1]
+        if any((u - a) ** 2 + (v - b) ** 2 < 0.04**2 for a, b in taken):
+            continue
+        taken.append((u, v))
+        ax.annotate(t, (x, y), fontsize=6, color=color, xytext=(3, 2), textcoords="offset points")
 
-    P_FA (maximum over the FAS) on x, P_D on y, one line per value of the second threshold,
-    points labelled with the first threshold's value, the acceptance box, the recommended point
-    annotated as ``(thresholds, P_FA, P_D)``, and per sample the analytical ceiling if any.
-    Further thresholds are held at the recommended (or first) value, named in the title.
+
+def plot_roc(study: Any, path: str | Path, rate: str = "sample", what: str = "path") -> None:
+    """Joint ROC plots (Figures 7–9, 12, 13): per target magnitude, the whole ROC and a zoom.
+
+    P_FA (maximum over the FAS) on x, P_D on y, one line per value of the second threshold in
+    a sequential colour map (a colour bar names the values, no repeating colour cycle), points
+    labelled with the first threshold's value where labels do not overlap, the acceptance box,
+    the recommended point annotated ``thresholds: P_FA, P_D``, and per sample the analytical
+    ceiling if any. The right panel zooms on P_FA ≤ 2.5 × the acceptance limit and draws the
+    Pareto front with its confidence intervals (both rates' bars). Further thresholds are held
+    at the recommended (or first) value, named in the title.
     """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib import colormaps
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
     from matplotlib.patches import Rectangle
 
-    plt, fig, axs = _figure(len(study.grids))
     acc = study.acceptance
-    for ax, grid in zip(axs, study.grids, strict=False):
+    n = len(study.grids)
+    fig, axs = plt.subplots(
+        n, 2, figsize=(13.0, 5.2 * n), squeeze=False, gridspec_kw={"width_ratios": [1.15, 1]}
+    )
+    cmap = colormaps["viridis"]
+    for row, grid in enumerate(study.grids):
+        ax, zoom = axs[row]
         pd, pfa = grid.pd(rate), grid.pfa(rate)
         rec = grid.recommend(rate, acc)
         mark = rec or grid.best(rate, acc)
         rest = tuple(mark.index[2:]) if mark is not None else (0,) * max(len(grid.axes) - 2, 0)
-        ncol = len(grid.values[1]) if len(grid.axes) > 1 else 1
-        step = max(1, len(grid.values[0]) // 8)
-        for j in range(ncol):
-            sel = (slice(None), j, *rest) if len(grid.axes) > 1 else (slice(None),)
-            x, y = pfa.estimate[sel], pd.estimate[sel]
-            lab = f"{grid.axes[1]} = {grid.values[1][j]:g}" if len(grid.axes) > 1 else grid.axes[0]
-            (line,) = ax.plot(x, y, marker=".", lw=1, label=lab)
-            for i in range(0, len(x), step):
-                ax.annotate(
-                    f"{grid.values[0][i]:g}",
-                    (x[i], y[i]),
-                    fontsize=6,
-                    color=line.get_color(),
-                    xytext=(2, 2),
-                    textcoords="offset points",
+        two = len(grid.axes) > 1
+        ncol = len(grid.values[1]) if two else 1
+        norm = Normalize(0, max(ncol - 1, 1))
+        xmax = min(1.0, 2.5 * acc.pfa_max)
+        for a in (ax, zoom):
+            taken: list[tuple[float, float]] = []
+            span = (1.0, 1.0) if a is ax else (xmax, 1.0)
+            for j in range(ncol):
+                sel = (slice(None), j, *rest) if two else (slice(None),)
+                x, y = pfa.estimate[sel], pd.estimate[sel]
+                color = cmap(norm(j)) if ncol > 1 else "C0"
+                a.plot(x, y, marker=".", ms=3, lw=1, color=color)
+                if a is zoom or j in (0, ncol - 1):  # labels on the outer curves, all in the zoom
+                    labels = [f"{v:g}" for v in grid.values[0]]
+                    _label_spread(a, x, y, labels, color, taken, span)
+            a.add_patch(
+                Rectangle(
+                    (0, acc.pd_min), acc.pfa_max, 1 - acc.pd_min,
+                    facecolor=(0.0, 0.6, 0.0, 0.12), edgecolor="green", lw=1.5,
+                    label=f"acceptable ({acc.describe()})",
                 )
-        ax.add_patch(
-            Rectangle(
-                (0, acc.pd_min),
-                acc.pfa_max,
-                1 - acc.pd_min,
-                facecolor=(0.0, 0.6, 0.0, 0.12),
-                edgecolor="green",
-                lw=1.5,
-                label=f"acceptable ({acc.describe()})",
-            )
-        )
-        ceiling = study.ceilings.get(grid.target)
-        if rate == "sample" and ceiling is not None:
-            xs = np.linspace(1e-4, 1.0, 400)
-            ax.plot(
-                xs,
-                ceiling.pd(xs),
-                "k--",
-                lw=1,
-                label=f"ceiling: consec({ceiling.residual} > T, {ceiling.n}), "
-                f"δ/σ = {ceiling.shift / ceiling.sigma:.2f}",
-            )
+            )  # fmt: skip
+            ceiling = study.ceilings.get(grid.target)
+            if rate == "sample" and ceiling is not None:
+                xs = np.linspace(1e-4, 1.0, 400)
+                a.plot(
+                    xs, ceiling.pd(xs), "k--", lw=1,
+                    label=f"white-Gaussian ceiling of consec({ceiling.residual} > T, "
+                    f"{ceiling.n}), shift {ceiling.shift / ceiling.sigma:.2f} σ",
+                )  # fmt: skip
+            if mark is not None:
+                a.plot([mark.pfa], [mark.pd], marker="*", ms=14, color="red", ls="none", zorder=5)
+        front = grid.pareto(rate, acc)
+        fx = np.array([p.pfa for p in front])
+        fy = np.array([p.pd for p in front])
+        inside = fx <= xmax
+        if inside.any():
+            lo_x = fx[inside] - np.array([p.pfa_lo for p in front])[inside]
+            hi_x = np.array([p.pfa_hi for p in front])[inside] - fx[inside]
+            lo_y = fy[inside] - np.array([p.pd_lo for p in front])[inside]
+            hi_y = np.array([p.pd_hi for p in front])[inside] - fy[inside]
+            zoom.errorbar(
+                fx[inside], fy[inside], xerr=[lo_x, hi_x], yerr=[lo_y, hi_y], fmt="o", ms=3,
+                color="crimson", ecolor="crimson", elinewidth=0.7, capsize=2, zorder=4,
+                label=f"Pareto front, {study.level:.0%} intervals",
+            )  # fmt: skip
         if mark is not None:
-            ax.plot([mark.pfa], [mark.pd], marker="*", ms=14, color="red", ls="none")
-            word = "recommended" if rec is not None else "best with P_FA < " + f"{acc.pfa_max:g}"
-            ax.annotate(
-                f"{word}\n{mark.paper_label()}",
-                (mark.pfa, mark.pd),
-                fontsize=8,
-                xytext=(15, -30),
-                textcoords="offset points",
+            word = "recommended" if rec is not None else f"best with P_FA < {acc.pfa_max:g}"
+            th = ", ".join(f"{k} = {v:g}" for k, v in mark.thresholds.items())
+            zoom.annotate(
+                f"{word}: {th}\nP_FA {mark.pfa:.3f}, P_D {mark.pd:.3f}",
+                (mark.pfa, mark.pd), fontsize=8, xytext=(25, 30), textcoords="offset points",
                 arrowprops={"arrowstyle": "->", "color": "red"},
-            )
+            )  # fmt: skip
         extra = "".join(
             f", {a} = {grid.values[2 + k][i]:g}"
             for k, (a, i) in enumerate(zip(grid.axes[2:], rest, strict=True))
         )
         ax.set_title(
-            f"{study.name}: {grid.target} vs FAS {{{', '.join(grid.false_alarm)}}}{extra}\n{RATE_NAMES[rate]}",
+            f"{study.name}: {grid.target} vs FAS {{{', '.join(grid.false_alarm)}}}{extra}\n"
+            f"{RATE_NAMES[rate]}; labels: {grid.axes[0]}",
             fontsize=9,
         )
-        ax.set_xlabel("P_FA (max over FAS)")
-        ax.set_ylabel("P_D")
+        zoom.set_title(f"zoom: P_FA ≤ {xmax:g}, with the Pareto front's intervals", fontsize=9)
+        lows = [acc.pd_min] + [float(v) for v in fy[inside]]
+        zoom.set_xlim(-0.01 * xmax, xmax)
+        zoom.set_ylim(max(0.0, min(lows) - 0.05), 1.01)
         ax.set_xlim(-0.02, 1.02)
         ax.set_ylim(-0.02, 1.02)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=6, loc="lower right")
-    for ax in axs[len(study.grids) :]:
-        ax.set_visible(False)
+        for a in (ax, zoom):
+            a.set_xlabel("P_FA (max over FAS)")
+            a.set_ylabel("P_D")
+            a.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+        zoom.legend(fontsize=7, loc="lower right")
+        if two and ncol > 1:
+            sm = ScalarMappable(norm=norm, cmap=cmap)
+            cb = fig.colorbar(sm, ax=ax, pad=0.01)
+            ticks = np.unique(np.linspace(0, ncol - 1, min(ncol, 8)).round().astype(int))
+            cb.set_ticks(ticks, labels=[f"{grid.values[1][t]:g}" for t in ticks])
+            cb.set_label(f"{grid.axes[1]} (one curve per value)")
+    fig.tight_layout()
     _save(plt, fig, path, what)
 
 
@@ -712,21 +765,31 @@ def plot_residual_roc(roc: Any, path: str | Path, rate: str = "sample", what: st
     pfa = roc.pfa[rate].estimate
     n = len(roc.thresholds)
     picks = np.unique(np.linspace(0, n - 1, 9).round().astype(int))
+    taken: list[tuple[float, float]] = []
     for lab, c in roc.curves.items():
         y = c[rate].estimate
         extra = f", AUC {roc.auc[lab]:.3f}" if rate == "sample" else ""
         (line,) = ax.plot(pfa, y, lw=1.2, label=f"{lab}{extra}")
-        for i in picks:
-            ax.annotate(
-                f"{roc.thresholds[i]:.3g}",
-                (pfa[i], y[i]),
-                fontsize=6,
-                color=line.get_color(),
-                xytext=(2, -8),
-                textcoords="offset points",
-            )
-    ax.plot([0, 1], [0, 1], color="grey", lw=0.8, ls=":")
-    ax.set_title(f"ROC of {roc.residual} > {roc.threshold} vs NF — {RATE_NAMES[rate]}", fontsize=9)
+        texts = [f"{roc.thresholds[i]:.3g}" for i in picks]
+        _label_spread(ax, pfa[picks], y[picks], texts, line.get_color(), taken, (1.0, 1.0))
+    from matplotlib.patches import Rectangle
+
+    from ehafdi.analysis.roc import Acceptance
+
+    acc = Acceptance()  # the paper's rule (P_D > 0.9, P_FA < 0.1), as for the joint ROCs
+    ax.add_patch(
+        Rectangle(
+            (0, acc.pd_min), acc.pfa_max, 1 - acc.pd_min,
+            facecolor=(0.0, 0.6, 0.0, 0.12), edgecolor="green", lw=1.5,
+            label=f"acceptable ({acc.describe()})",
+        )
+    )  # fmt: skip
+    ax.plot([0, 1], [0, 1], color="grey", lw=0.8, ls=":", label="chance (P_D = P_FA)")
+    ax.set_title(
+        f"ROC of {roc.residual} > {roc.threshold} vs NF — {RATE_NAMES[rate]}; labels: "
+        f"{roc.threshold}",
+        fontsize=9,
+    )
     ax.set_xlabel("P_FA (NF)")
     ax.set_ylabel("P_D")
     ax.grid(alpha=0.3)
