@@ -668,8 +668,10 @@ def plot_roc(study: Any, path: str | Path, rate: str = "sample", what: str = "pa
             hi_x = np.array([p.pfa_hi for p in front])[inside] - fx[inside]
             lo_y = fy[inside] - np.array([p.pd_lo for p in front])[inside]
             hi_y = np.array([p.pd_hi for p in front])[inside] - fy[inside]
+            # the maximum over FAS cases is not inside each case's interval: bars start at 0
+            bars = [np.clip(np.nan_to_num(b), 0.0, None) for b in (lo_x, hi_x, lo_y, hi_y)]
             zoom.errorbar(
-                fx[inside], fy[inside], xerr=[lo_x, hi_x], yerr=[lo_y, hi_y], fmt="o", ms=3,
+                fx[inside], fy[inside], xerr=bars[:2], yerr=bars[2:], fmt="o", ms=3,
                 color="crimson", ecolor="crimson", elinewidth=0.7, capsize=2, zorder=4,
                 label=f"Pareto front, {study.level:.0%} intervals",
             )  # fmt: skip
