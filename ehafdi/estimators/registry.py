@@ -147,6 +147,8 @@ def _validate_class(cls: Any, who: str) -> None:
             f"expected it on its Config class ({name}.Config.PRESETS)"
         )
     for preset in getattr(config, "PRESETS", {}):
+        if preset == "default":  # Config() itself: the contract check builds and names it
+            continue
         try:
             config.preset(preset)
         except Exception as exc:  # a preset that cannot be built is the plugin's bug
