@@ -32,6 +32,7 @@ def register(app: typer.Typer) -> None:
         scheduler: str | None = StudyOptions.scheduler,
         cache_dir: Path | None = StudyOptions.cache_dir,
         plugins: list[Path] | None = StudyOptions.plugins,
+        max_memory: str | None = StudyOptions.max_memory,
     ) -> None:
         """Shortest isolating conjunction per fault group, with exonerations (¬), like Table 3."""
         from ehafdi.errors import ConfigError
@@ -50,7 +51,7 @@ def register(app: typer.Typer) -> None:
         else:
             result = run_study(
                 scenario, runs, fault, residuals, jobs, scheduler, cache_dir, plugins, as_json,
-                logic=True,
+                logic=True, max_memory=max_memory,
             )  # fmt: skip
             study = result.dmatrix
             dm = study.dmatrix
@@ -77,7 +78,7 @@ def register(app: typer.Typer) -> None:
         if as_json:
             echo_json(doc, indent=1)
             return
-        con = stdout_console(width=160)
+        con = stdout_console(width=100)
         con.print(logic_table(logic))
         groups = logic.non_isolable
         if groups:
