@@ -346,7 +346,7 @@ def paper_study(
 
     # 2. D-matrix and logic: the D-matrix study itself
     st.start(stage_names[2])
-    dm = session.dmatrix(runs=dm_runs)
+    dm = session.dmatrix(runs=dm_runs, residuals=list(PAPER_RESIDUALS))  # the paper's ten
     faults = [f for f in PAPER_TABLE2 if f != "NF"]
     paper_logic = derive_logic(
         np.array([PAPER_TABLE2[f] for f in faults]),

@@ -93,7 +93,9 @@ def test_report_agrees_with_dmatrix_and_roc_commands(setup):
 
     res = json.loads((setup["out"] / "report.json").read_text())["meta"]["results"]
     common = setup["common"]
-    code, out, err = run_cli("dmatrix", *common, "--runs", str(RUNS), "--json")
+    # the report is on the paper's ten residuals; dmatrix's default adds the plugins' columns
+    paper_cols = ("--residuals", ",".join(PAPER_RESIDUALS))
+    code, out, err = run_cli("dmatrix", *common, "--runs", str(RUNS), *paper_cols, "--json")
     assert code == 0, err
     dm = json.loads(out)
     assert res["table2"]["matrix"] == dm["matrix"]

@@ -62,7 +62,9 @@ def test_check_jacobians_catches_a_wrong_entry(monkeypatch):
     prm = POSLOOP.get("pack")(SC.plant, cfg)
     x0 = POSLOOP.get("equilibrium")(SC.plant, SC.reference.x0, prm)
     check_jacobians(POSLOOP, x0, SC.reference.x0, np.zeros(2), prm)
-    real = POSLOOP.jacobians
+    from ehafdi.estimators.dekf import _filter
+
+    real = _filter.model_jacobians
 
     def wrong(*a):
         f, A, Fth, Fu = real(*a)
@@ -70,7 +72,7 @@ def test_check_jacobians_catches_a_wrong_entry(monkeypatch):
         A[3, 0] *= 1.01  # a 1 % error in one entry
         return f, A, Fth, Fu
 
-    monkeypatch.setattr(type(POSLOOP), "jacobians", lambda self, *a: wrong(*a))
+    monkeypatch.setattr(_filter, "model_jacobians", wrong)
     with pytest.raises(PluginError, match=r"df/dx\[:, 0\] \(x\) row 3"):
         check_jacobians(POSLOOP, x0, SC.reference.x0, np.zeros(2), prm)
 

@@ -1,7 +1,7 @@
-"""The issue's claims on the default scenario, printed (slow: 400 design runs, NF and every Table 1
+"""The issue's claims on the default scenario, printed (a `study` test, not in CI: 400 design runs, NF and every Table 1
 magnitude on 400 held-out runs; set EHAFDI_TEST_CACHE to a bank directory to reuse the runs).
 
-``pytest -m slow -s tests/study/test_system_default.py`` prints the figures docs/system.md
+``pytest -m study -s tests/study/test_system_default.py`` prints the figures docs/system.md
 records. The assertions are the issue's: F1, F3 and F5 detected and correctly isolated at their
 largest Table 1 magnitude in ≥ 90 % of held-out runs (lower Wilson bound), with the system's NF
 false-alarm rate per run within the budget (upper bound). Whatever the figures are, they are
@@ -39,7 +39,7 @@ def _print(label, study):
             )
 
 
-@pytest.mark.slow
+@pytest.mark.study
 def test_design_then_evaluate_on_held_out_runs(tmp_path):
     cache = os.environ.get("EHAFDI_TEST_CACHE") or tmp_path / "bank"
     with Session(cache_dir=cache) as s:
