@@ -28,6 +28,7 @@ from ehafdi.cli.app import main
 
 ROOT = Path(__file__).resolve().parents[1]
 DH1 = str(ROOT / "hypotheses" / "dh1.hyp")
+PAPER_SYSTEM = str(ROOT / "hypotheses" / "systems" / "paper.toml")
 
 
 class WorkStarted(Exception):
@@ -256,6 +257,26 @@ _NUMBERISH = st.one_of(
     _TEXT,
 )
 COMMANDS: dict[str, list[str]] = {
+    "design": [
+        "--budget",
+        "--rate",
+        "--deadline",
+        "--magnitudes",
+        "--hyp",
+        "--runs",
+        "--out",
+        "--plot",
+    ],
+    "evaluate": [
+        "--faults",
+        "--runs",
+        "--runs-from",
+        "--persist",
+        "--level",
+        "--csv",
+        "--plot",
+    ],
+    "paper": ["--runs", "--out", "--scenario"],
     "simulate": ["--fault", "--seed", "--runs", "--out", "--plot", "--max-memory"],
     "residuals": ["--fault", "--estimators", "--seed", "--runs", "--plot", "--out", "--preset"],
     "dmatrix": ["--runs", "--fault", "--residuals", "--csv", "--plot", "--max-memory"],
@@ -279,6 +300,9 @@ COMMANDS: dict[str, list[str]] = {
     ],
 }
 _BASE = {
+    "design": ["design", "--jobs", "1"],
+    "evaluate": ["evaluate", PAPER_SYSTEM, "--jobs", "1"],
+    "paper": ["paper", "--jobs", "1", "--out", "report-out"],
     "simulate": ["simulate"],
     "residuals": ["residuals", "--jobs", "1"],
     "dmatrix": ["dmatrix", "--jobs", "1"],
