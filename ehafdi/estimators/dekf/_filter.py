@@ -207,9 +207,11 @@ def mm_rows(A, B, out):
 
 @overload(mm_rows)
 def _ov_mm_rows(A, B, out):
+    # the products' own bodies as the implementations: a wrapper calling them would add a call
+    # level (3 arrays passed on) to each of van Loan's ≥ 32 products per step
     if A.ndim == 2:
-        return lambda A, B, out: _matmul_rows(A, B, out)
-    return lambda A, B, out: _mm(A, B, out)
+        return _matmul_rows.py_func
+    return _mm.py_func
 
 
 # --- one filter period of RK4 and its tangent-linear map ------------------------------------------

@@ -61,7 +61,10 @@ def call_aux(model, th, prm, aux):
     raise NotImplementedError("call_aux runs inside numba-compiled code only")
 
 
-@overload(call_fj, inline="always")
+# Not inlined at numba's IR level: an inlined call binds every array argument to a new variable,
+# and the model call between its incref and decref keeps LLVM's refcount pruning from removing
+# them (15 atomic incref/decref pairs per RK4 stage); a plain call borrows its arguments.
+@overload(call_fj)
 def _ov_call_fj(model, x, u, th, aux, prm, f, A, Fth, Fu):
     if isinstance(model, DekfModelType):
         fj = _MODELS[model.model_key].get("fj")
@@ -72,7 +75,7 @@ def _ov_call_fj(model, x, u, th, aux, prm, f, A, Fth, Fu):
         return impl
 
 
-@overload(call_aux, inline="always")
+@overload(call_aux)  # (not inlined: as call_fj)
 def _ov_call_aux(model, th, prm, aux):
     if isinstance(model, DekfModelType):
         fn = _MODELS[model.model_key].get("aux_fn")
