@@ -219,7 +219,10 @@ def test_default_scenario_reproduces_table2_structure(tmp_path):
     from ehafdi.session import Session
     from ehafdi.study.dmatrix import DMATRIX_RUNS
 
-    st = Session(Scenario(), cache_dir=tmp_path, jobs=2).dmatrix(runs=DMATRIX_RUNS)
+    # the paper's ten residuals (the default adds every installed plugin's columns)
+    st = Session(Scenario(), cache_dir=tmp_path, jobs=2).dmatrix(
+        runs=DMATRIX_RUNS, residuals=list(PAPER_RESIDUALS)
+    )
     dm = st.dmatrix
     assert dm.residuals == PAPER_RESIDUALS
     row = {f: dict(zip(dm.residuals, map(int, dm.matrix[i]), strict=True))
