@@ -276,7 +276,6 @@ COMMANDS: dict[str, list[str]] = {
         "--csv",
         "--plot",
     ],
-    "paper": ["--runs", "--out", "--scenario"],
     "simulate": ["--fault", "--seed", "--runs", "--out", "--plot", "--max-memory"],
     "residuals": ["--fault", "--estimators", "--seed", "--runs", "--plot", "--out", "--preset"],
     "dmatrix": ["--runs", "--fault", "--residuals", "--csv", "--plot", "--max-memory"],
@@ -302,7 +301,6 @@ COMMANDS: dict[str, list[str]] = {
 _BASE = {
     "design": ["design", "--jobs", "1"],
     "evaluate": ["evaluate", PAPER_SYSTEM, "--jobs", "1"],
-    "paper": ["paper", "--jobs", "1", "--out", "report-out"],
     "simulate": ["simulate"],
     "residuals": ["residuals", "--jobs", "1"],
     "dmatrix": ["dmatrix", "--jobs", "1"],
