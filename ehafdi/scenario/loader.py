@@ -124,16 +124,20 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     """
     if path is None:
         return Scenario()
+    return scenario_from_toml(read_input_file(path, "scenario"), str(path))
+
+
+def read_input_file(path: str | Path, what: str) -> str:
+    """The UTF-8 text of an input file, or one ConfigError naming it (``what``: "scenario", ...)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        return p.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ConfigError(f"{p}: scenario file not found") from None
+        raise ConfigError(f"{p}: {what} file not found") from None
     except IsADirectoryError:
-        raise ConfigError(f"{p}: expected a scenario TOML file, got a directory") from None
+        raise ConfigError(f"{p}: expected a {what} TOML file, got a directory") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{p}: cannot read the scenario file ({exc})") from None
-    return scenario_from_toml(text, str(p))
+        raise ConfigError(f"{p}: cannot read the {what} file ({exc})") from None
 
 
 def _toml_value(v: Any) -> str:

@@ -638,16 +638,10 @@ def load_system(path: str | Path, residuals: Collection[str] | None = PAPER_RESI
     ConfigError, HypothesisError
         As :func:`system_from_toml`; also a missing or unreadable file.
     """
+    from ehafdi.scenario.loader import read_input_file
+
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: system file not found") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{p}: expected a system TOML file, got a directory") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{p}: cannot read the system file ({exc})") from None
-    return system_from_toml(text, str(p), residuals, p.parent)
+    return system_from_toml(read_input_file(p, "system"), str(p), residuals, p.parent)
 
 
 # --- writing --------------------------------------------------------------------------------
