@@ -105,10 +105,12 @@ def register(app: typer.Typer) -> None:
 
         for h in hyp or ():
             if not h.is_file():
-                raise ConfigError(f"--hyp {h}: no such file")
+                raise ConfigError(f"--hyp {str(h)!r}: no such file")
         for path, flag in ((out, "--out"), (plot, "--plot")):
             if path is not None and not path.parent.is_dir():
-                raise ConfigError(f"{flag} {path}: the folder {path.parent} does not exist")
+                raise ConfigError(
+                    f"{flag} {str(path)!r}: the folder {str(path.parent)!r} does not exist"
+                )
         options = DesignOptions(
             budget=budget,
             rate=rate,
