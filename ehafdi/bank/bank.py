@@ -30,10 +30,9 @@ import hashlib
 import inspect
 import json
 import os
-import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import BrokenExecutor, Executor, Future, as_completed
-from dataclasses import asdict, dataclass, is_dataclass, replace
+from dataclasses import asdict, dataclass, is_dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -41,12 +40,11 @@ from typing import Any
 import numpy as np
 
 from ehafdi.bank.cache import Chunk, ChunkHeader, ChunkStore, resolve_cache_dir
+from ehafdi.bank.compute import compute_chunks, plant_group, warm_up
 from ehafdi.bank.executors import InlineExecutor
 from ehafdi.bank.validate import check_residuals, expected_chunk
-from ehafdi.errors import ConfigError, EhafdiError, ExecutorError, PluginError
+from ehafdi.errors import ConfigError, ExecutorError, PluginError
 from ehafdi.estimators.base import Estimator
-from ehafdi.estimators.checks import validate_output
-from ehafdi.plant.sensors import plant_case, sensor_biased
 from ehafdi.progress import Progress
 from ehafdi.scenario import FAULTS, NF, FaultCase, Scenario
 from ehafdi.signals import SignalSet
@@ -231,110 +229,6 @@ def entry_key(
         "content": _jsonable(content),
     }
     return key, info
-
-
-# --- the worker -----------------------------------------------------------------------------------
-
-_WORKER_LOCK = (
-    threading.Lock()
-)  # one chunk at a time per process (numba's workqueue is not reentrant)
-
-
-def compute_chunks(
-    scenario: Scenario,
-    runs: tuple[int, ...],
-    parts: tuple[tuple[FaultCase, tuple[Estimator, ...]], ...],
-) -> list[list[tuple[tuple[str, ...], np.ndarray, float, float]]]:
-    """Simulate ``runs`` once and compute the residuals of several cases that share that plant.
-
-    Every case in ``parts`` must have the same :func:`plant_case`: the plant is simulated once
-    and a sensor-bias case gets NF's measurements with its bias added (:func:`sensor_biased`).
-    A pure function of its arguments (the plant's random streams are keyed by scenario seed and
-    run index), so any executor, any worker and any order give the same bits.
-
-    Returns
-    -------
-    list (one per part) of lists (one per estimator) of (names, values, dt, t0)
-    """
-    from ehafdi.plant import simulate
-
-    base = {plant_case(case) for case, _ in parts}
-    if len(base) != 1:
-        raise ValueError(f"cases {[c.label for c, _ in parts]} do not share one plant simulation")
-    with _WORKER_LOCK:
-        sim = simulate(scenario, fault=base.pop(), runs=list(runs))
-        meas = [
-            sim.measurements if plant_case(case) == case  # else a sensor bias on the NF plant
-            else sensor_biased(scenario, case, sim.measurements)
-            for case, _ in parts
-        ]  # fmt: skip
-        # each estimator once over all the cases that need it (Estimator.run_many: the cases
-        # agree up to the fault's onset, and an estimator may filter that prefix only once)
-        res: dict[tuple[int, int], SignalSet] = {}
-        for est in {id(e): e for _, ests in parts for e in ests}.values():
-            need = [i for i, (_, ests) in enumerate(parts) if any(e is est for e in ests)]
-            for i, r in zip(need, _run_many(est, [meas[i] for i in need]), strict=True):
-                res[i, id(est)] = validate_output(est, meas[i], r, origin=_origin(est))
-        return [
-            [
-                (tuple(r.names), np.ascontiguousarray(r.values, dtype=np.float64), r.dt, r.t0)
-                for r in (res[i, id(e)] for e in ests)
-            ]
-            for i, (_, ests) in enumerate(parts)
-        ]
-
-
-def _origin(est: Estimator) -> str:
-    """Where an estimator's class comes from, for a message: its source file or its module."""
-    src = inspect.getsourcefile(type(est))
-    return src or f"module {type(est).__module__}"
-
-
-def _run_many(est: Estimator, measurements: list[SignalSet]) -> list[SignalSet]:
-    """``est.run_many``; anything but an ehafdi error becomes a PluginError naming the plugin."""
-    try:
-        out = est.run_many(measurements)
-    except EhafdiError:
-        raise
-    except Exception as exc:
-        raise PluginError(
-            f"estimator {est.name} (plugin {_origin(est)}): run() raised "
-            f"{type(exc).__name__}: {exc}"
-        ) from None
-    if not isinstance(out, list | tuple) or len(out) != len(measurements):
-        raise PluginError(
-            f"estimator {est.name} (plugin {_origin(est)}): run_many() must return one "
-            f"SignalSet per measurement set ({len(measurements)})"
-        )
-    return list(out)
-
-
-def warm_up(scenario: Scenario, estimators: tuple[Estimator, ...], part: str, n_runs: int) -> None:
-    """Compile ``part`` ("plant" or "estimators") in this worker, or load it from numba's cache.
-
-    A few samples of ``n_runs`` runs (a chunk's: the batch size picks the kernel, e.g. the dual
-    EKF's SIMD lanes from 3 runs on) on short copies of the real inputs, so the kernels compiled
-    are the ones the real chunks use. :meth:`ResidualBank._run` sends one call per part to the
-    workers before the chunks: on a cold numba cache each part is compiled once, in one worker
-    (about 14 s of CPU each), and the other workers load it from the cache, instead of every
-    worker compiling both at the same time. Best effort: a failure here is left for the real
-    chunk to report.
-    """
-    from ehafdi.plant import MEASUREMENTS, simulate
-
-    with _WORKER_LOCK:
-        try:
-            if part == "plant":
-                short = replace(scenario.timing, t_end=0.02, steady_start=0.01)
-                simulate(replace(scenario, timing=short), NF, runs=n_runs)
-            else:
-                dt = 1.0 / scenario.timing.output_rate
-                shape = (n_runs, len(MEASUREMENTS), 20)
-                meas = SignalSet(MEASUREMENTS, np.zeros(shape), dt, 0.0)
-                for est in estimators:
-                    est.run_many([meas, meas])
-        except Exception:  # the real computation reports it
-            pass
 
 
 # --- the bank -------------------------------------------------------------------------------------
@@ -546,9 +440,10 @@ class ResidualBank:
                         continue
                     if not fill and self._read(key, c, est) is not None:
                         continue
-                    # one task per plant simulation: NF and the sensor biases F1–F3 share one
-                    base = plant_case(case)
-                    tkey = (_digest([scenario_fingerprint(req.scenario), base.label]), c)
+                    # one task per plant simulation (compute.plant_group): NF and the sensor
+                    # biases F1–F3 share one
+                    group = plant_group(case)
+                    tkey = (_digest([scenario_fingerprint(req.scenario), group]), c)
                     runs = tuple(range(c * self.chunk_runs, (c + 1) * self.chunk_runs))
                     task = tasks.setdefault(tkey, _Task(req.scenario, c, runs, {}))
                     ests = task.parts.setdefault(case, [])
