@@ -16,7 +16,7 @@ from typing import Any
 
 import typer
 
-from ehafdi.cli._common import echo_json, make_session, stdout_console
+from ehafdi.cli._common import MAX_MEMORY_HELP, echo_json, make_session, stdout_console
 
 __all__ = ["StageProgress", "register"]
 
@@ -129,6 +129,7 @@ def register(app: typer.Typer) -> None:
             help="Write into a folder holding other files (they are kept, never deleted).",
         ),
         cache_dir: Path | None = typer.Option(None, "--cache-dir", help="Residual bank directory."),
+        max_memory: str | None = typer.Option(None, "--max-memory", help=MAX_MEMORY_HELP),
     ) -> None:
         """Recompute the paper's tables, figures and claims into one report (HTML, MD, CSV, JSON)."""
         from ehafdi.errors import ConfigError
@@ -138,13 +139,23 @@ def register(app: typer.Typer) -> None:
         if runs is not None and runs < 2:
             raise ConfigError(f"--runs {runs}: expected an integer >= 2 (intervals need two runs)")
         session = make_session(
-            scenario=scenario, cache_dir=cache_dir, jobs=jobs, scheduler=scheduler
+            scenario=scenario,
+            cache_dir=cache_dir,
+            jobs=jobs,
+            scheduler=scheduler,
+            max_memory=max_memory,
         )
         paper_cases(session.scenario)  # every fault case the report needs, before any work
-        check_out_dir(out, force=force)
         t0 = time.perf_counter()
         with session, StageProgress(disable=as_json) as progress:
-            study = paper_study(session, PaperOptions(runs=runs), progress=progress)
+            # the sizes and every input are checked first, then the output folder, then the
+            # bank is touched
+            study = paper_study(
+                session,
+                PaperOptions(runs=runs),
+                progress=progress,
+                ready=lambda: check_out_dir(out, force=force),
+            )
         report, files = write_paper_report(study, out, force=force)
         if as_json:
             echo_json(json.loads((out / "report.json").read_text()))

@@ -26,6 +26,7 @@ __all__ = [
     "MC_SPREAD",
     "VERDICT_RULE",
     "AllEqual",
+    "AllReach",
     "Assessment",
     "Check",
     "Claim",
@@ -225,6 +226,37 @@ class ReachesRegion:
             f"{word}: {label}: P_D {fmt(d.value)} [{fmt(d.lo)}, {fmt(d.hi)}], "
             f"P_FA {fmt(f.value)} [{fmt(f.lo)}, {fmt(f.hi)}]",
         )
+
+
+@dataclass(frozen=True)
+class AllReach:
+    """Every cell has P_D > ``pd_min`` and P_FA < ``pfa_max`` (estimates): ``cells`` are
+    ``(label, pd_key, pfa_key)``; ``what`` names the rate read as P_D (e.g. correct isolation).
+    """
+
+    cells: tuple[tuple[str, str, str], ...]
+    pd_min: float = 0.9
+    pfa_max: float = 0.1
+    what: str = "P_D"
+
+    def describe(self) -> str:
+        return f"every cell with {self.what} > {self.pd_min:g} and P_FA < {self.pfa_max:g}"
+
+    def check(self, evidence: Mapping[str, Quantity]) -> Check:
+        rows = []
+        for label, kd, kf in self.cells:
+            d, f = _get(evidence, kd), _get(evidence, kf)
+            rows.append((label, d, f, d.value > self.pd_min and f.value < self.pfa_max))
+        if not rows:
+            raise Missing("cells")
+        bad = [r for r in rows if not r[3]]
+        shown = bad or rows
+        detail = "; ".join(
+            f"{lab}: {self.what} {fmt(d.value)} [{fmt(d.lo)}, {fmt(d.hi)}], P_FA {fmt(f.value)}"
+            for lab, d, f, _ in shown
+        )
+        head = f"{len(rows) - len(bad)} of {len(rows)} meet it"
+        return Check(not bad, f"{head}: {detail}", {"meet": len(rows) - len(bad)})
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MAX_POINTS", "joint_roc_figure", "residual_grid_figure", "residual_roc_figure"]
+__all__ = [
+    "MAX_POINTS",
+    "confusion_figure",
+    "joint_roc_figure",
+    "residual_grid_figure",
+    "residual_roc_figure",
+    "small_faults_figure",
+]
 
 MAX_POINTS = 1500
 """Samples drawn per residual line (every k-th sample, k = ceil(n / MAX_POINTS))."""
@@ -177,4 +184,70 @@ def residual_roc_figure(roc: Any, title: str) -> Any:
     ax.grid(alpha=0.3, lw=0.5)
     ax.legend(fontsize=6, loc="lower right")
     fig.subplots_adjust(left=0.12, right=0.97, bottom=0.13, top=0.9)
+    return fig
+
+
+def confusion_figure(evaluation: Any) -> Any:
+    """The assembled system's run confusion matrix: modes (rows) × decisions (columns), the
+    share of runs in each cell written in it."""
+    m = evaluation.run_matrix()
+    rows = [md.label for md in evaluation.modes]
+    cols = list(evaluation.columns)
+    fig = _fig(0.9 * len(cols) + 1.6, 0.42 * len(rows) + 1.1)
+    ax = fig.subplots()
+    ax.imshow(m, vmin=0.0, vmax=1.0, cmap="Blues", aspect="auto")
+    for i in range(m.shape[0]):
+        for j in range(m.shape[1]):
+            v = m[i, j]
+            ax.text(
+                j,
+                i,
+                f"{v:.2f}",
+                ha="center",
+                va="center",
+                fontsize=7,
+                color="white" if v > 0.6 else "black",
+            )
+    ax.set_xticks(range(len(cols)), cols, fontsize=7)
+    ax.set_yticks(range(len(rows)), rows, fontsize=7)
+    ax.set_xlabel("decision (share of runs)", fontsize=7)
+    ax.set_ylabel("true mode", fontsize=7)
+    ax.set_title(f"{evaluation.system}: run confusion matrix, held-out", fontsize=8)
+    fig.subplots_adjust(left=0.22, right=0.98, bottom=0.16, top=0.88)
+    return fig
+
+
+def small_faults_figure(matched: Any, labels: Sequence[str]) -> Any:
+    """Per-run P_D (Wilson bars) and median delay against the F1 magnitude, one line per
+    detector at its matched point (``matched``: name → MatchedPoint)."""
+    fig = _fig(8.4, 3.4)
+    ax_pd, ax_d = fig.subplots(1, 2)
+    mags = np.array([float(lab.split("=")[1]) for lab in labels])
+    for k, (name, mp) in enumerate(matched.items()):
+        if not mp.thresholds:
+            continue
+        th = ", ".join(f"{a} = {v:g}" for a, v in mp.thresholds.items())
+        est = np.array([mp.pd[lab][0] for lab in labels])
+        lo = np.array([mp.pd[lab][1] for lab in labels])
+        hi = np.array([mp.pd[lab][2] for lab in labels])
+        x = mags + (k - 1) * 0.0015  # a small offset so the bars do not overlap
+        ax_pd.errorbar(
+            x, est, yerr=[est - lo, hi - est], marker="o", ms=3, lw=1, capsize=2,
+            label=f"{name} ({th}; P_FA {mp.pfa:.3f})",
+        )  # fmt: skip
+        med = np.array([mp.delay[lab][0] for lab in labels])
+        ax_d.plot(mags, med, marker="o", ms=3, lw=1, label=name)
+    ax_pd.axhline(0.9, color="green", lw=0.7, ls="--")
+    ax_pd.set_xlabel("F1 magnitude [V]", fontsize=7)
+    ax_pd.set_ylabel("P_D per run", fontsize=7)
+    ax_pd.set_ylim(-0.02, 1.05)
+    ax_pd.legend(fontsize=5.5, loc="lower right")
+    ax_d.set_xlabel("F1 magnitude [V]", fontsize=7)
+    ax_d.set_ylabel("median delay from onset [s]", fontsize=7)
+    ax_d.set_ylim(bottom=0)
+    ax_d.legend(fontsize=6)
+    for ax in (ax_pd, ax_d):
+        ax.tick_params(labelsize=6)
+        ax.grid(alpha=0.3, lw=0.5)
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.14, top=0.95, wspace=0.22)
     return fig

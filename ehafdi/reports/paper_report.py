@@ -26,6 +26,7 @@ from ehafdi.paper import TABLE6_FAS as _T6FAS
 from ehafdi.reports.paper_claims import (
     VERDICT_RULE,
     AllEqual,
+    AllReach,
     Claim,
     Exceeds,
     IsolatesGroup,
@@ -471,6 +472,10 @@ def build_claims(study: Any) -> tuple[Claim, ...]:
             ev,
         )
     )
+    n += 1
+    sc = _system_claim(study, n)
+    if sc is not None:
+        claims.append(sc)
     return tuple(claims)
 
 
@@ -1040,6 +1045,241 @@ def _dh2_section(study: Any, out: Path) -> Section:
     return Section("dh2", "DH2: Figures 12 and 13", tuple(blocks), "§4.3, Eq. 4")
 
 
+# --- the assembled system and the small-fault comparison ------------------------------------
+
+
+def _iv3(iv: Any) -> tuple[float, float, float]:
+    return (float(iv.estimate), float(iv.lo), float(iv.hi))
+
+
+def _delay_text(d: Any) -> str:
+    med, p90 = float(d.median), float(d.p90)
+    if not math.isfinite(med):
+        return "–"
+    return f"{med:.2f} / {p90:.2f} s"
+
+
+def _own_groups(system: Any) -> tuple[str, ...]:
+    """Faults the system gives a group of their own (the ones it claims to isolate)."""
+    return tuple(d.group[0] for d in system.detectors if len(d.group) == 1)
+
+
+def _system_claim(study: Any, n: int) -> Claim | None:
+    es = study.system_eval
+    if es is None or es.held_out.nf is None:
+        return None
+    ho = es.held_out
+    nf = ho.nf
+    ev = {
+        "sys.NF.fa": _q(
+            "sys.NF.fa",
+            f"per-run false-alarm rate of the system under NF ({nf.n_runs} held-out runs)",
+            _iv3(nf.detected),
+        )
+    }
+    own = _own_groups(es.system)
+    cells = []
+    for m in ho.modes:
+        if m.is_nominal or m.fault not in own:
+            continue
+        k = f"sys.{m.label}.correct"
+        ev[k] = _q(k, f"correct isolation of {m.label} per run (held-out)", _iv3(m.correct))
+        cells.append((m.label, k, "sys.NF.fa"))
+    if not cells:
+        return None
+    return Claim(
+        f"C{n}",
+        f"Of the five faults, three are isolated ({', '.join(own)}); F2 and F4 only as one "
+        "group — by the assembled system, on runs its design never saw",
+        "§1, §4.2",
+        "system",
+        AllReach(tuple(cells), what="correct isolation"),
+        ev,
+    )
+
+
+def _system_section(study: Any, out: Path) -> Section:
+    from ehafdi.reports.paper_figures import confusion_figure
+
+    es = study.system_eval
+    ho = es.held_out
+    sysm = es.system
+    first, per = ho.runs
+    design = sysm.design
+    det_rows = tuple(
+        (
+            Cell(d.name, d.name, "head"),
+            d.label,
+            Cell(f"`{d.expression}`", d.expression),
+            ", ".join(f"{k} = {v:g}" for k, v in d.thresholds.items()),
+        )
+        for d in sysm.detectors
+    )
+    t_det = Table(
+        "system-detectors",
+        f"The system `{_hyp_name(str(sysm.path or sysm.name))}`: one detector per group",
+        ("detector", "group", "hypothesis", "thresholds"),
+        det_rows,
+        note=(
+            f"Designed by `ehafdi design` on runs {design.describe()}."
+            if design is not None
+            else ""
+        ),
+    )
+    cols = ho.columns
+    conf_rows = []
+    for m in ho.modes:
+        row = [Cell(m.label, m.label, "head")]
+        right = set(sysm.correct_columns(m.fault)) if not m.is_nominal else {0}
+        for i, _ in enumerate(cols):
+            v, lo, hi = (float(m.run.estimate[i]), float(m.run.lo[i]), float(m.run.hi[i]))
+            mark = "ok" if i in right and v >= 0.5 else ""
+            row.append(Cell(f"{fmt(v)} [{fmt(lo, 2)}, {fmt(hi, 2)}]", v, mark))
+        conf_rows.append(tuple(row))
+    t_conf = Table(
+        "system-confusion",
+        "Run confusion matrix: the share of runs decided for each group [95 % Wilson]",
+        ("mode", *cols),
+        tuple(conf_rows),
+        note="A run's decision is its first diagnosis other than NF (held for the system's "
+        f"persistence, {ho.persistence} sample(s)) in [{ho.windows['window'][0]:g} s, "
+        f"{ho.windows['window'][1]:g} s); green: the correct decision.",
+    )
+    mode_rows = []
+    for m in ho.modes:
+        d = _iv3(m.detected)
+        c = _iv3(m.correct) if m.correct is not None else (math.nan,) * 3
+        w = _iv3(m.wrong) if m.wrong is not None else (math.nan,) * 3
+        mode_rows.append(
+            (
+                Cell(m.label, m.label, "head"),
+                m.n_runs,
+                Cell(_civ(d), d[0]),
+                Cell(_civ(c) if m.correct is not None else "–", c[0]),
+                Cell(_civ(w) if m.wrong is not None else "–", w[0]),
+                Cell(_delay_text(m.delay), float(m.delay.median)),
+                Cell(_delay_text(m.t_it) if m.t_it is not None else "–", None),
+            )
+        )
+    t_modes = Table(
+        "system-modes",
+        "Per mode: detection (false alarm under NF), correct and wrong isolation, delays",
+        (
+            "mode",
+            "runs",
+            "P_D (NF: P_FA) per run [95 %]",
+            "correct isolation [95 %]",
+            "wrong isolation [95 %]",
+            "delay to detection, median / p90",
+            "delay to permanent correct isolation, median / p90",
+        ),
+        tuple(mode_rows),
+        note="Delays from the fault onset, over the runs where they exist. Intervals: Wilson.",
+    )
+    fah = ho.false_alarms_per_hour or {}
+    nf = ho.nf
+    blocks: list[Any] = [
+        Text(
+            f"`{_hyp_name(str(sysm.path or sysm.name))}` evaluated as a whole "
+            "(`ehafdi.study.evaluate.evaluate_study`, the code path of `ehafdi evaluate`) on "
+            f"**held-out runs {first}–{first + per - 1}** ({per} per mode), disjoint from its "
+            f"design runs{' ' + design.describe() if design is not None else ''}. **A reduced "
+            "set of modes**: NF and each fault's largest Table 1 magnitude ("
+            + ", ".join(m.label for m in ho.modes if not m.is_nominal)
+            + "), not NF + 25 cases × 400 runs, which would not fit the report's time budget "
+            "(`ehafdi evaluate` computes the full set). These runs share no bank entry with the "
+            "rest of the report: its ROC runs start at 0, inside the design block."
+        ),
+        Text(
+            f"**False alarms (NF): {_civ(_iv3(nf.detected))} per run**, i.e. "
+            f"{fah.get('estimate', math.nan):.1f} [{fah.get('lo', math.nan):.1f}, "
+            f"{fah.get('hi', math.nan):.1f}] per hour of operation."
+            + (
+                ""
+                if es.scenario_matches in (None, True)
+                else " **The scenario is not the one the system was designed for** (its "
+                "fingerprint differs): the thresholds were chosen on other runs' statistics."
+            )
+        )
+        if nf is not None
+        else Text("No NF mode evaluated."),
+        t_det,
+        t_conf,
+        t_modes,
+        save_figure(
+            confusion_figure(ho),
+            out,
+            "system-confusion",
+            f"The assembled system's run confusion matrix on held-out runs {first}–"
+            f"{first + per - 1} (share of runs per decision; rows: the true mode).",
+        ),
+    ]
+    return Section("system", "The assembled system on held-out runs", tuple(blocks), "§4.2, §5")
+
+
+def _small_section(study: Any, out: Path) -> Section:
+    from ehafdi.reports.paper_figures import small_faults_figure
+    from ehafdi.study.paper_report import SMALL_PFA
+
+    matched = study.matched
+    studies = study.small_faults
+    first = next(iter(studies.values()))
+    labels = [g.target for g in first.grids]
+    rows, drows = [], []
+    for name, mp in matched.items():
+        th = ", ".join(f"{k} = {v:g}" for k, v in mp.thresholds.items()) or "none under the cap"
+        pfa = (mp.pfa, mp.pfa_lo, mp.pfa_hi)
+        row = [Cell(name, name, "head"), th, Cell(_civ(pfa), mp.pfa)]
+        drow = [Cell(name, name, "head")]
+        for lab in labels:
+            p = mp.pd.get(lab, (math.nan,) * 3)
+            mark = "ok" if p[0] > 0.9 else ""
+            row.append(Cell(_civ(p), p[0], mark))
+            d = mp.delay.get(lab, (math.nan, math.nan))
+            drow.append(Cell(f"{d[0]:.2f} / {d[1]:.2f} s" if math.isfinite(d[0]) else "–", d[0]))
+        rows.append(tuple(row))
+        drows.append(tuple(drow))
+    t_pd = Table(
+        "small-faults-pd",
+        f"P_D per run at a matched per-run P_FA ≤ {SMALL_PFA:g} (NF), one point per detector",
+        ("detector", "point", "P_FA per run [95 %]", *(f"P_D {lab}" for lab in labels)),
+        tuple(rows),
+        note="Intervals: Wilson over runs. Green: P_D > 0.9.",
+    )
+    t_delay = Table(
+        "small-faults-delay",
+        "Detection delay at the same points: median / p90 from the onset, over detected runs",
+        ("detector", *labels),
+        tuple(drows),
+    )
+    hyps = "; ".join(f"{s.name}: `{s.expression}`" for s in studies.values())
+    small = [lab for lab in labels if float(lab.split("=")[1]) <= 0.05 + 1e-12]
+    blocks = [
+        Text(
+            f"The paper's DH1 beside two sequential detectors of ours (not the paper's; "
+            f"`hypotheses/cusum_f1.hyp`, `hypotheses/glr_f1.hyp`): {hyps}. The same "
+            f"{first.runs} runs per case as the rest of the report (runs 0–{first.runs - 1}, "
+            "read from the bank entries the ROC stages use). Per run: at least one alarm in "
+            f"[{first.windows['run'][0]:g} s, {first.windows['run'][1]:g} s). **The matched "
+            f"point**: each detector at its one grid point with per-run P_FA ≤ {SMALL_PFA:g} "
+            f"that maximises P_D summed over the small magnitudes ({', '.join(small)}); ties: "
+            "P_D over every magnitude, then the smaller P_FA — one threshold for every "
+            "magnitude, as a deployed detector has."
+        ),
+        t_pd,
+        t_delay,
+        save_figure(
+            small_faults_figure(matched, labels),
+            out,
+            "small-faults",
+            f"P_D per run (left, 95 % Wilson bars) and median detection delay (right) against "
+            f"the F1 magnitude, each detector at its matched point (per-run P_FA ≤ "
+            f"{SMALL_PFA:g}).",
+        ),
+    ]
+    return Section("small", "Small faults: DH1 against CUSUM and GLR", tuple(blocks), "ours")
+
+
 def _k3_section(study: Any) -> Section:
 
     dm = study.dmatrix.dmatrix
@@ -1128,6 +1368,18 @@ def _results(study: Any) -> dict[str, Any]:
             "cells": cells,
         },
         "auc": {r: dict(roc.auc) for r, roc in study.residual_rocs.items()},
+        "small_faults": {
+            name: {
+                "pfa_max": mp.pfa_max,
+                "thresholds": dict(mp.thresholds),
+                "pfa": [mp.pfa, mp.pfa_lo, mp.pfa_hi],
+                "pd": {k: list(v) for k, v in mp.pd.items()},
+                "delay_median_p90_s": {k: list(v) for k, v in mp.delay.items()},
+                "candidates": mp.candidates,
+            }
+            for name, mp in study.matched.items()
+        },
+        "system": None if study.system_eval is None else study.system_eval.as_dict(),
     }
 
 
@@ -1157,6 +1409,8 @@ def build_report(study: Any, out_dir: str | Path, meta: Mapping[str, Any] | None
         _table6_section(study, out),
         _dh2_section(study, out),
         _k3_section(study),
+        *((_small_section(study, out),) if study.matched else ()),
+        *((_system_section(study, out),) if study.system_eval is not None else ()),
         _about_section(meta),
     )
     lead = (

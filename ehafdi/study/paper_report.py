@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import platform
 import subprocess
@@ -68,10 +69,34 @@ DH2_TARGETS = tuple(FaultCase(*c) for c in _DH2)
 
 
 def hypotheses_dir() -> Path:
-    """The shipped ``hypotheses/`` folder (beside the package in a source checkout or sdist)."""
+    """The shipped ``hypotheses/`` folder: beside the package (a source checkout or sdist), else
+    ``./hypotheses`` in the current folder (an installed wheel run from a checkout)."""
     import ehafdi
 
-    return Path(ehafdi.__file__).resolve().parent.parent / "hypotheses"
+    beside = Path(ehafdi.__file__).resolve().parent.parent / "hypotheses"
+    if beside.is_dir():
+        return beside
+    here = Path.cwd() / "hypotheses"
+    return here if here.is_dir() else beside
+
+
+SYSTEM_FILE = "systems/paper.toml"
+"""The paper's assembled system (relative to the hypotheses folder): DH1, DH2, F3, F5."""
+
+EVAL_RUNS = 200
+"""Held-out runs per mode of the system evaluation (at most ``runs``): NF and each fault's largest
+Table 1 magnitude. 200 runs give Wilson half-widths of at most ±0.07 and keep the cold report
+inside its budget (the full ``ehafdi evaluate`` is NF + 25 cases × 400 runs)."""
+
+SMALL_F1 = RESIDUAL_ROC_MAGNITUDES
+"""F1 magnitudes of the small-fault comparison (DH1 against the sequential detectors)."""
+
+SMALL_PFA = 0.05
+"""The per-run false-alarm rate the small-fault comparison matches: each detector at its one
+threshold point with per-run P_FA (NF) ≤ this (paper.toml's design budget per run)."""
+
+SMALL_HYPS = ("dh1", "cusum_f1", "glr_f1")
+"""The detectors of the small-fault comparison (the paper's DH1, our CUSUM and GLR)."""
 
 
 @dataclass(frozen=True)
@@ -88,13 +113,20 @@ class PaperOptions:
     figure_run
         The run drawn in the residual figures.
     hyp_dir
-        Where ``dh1.hyp``, ``dh1_mean.hyp``, ``dh2.hyp``, ``dh2_abs.hyp`` are read from.
+        Where ``dh1.hyp``, ``dh1_mean.hyp``, ``dh2.hyp``, ``dh2_abs.hyp``, ``cusum_f1.hyp``,
+        ``glr_f1.hyp`` and ``systems/paper.toml`` are read from.
+    eval_runs
+        Held-out runs per mode of the system evaluation (default ``min(EVAL_RUNS, runs)``).
+    eval_runs_from
+        Their first run index (default :data:`ehafdi.study.evaluate.EVALUATION_RUNS_FROM`).
     """
 
     runs: int | None = None
     dmatrix_runs: int | None = None
     figure_run: int = 0
     hyp_dir: Path | None = None
+    eval_runs: int | None = None
+    eval_runs_from: int | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,6 +137,88 @@ class ResidualFigure:
     case: FaultCase
     study: Any  # ehafdi.study.residuals.ResidualStudy
     in_table1: bool
+
+
+@dataclass(frozen=True, eq=False)
+class MatchedPoint:
+    """One detector at the threshold point the small-fault comparison picks for it.
+
+    Attributes
+    ----------
+    name
+        The hypothesis (``DH1``, ``CUSUM_F1``, ``GLR_F1``).
+    thresholds
+        The point (threshold name → value); empty when no point meets ``pfa_max``.
+    pfa, pfa_lo, pfa_hi
+        Per-run false-alarm rate under NF with its Wilson interval.
+    pd
+        Target label → (P_D, lo, hi) per run (Wilson).
+    delay
+        Target label → (median, p90) detection delay [s] from the onset, over detected runs.
+    pfa_max
+        The cap on the per-run P_FA estimate.
+    candidates
+        Grid points under the cap.
+    """
+
+    name: str
+    thresholds: Mapping[str, float]
+    pfa: float
+    pfa_lo: float
+    pfa_hi: float
+    pd: Mapping[str, tuple[float, float, float]]
+    delay: Mapping[str, tuple[float, float]]
+    pfa_max: float
+    candidates: int
+
+
+def matched_point(study: Any, pfa_max: float, small: Sequence[str]) -> MatchedPoint:
+    """The one grid point of ``study`` (a per-run ROC over F1 magnitudes against NF) whose
+    per-run P_FA estimate is ≤ ``pfa_max`` and whose summed per-run P_D over the ``small``
+    targets is largest (ties: the larger P_D summed over every target, then the smaller P_FA,
+    then the first in grid order).
+
+    One point for every magnitude, as a deployed detector has one threshold.
+    """
+    g0 = study.grids[0]
+    pfa = g0.pfa("run")
+    ok = pfa.estimate <= pfa_max + 1e-12
+    n_ok = int(np.count_nonzero(ok))
+    if n_ok == 0:
+        nan = float("nan")
+        return MatchedPoint(study.name, {}, nan, nan, nan, {}, {}, pfa_max, 0)
+    s_small = np.zeros(pfa.estimate.shape)
+    s_all = np.zeros(pfa.estimate.shape)
+    for g in study.grids:
+        s_all = s_all + g.pd("run").estimate
+        if g.target in small:
+            s_small = s_small + g.pd("run").estimate
+    flat = np.flatnonzero(ok.ravel())
+    # lexicographic: largest small-fault P_D, then all-target P_D, then smallest P_FA
+    keys = np.lexsort(
+        (flat, pfa.estimate.ravel()[flat], -s_all.ravel()[flat], -s_small.ravel()[flat])
+    )
+    idx = np.unravel_index(int(flat[keys[0]]), pfa.estimate.shape)
+    th = {a: float(v[i]) for a, v, i in zip(g0.axes, g0.values, idx, strict=True)}
+    pd, delay = {}, {}
+    for g in study.grids:
+        iv = g.pd("run")
+        pd[g.target] = (float(iv.estimate[idx]), float(iv.lo[idx]), float(iv.hi[idx]))
+        d = g.detection.delays
+        delay[g.target] = (
+            (float(d.median[idx]), float(d.p90[idx])) if d is not None else (np.nan, np.nan)
+        )
+    return MatchedPoint(
+        study.name,
+        th,
+        float(pfa.estimate[idx]),
+        float(pfa.lo[idx]),
+        float(pfa.hi[idx]),
+        pd,
+        delay,
+        pfa_max,
+        n_ok,
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,9 +240,13 @@ class PaperStudy:
     dh2_abs: Any
     k3_sign: Mapping[str, float]
     hyp_paths: Mapping[str, str]
+    small_faults: Mapping[str, Any] = field(default_factory=dict)  # name → RocStudy over SMALL_F1
+    matched: Mapping[str, MatchedPoint] = field(default_factory=dict)
+    system_eval: Any = None  # ehafdi.study.evaluate.EvaluateStudy (held-out runs)
     timings: Mapping[str, float] = field(default_factory=dict)
     runs_computed: int = 0
     stage_runs: Mapping[str, int] = field(default_factory=dict)  # case-runs computed per stage
+    memo: Mapping[str, Any] = field(default_factory=dict)  # residual reads served / made
     git_commit: str | None = None  # HEAD (+dirty) of the source checkout when the study started
     meta: Mapping[str, Any] = field(default_factory=dict)  # study_meta(): provenance
 
@@ -159,25 +277,33 @@ def paper_cases(scenario: Scenario) -> list[FaultCase]:
     return out
 
 
+def eval_cases() -> tuple[FaultCase, ...]:
+    """The system evaluation's fault modes: each fault's largest Table 1 magnitude."""
+    return tuple(FaultCase(c, FAULTS[c].largest) for c in FAULTS)
+
+
 class _Stages:
     """Progress over the whole report: ``progress(stage, runs_done, runs_total)``, where the
-    runs are case-runs the bank computes (0 of 0 on a warm bank) and ``stage`` reads
+    runs are case-runs the bank computes (0 of 0 on a warm bank: every run the report reads is
+    computed in its first bank call, whose total the bank reports) and ``stage`` reads
     ``"k/n name"``."""
 
-    def __init__(self, progress: Progress | None, names: Sequence[str], total_runs: int):
-        self.progress, self.names, self.total = progress, list(names), total_runs
+    def __init__(self, progress: Progress | None, names: Sequence[str]):
+        self.progress, self.names, self.total = progress, list(names), 0
         self.base = 0  # runs done by the finished stages
         self.current = ""
         self.timings: dict[str, float] = {}
         self.runs: dict[str, int] = {}  # case-runs the bank computed in each stage
         self._t0 = 0.0
         self._last = 0
+        self.known = False  # the total is known once the bank reported it or a stage finished
 
     def start(self, name: str) -> None:
         self.current = f"{self.names.index(name) + 1}/{len(self.names)} {name}"
         self._t0 = time.perf_counter()
         self._last = 0
-        self.emit(0)
+        if self.known:
+            self.emit(0)
 
     def emit(self, done: int) -> None:
         if self.progress is not None:
@@ -185,16 +311,138 @@ class _Stages:
 
     def bank(self, *args: Any) -> None:
         """The bank's ``(done, total)`` or a study's ``(what, done, total)`` callback."""
-        done = args[-2]
+        done, total = args[-2], args[-1]
         if len(args) == 3 and args[0] != "residuals":
             return  # a study's later stages (sweep, rates) are not bank runs
+        self.total = max(self.total, self.base + int(total))
+        self.known = True
         self._last = int(done)
         self.emit(self._last)
 
     def finish(self, name: str, computed: int) -> None:
         self.timings[name] = time.perf_counter() - self._t0
         self.runs[name] = int(computed)
+        if not self.known:  # nothing was missing: say so once, for this stage
+            self.known = True
+            self.emit(0)
         self.base += computed
+
+
+class _ResidualMemo:
+    """The report's residuals, read once: ``compute(requests)`` answers a request from what an
+    earlier request of the report read (same scenario, case, estimator, residual; its runs a
+    subset), and asks the session's bank only for what none did.
+
+    The entries are views of the SignalSets the bank returned (read-only arrays), kept until
+    :meth:`clear`. ``hits`` / ``reads`` count the residual rows served from memory / read.
+    """
+
+    def __init__(self, compute: Callable[[Sequence[Any]], list[Any]], bank: Any):
+        self._compute, self._bank = compute, bank
+        self._rows: dict[tuple, list[tuple[dict[int, int], np.ndarray, float, float]]] = {}
+        self._scen: dict[int, tuple[Any, str]] = {}
+        self.hits = 0
+        self.reads = 0
+
+    def _sfp(self, scenario: Any) -> str:
+        got = self._scen.get(id(scenario))
+        if got is None or got[0] is not scenario:
+            got = (scenario, scenario.fingerprint())
+            self._scen[id(scenario)] = got
+        return got[1]
+
+    @staticmethod
+    def _names(req: Any) -> list[tuple[str, str]]:
+        """(residual, estimator fingerprint) in the order the bank returns them."""
+        out = []
+        for e in req.estimators:
+            efp = json.dumps(e.fingerprint(), sort_keys=True, default=str)
+            for r in e.residuals:
+                if req.residuals is None or r in req.residuals:
+                    out.append((r, f"{type(e).__module__}.{type(e).__qualname__}:{efp}"))
+        return out
+
+    @staticmethod
+    def _runs(runs: Any) -> list[int]:
+        if isinstance(runs, int | np.integer) and not isinstance(runs, bool):
+            return list(range(int(runs)))
+        return [int(r) for r in runs]
+
+    def _lookup(self, req: Any) -> Any:
+        from ehafdi.signals import SignalSet
+
+        sfp = self._sfp(req.scenario)
+        runs = self._runs(req.runs)
+        names = self._names(req)
+        if not names:
+            return None
+        arrays, base = [], None
+        for r, efp in names:
+            found = None
+            for where, arr, dt, t0 in self._rows.get((sfp, req.case, efp, r), ()):
+                if all(k in where for k in runs):
+                    found = (where, arr, dt, t0)
+                    break
+            if found is None:
+                return None
+            where, arr, dt, t0 = found
+            if base is not None and (base[0] != dt or base[1] != t0):
+                return None
+            base = (dt, t0)
+            pick = [where[k] for k in runs]
+            same = pick == list(range(arr.shape[0]))
+            arrays.append(arr if same else arr[pick])
+        if len(arrays) == 1:
+            values = arrays[0][:, None, :]
+        else:
+            values = np.stack(arrays, axis=1)
+        return SignalSet(tuple(n for n, _ in names), values, base[0], base[1])
+
+    def _store(self, req: Any, sig: Any) -> None:
+        sfp = self._sfp(req.scenario)
+        where = {k: i for i, k in enumerate(self._runs(req.runs))}
+        for j, (r, efp) in enumerate(self._names(req)):
+            if sig.names[j] != r:  # not the order expected: keep nothing rather than guess
+                return
+            self._rows.setdefault((sfp, req.case, efp, r), []).append(
+                (where, sig.values[:, j, :], sig.dt, sig.t0)
+            )
+
+    def compute(self, requests: Sequence[Any], *, keep: Sequence[bool] | None = None) -> list:
+        """The residuals of ``requests``; ``keep[i]`` False: read request ``i`` but do not keep
+        it."""
+        out: list[Any] = [None] * len(requests)
+        todo = []
+        for i, req in enumerate(requests):
+            got = self._lookup(req)
+            if got is None:
+                todo.append(i)
+            else:
+                out[i] = got
+                self.hits += len(got.names)
+        if todo:
+            sets = self._compute([requests[i] for i in todo])
+            for i, sig in zip(todo, sets, strict=True):
+                out[i] = sig
+                self.reads += len(sig.names)
+                if keep is None or keep[i]:
+                    self._store(requests[i], sig)
+        else:
+            self._bank.last_runs_computed = 0  # nothing asked of the bank: nothing computed
+        return out
+
+    def clear(self) -> None:
+        self._rows.clear()
+
+
+def _hyp_residuals(hyp: Any, names: Sequence[str]) -> tuple[str, ...]:
+    return tuple(hyp.compile(list(names)).residuals)
+
+
+def _grid_points(hyp: Any, names: Sequence[str], sweeps: Mapping[str, Any] | None = None) -> int:
+    compiled = hyp.compile(list(names))
+    sw = {**dict(hyp.sweeps), **dict(sweeps or {})}
+    return math.prod(len(sw.get(t, ())) or 1 for t in compiled.thresholds)
 
 
 def paper_study(
@@ -202,30 +450,42 @@ def paper_study(
     options: PaperOptions | None = None,
     *,
     progress: Progress | None = None,
+    ready: Callable[[], Any] | None = None,
 ) -> PaperStudy:
     """Compute the whole paper on ``session`` (scenario, registry, bank, executor).
 
     Parameters
     ----------
     session
-        The composition root: ``scenario``, ``registry``, ``bank``, ``executor()``.
+        The composition root: ``scenario``, ``registry``, ``bank``, ``executor()``,
+        ``check_memory``.
     options
         :class:`PaperOptions`.
     progress
-        ``progress(stage, runs_done, runs_total)``: the stage (``"3/9 DH1 (Tables 4, 5)"``) and
-        the case-runs computed so far of those the bank is missing.
+        ``progress(stage, runs_done, runs_total)``: the stage (``"3/11 DH1 (Tables 4, 5)"``)
+        and the case-runs computed so far of those the bank is missing.
+    ready
+        Called once every input and the size are checked, before the bank is touched (the
+        command checks its output folder there, so that a refused report writes nothing).
 
     Raises
     ------
     ConfigError
-        A fault case the scenario rejects, a bad run count, a missing ``.hyp`` file.
+        A fault case the scenario rejects, a bad run count, a missing ``.hyp`` or system file,
+        a report larger than the session's memory limit — all before the bank is touched.
     """
     from ehafdi.analysis.dmatrix import PAPER_RESIDUALS, PAPER_TABLE2, window_means
     from ehafdi.analysis.isolation import derive_logic
     from ehafdi.bank import Request
     from ehafdi.hypotheses import load_hyp, parse_hyp
     from ehafdi.signals import SignalSet
-    from ehafdi.study.dmatrix import DMATRIX_RUNS
+    from ehafdi.study.dmatrix import DMATRIX_RUNS, reference_seed
+    from ehafdi.study.evaluate import (
+        EVALUATION_RUNS_FROM,
+        EvaluateOptions,
+        check_system,
+        evaluate_study,
+    )
     from ehafdi.study.residuals import ResidualStudy, residual_stats
     from ehafdi.study.roc import RocOptions
 
@@ -240,49 +500,147 @@ def paper_study(
     dm_runs = options.dmatrix_runs or min(DMATRIX_RUNS, runs)
     if isinstance(dm_runs, bool) or not isinstance(dm_runs, int) or dm_runs < 2:
         raise ConfigError(f"dmatrix_runs {dm_runs!r}: expected an integer >= 2")
+    ev_runs = options.eval_runs if options.eval_runs is not None else min(EVAL_RUNS, runs)
+    if isinstance(ev_runs, bool) or not isinstance(ev_runs, int) or ev_runs < 2:
+        raise ConfigError(f"eval_runs {ev_runs!r}: expected an integer >= 2")
+    ev_from = options.eval_runs_from
+    ev_from = EVALUATION_RUNS_FROM if ev_from is None else ev_from
+    if isinstance(ev_from, bool) or not isinstance(ev_from, int) or ev_from < 0:
+        raise ConfigError(f"eval_runs_from {ev_from!r}: expected a run index >= 0")
     hyp_dir = Path(options.hyp_dir) if options.hyp_dir is not None else hypotheses_dir()
-    hyp_paths = {k: hyp_dir / f"{k}.hyp" for k in ("dh1", "dh1_mean", "dh2", "dh2_abs")}
+    hyp_names = ("dh1", "dh1_mean", "dh2", "dh2_abs", "cusum_f1", "glr_f1")
+    hyp_paths = {k: hyp_dir / f"{k}.hyp" for k in hyp_names}
     for k, p in hyp_paths.items():
         if not p.is_file():
             raise ConfigError(f"hyp_dir: {p} not found (the paper report needs {k}.hyp)")
+    system_path = hyp_dir / SYSTEM_FILE
+    if not system_path.is_file():
+        raise ConfigError(f"hyp_dir: {system_path} not found (the paper's assembled system)")
     hyps = {k: load_hyp(p) for k, p in hyp_paths.items()}
     hyps["dh1_abs"] = parse_hyp(DH1_ABS_TEXT, "<DH1_abs>")
     fig_run = options.figure_run
     if not isinstance(fig_run, int) or fig_run < 0:
         raise ConfigError(f"figure_run {fig_run!r}: expected a run index >= 0")
+    system = check_system(session, system_path)
+    design = system.design
+    if design is not None and design.overlaps(ev_from, ev_runs):
+        raise ConfigError(
+            f"eval_runs_from {ev_from}: the held-out runs {ev_from}–{ev_from + ev_runs - 1} "
+            f"overlap {system_path.name}'s design runs {design.describe()}"
+        )
 
     registry = session.registry
+    names = list(registry.residual_names())
     all_est = registry.for_residuals(list(PAPER_RESIDUALS))
     ests = [cls(scenario) for cls in all_est]
-    by_res = {r: e for e in ests for r in e.residuals}
-    e13 = [by_res["Rx1"], by_res["Rx3"]]
 
-    # Everything the studies below read, computed first in one bank call: one executor queue,
-    # one plant simulation per chunk for NF and all sensor-bias cases, E1 and E3 together.
-    from ehafdi.study.dmatrix import reference_seed
-
+    # --- what each stage reads: (case, runs) → residuals ------------------------------------
     f1 = [FaultCase("F1", m) for m in RESIDUAL_ROC_MAGNITUDES]
-    roc_cases = [NF, *f1, TABLE6_FAS, *DH2_TARGETS]
+    small = [FaultCase("F1", m) for m in SMALL_F1]
+    res_of = {k: _hyp_residuals(h, names) for k, h in hyps.items()}
+    t6_sweeps = {
+        "Tx3": sorted({k[0] for k in TABLE6}),
+        "Tp1": sorted({k[1] for k in TABLE6}),
+    }
+    # each ROC stage: (hyp key, options, its cases including the FAS)
+    roc_plan: dict[str, tuple[str, Any, list[FaultCase]]] = {
+        "dh1": ("dh1", RocOptions(runs=runs), []),
+        "dh1_mean": ("dh1_mean", RocOptions(runs=runs), []),
+        "table6": (
+            "dh1",
+            RocOptions(
+                faults=(FaultCase("F1", 0.09),), fas=(NF, TABLE6_FAS), runs=runs, sweeps=t6_sweeps
+            ),
+            [FaultCase("F1", 0.09), NF, TABLE6_FAS],
+        ),
+        "table6_abs": (
+            "dh1_abs",
+            RocOptions(
+                faults=(FaultCase("F1", 0.09),), fas=(NF, TABLE6_FAS), runs=runs, sweeps=t6_sweeps
+            ),
+            [FaultCase("F1", 0.09), NF, TABLE6_FAS],
+        ),
+        "dh2": ("dh2", RocOptions(faults=DH2_TARGETS, runs=runs), [NF, *DH2_TARGETS]),
+        "dh2_abs": ("dh2_abs", RocOptions(faults=DH2_TARGETS, runs=runs), [NF, *DH2_TARGETS]),
+    }
+    for k in ("dh1", "dh1_mean"):
+        h = hyps[k]
+        cases = [FaultCase(f, m) for f, ms in h.magnitudes.items() for m in ms]
+        roc_plan[k] = (k, roc_plan[k][1], [*cases, *(getattr(h, "fas", None) or (NF,))])
+    for k in SMALL_HYPS:
+        roc_plan[f"small.{k}"] = (k, RocOptions(faults=tuple(small), runs=runs), [NF, *small])
+    need: dict[FaultCase, list[str]] = {}
+
+    def want(case: FaultCase, residuals: Sequence[str]) -> None:
+        got = need.setdefault(case, [])
+        got += [r for r in residuals if r not in got]
+
+    for c in [NF, *f1]:
+        want(c, ("Rx3", "Rx1"))
+    for hk, _, cases in roc_plan.values():
+        for c in cases:
+            want(c, res_of[hk])
+
+    def request(sc: Any, case: FaultCase, n: Any, residuals: Sequence[str] | None) -> Any:
+        if residuals is None:
+            return Request(sc, case, n, ests)
+        classes = registry.for_residuals(list(residuals))
+        mine = [e for e in ests if type(e) in classes] + [
+            cls(sc) for cls in classes if cls not in {type(e) for e in ests}
+        ]
+        order = [r for e in mine for r in e.residuals if r in residuals]
+        return Request(sc, case, n, mine, residuals=order)
+
     ref_sc = dataclasses.replace(
         scenario,
         monte_carlo=dataclasses.replace(
             scenario.monte_carlo, seed=reference_seed(scenario.monte_carlo.seed)
         ),
     )
-
-    # read back one row per estimator (the call is for computing, not reading; an estimator
-    # none of whose residuals is named would be dropped from the request, and not computed)
-    def rows(estimators: Sequence[Any]) -> list[str]:
-        return [e.residuals[0] for e in estimators]
-
-    plan = [Request(scenario, c, runs, e13, residuals=rows(e13)) for c in roc_cases]
     dm_cases = [NF, *(FaultCase(c, FAULTS[c].largest) for c in FAULTS)]
-    plan += [Request(scenario, c, dm_runs, ests, residuals=rows(ests)) for c in dm_cases]
-    plan.append(Request(ref_sc, NF, dm_runs, ests, residuals=rows(ests)))
-    plan += [
-        Request(scenario, c, fig_run + 1, ests, residuals=rows(ests)) for c in FIGURE_CASES.values()
-    ]
-    plan.append(Request(scenario, K3_SIGN_CASE, dm_runs, [by_res["K3"]]))
+    # Everything the studies below read, in one bank call: one executor queue, one plant
+    # simulation per chunk for NF and all sensor-bias cases; the memo then serves every stage
+    plan = [request(scenario, c, runs, rs) for c, rs in need.items()]
+    plan += [request(scenario, c, dm_runs, None) for c in dm_cases]
+    plan.append(request(ref_sc, NF, dm_runs, None))
+    plan += [request(scenario, c, fig_run + 1, None) for c in FIGURE_CASES.values()]
+    plan.append(request(scenario, NF, fig_run + 1, None))
+    plan.append(request(scenario, K3_SIGN_CASE, dm_runs, ["K3"]))
+    keep = [True] * len(plan)
+    # the held-out block of the system evaluation: computed here (the same queue), read by
+    # the evaluation itself block by block (one row per estimator read now, not kept)
+    ev_modes = [NF, *eval_cases()]
+    ev_range = range(ev_from, ev_from + ev_runs)
+    ev_classes = registry.for_residuals(list(system.residuals))
+    ev_ests = [cls(scenario) for cls in ev_classes]
+    for c in ev_modes:
+        plan.append(
+            Request(scenario, c, ev_range, ev_ests, residuals=[e.residuals[0] for e in ev_ests])
+        )
+        keep.append(False)
+
+    # --- the size, before the bank is touched ------------------------------------------------
+    n_out = round(scenario.timing.t_end * scenario.timing.output_rate)
+    held = session.requests_bytes([r for r, k in zip(plan, keep, strict=True) if k])
+    peak_stage = 0.0
+    for hk, opts, cases in roc_plan.values():
+        pts = _grid_points(hyps[hk], names, opts.sweeps)
+        # a stage's stacked copy of its residuals, and its sweep counts (2 windows × alarms and
+        # first alarm, int64, per run and grid point)
+        stack = len(cases) * float(runs) * len(res_of[hk]) * n_out * 8
+        peak_stage = max(peak_stage, stack + len(cases) * 2 * 2 * 8.0 * runs * pts)
+    ev_block = min(len(ev_modes) * ev_runs, 1600) * len(system.residuals) * n_out * 8.0
+    peak_stage = max(peak_stage, ev_block)
+    n_case_runs = sum(r.runs if isinstance(r.runs, int) else len(r.runs) for r in plan)
+    session.check_memory(
+        held + peak_stage,
+        f"the paper report ({n_case_runs} case-runs; {runs} runs per ROC case, {ev_runs} "
+        f"held-out runs per system mode)",
+        "runs",
+    )
+    if ready is not None:
+        ready()
+
     stage_names = [
         "residual bank",
         "residual figures (3, 4, 10, 11)",
@@ -293,21 +651,26 @@ def paper_study(
         "DH1 with F2 in the FAS (Table 6, Figure 9)",
         "DH2 (Figures 12, 13)",
         "K3 under F2 < 0",
+        "small faults: DH1, CUSUM, GLR",
+        "the assembled system (held-out runs)",
     ]
     bank = session.bank
-    missing = bank.missing_runs(plan)
-    st = _Stages(progress, stage_names, missing)
+    st = _Stages(progress, stage_names)
     computed_total = 0
     # a session sharing the caller's registry, bank and executor, whose studies' bank progress
-    # is counted into the report's stages (the caller's session is left as it was)
-    session = session.with_scenario(scenario)
-    session.progress = st.bank
+    # is counted into the report's stages (the caller's session is left as it was), and a copy
+    # of it whose studies read through the memo
+    base = session.with_scenario(scenario)
+    base.progress = st.bank
+    memo = _ResidualMemo(base.compute, bank)
+    session = base.with_scenario(scenario)
+    session.compute = memo.compute  # every study below reads through the memo
 
     def computed() -> int:
         return int(getattr(bank, "last_runs_computed", 0))
 
     st.start(stage_names[0])
-    session.compute(plan)
+    memo.compute(plan, keep=keep)
     computed_total += computed()
     st.finish(stage_names[0], computed())
 
@@ -369,46 +732,35 @@ def paper_study(
     computed_total += done
     st.finish(stage_names[3], done)
 
-    # 4-6. DH1 and its variants, the Table 6 set-up
-    st.start(stage_names[4])
-    dh1 = session.roc(hyps["dh1"], RocOptions(runs=runs))
-    computed_total += computed()
-    st.finish(stage_names[4], computed())
-    st.start(stage_names[5])
-    dh1_mean = session.roc(hyps["dh1_mean"], RocOptions(runs=runs))
-    computed_total += computed()
-    st.finish(stage_names[5], computed())
-    st.start(stage_names[6])
-    t6_opts = RocOptions(
-        faults=(FaultCase("F1", 0.09),),
-        fas=(NF, TABLE6_FAS),
-        runs=runs,
-        sweeps={
-            "Tx3": sorted({k[0] for k in TABLE6}),
-            "Tp1": sorted({k[1] for k in TABLE6}),
-        },
-    )
-    table6 = session.roc(hyps["dh1"], t6_opts)
-    c6 = computed()
-    table6_abs = session.roc(hyps["dh1_abs"], t6_opts)
-    computed_total += c6 + computed()
-    st.finish(stage_names[6], c6 + computed())
+    def roc(key: str) -> Any:
+        hk, opts, _ = roc_plan[key]
+        out = session.roc(hyps[hk], opts)
+        nonlocal computed_total
+        computed_total += computed()
+        return out
 
-    # 7. DH2
-    st.start(stage_names[7])
-    d2_opts = RocOptions(faults=DH2_TARGETS, runs=runs)
-    dh2 = session.roc(hyps["dh2"], d2_opts)
-    c7 = computed()
-    dh2_abs = session.roc(hyps["dh2_abs"], d2_opts)
-    computed_total += c7 + computed()
-    st.finish(stage_names[7], c7 + computed())
+    # 4-7. DH1 and its variants, the Table 6 set-up, DH2
+    studies: dict[str, Any] = {}
+    for stage, keys in (
+        (4, ("dh1",)),
+        (5, ("dh1_mean",)),
+        (6, ("table6", "table6_abs")),
+        (7, ("dh2", "dh2_abs")),
+    ):
+        st.start(stage_names[stage])
+        before = computed_total
+        for k in keys:
+            studies[k] = roc(k)
+        st.finish(stage_names[stage], computed_total - before)
 
     # 8. K3 under a negative F2 bias, by the D-matrix's own statistic (Δ of window means,
     # paired by run, over the NF run-to-run sd)
     st.start(stage_names[8])
-    k3 = [by_res["K3"]]
     nf_k3, neg_k3 = session.compute(
-        [Request(scenario, NF, dm_runs, k3), Request(scenario, K3_SIGN_CASE, dm_runs, k3)]
+        [
+            request(scenario, NF, dm_runs, ["K3"]),
+            request(scenario, K3_SIGN_CASE, dm_runs, ["K3"]),
+        ]
     )
     w = nf_k3.window(t.steady_start, t.t_end)
     m_nf = window_means(nf_k3.values, w)[:, nf_k3.names.index("K3")]
@@ -418,6 +770,30 @@ def paper_study(
     k3_sign = {"delta": delta, "sd_rr": sd_rr, "z_rr": delta / sd_rr if sd_rr > 0 else np.nan}
     computed_total += computed()
     st.finish(stage_names[8], computed())
+
+    # 9. small faults: DH1 and the sequential detectors at every F1 magnitude, per run, each at
+    # its one point under the matched per-run false-alarm rate
+    st.start(stage_names[9])
+    before = computed_total
+    small_studies = {}
+    for k in SMALL_HYPS:
+        s = roc(f"small.{k}")
+        small_studies[s.name] = s
+    small_labels = [c.label for c in small if c.magnitude <= 0.05 + 1e-12]
+    matched = {n: matched_point(s, SMALL_PFA, small_labels) for n, s in small_studies.items()}
+    st.finish(stage_names[9], computed_total - before)
+    memo_counts = {"rows_read": memo.reads, "rows_served_from_memory": memo.hits}
+    memo.clear()
+
+    # 10. the assembled system on held-out runs (its own reads, block by block)
+    st.start(stage_names[10])
+    system_eval = evaluate_study(
+        base,
+        system,
+        EvaluateOptions(faults=eval_cases(), runs=ev_runs, runs_from=ev_from),
+    )
+    computed_total += computed()
+    st.finish(stage_names[10], computed())
 
     timings = dict(st.timings)
     timings["total_s"] = time.perf_counter() - t_start
@@ -429,17 +805,21 @@ def paper_study(
         dmatrix=dm,
         paper_logic=paper_logic,
         residual_rocs=rrocs,
-        dh1=dh1,
-        dh1_mean=dh1_mean,
-        table6=table6,
-        table6_abs=table6_abs,
-        dh2=dh2,
-        dh2_abs=dh2_abs,
+        dh1=studies["dh1"],
+        dh1_mean=studies["dh1_mean"],
+        table6=studies["table6"],
+        table6_abs=studies["table6_abs"],
+        dh2=studies["dh2"],
+        dh2_abs=studies["dh2_abs"],
         k3_sign=k3_sign,
-        hyp_paths={k: str(p) for k, p in hyp_paths.items()},
+        hyp_paths={**{k: str(p) for k, p in hyp_paths.items()}, "system": str(system_path)},
+        small_faults=small_studies,
+        matched=matched,
+        system_eval=system_eval,
         timings=timings,
         runs_computed=computed_total,
         stage_runs=dict(st.runs),
+        memo=memo_counts,
         git_commit=commit,
     )
     return dataclasses.replace(study, meta=study_meta(study))
@@ -490,6 +870,7 @@ def study_meta(study: PaperStudy) -> dict[str, Any]:
             versions[pkg] = "not installed"
     seed = study.scenario.monte_carlo.seed
     fig_runs = sorted({f.study.runs[0] for f in study.figures})
+    ev = study.system_eval.held_out.runs if study.system_eval is not None else None
     return {
         "scenario": fp,
         "scenario_sha256": sha,
@@ -500,6 +881,14 @@ def study_meta(study: PaperStudy) -> dict[str, Any]:
             "D-matrix cases and K3 sign": f"0..{study.dmatrix_runs - 1}",
             "NF reference block (seed + 1000003)": f"0..{study.dmatrix_runs - 1}",
             "residual figures": ", ".join(str(r) for r in fig_runs),
+            **(
+                {
+                    "system evaluation (held-out; NF and each fault's largest Table 1 "
+                    "magnitude)": f"{ev[0]}..{ev[0] + ev[1] - 1}"
+                }
+                if ev is not None
+                else {}
+            ),
         },
         "hypotheses": dict(study.hyp_paths),
         "estimators": list(study.dh1.estimators),
@@ -509,5 +898,6 @@ def study_meta(study: PaperStudy) -> dict[str, Any]:
         "timings": {k: round(float(v), 3) for k, v in study.timings.items()},
         "runs_computed": int(study.runs_computed),
         "stage_runs": dict(study.stage_runs),
+        "residual_memo": dict(study.memo),
         "argv": list(sys.argv),
     }
