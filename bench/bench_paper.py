@@ -6,7 +6,15 @@ compilation count. CPU seconds of the process tree are printed beside wall secon
 average before and after: on a shared machine the wall time grows with the load, the CPU time
 much less.
 
-Run:  python bench/bench_paper.py [--runs 400] [--warm 2] [--skip-cold] [--jobs N]
+The bank's key holds a hash of the package source in a development (editable) install, so an
+edit anywhere in ``ehafdi/`` between two runs empties it. ``--snapshot`` runs a frozen copy of
+the package instead (``ehafdi/`` and ``hypotheses/`` copied to a temporary folder, no
+``pyproject.toml`` beside them: keyed like an installed wheel, by version), so the warm runs read
+what the cold run wrote whatever happens to the checkout meanwhile, and ``--cache DIR`` may be
+reused by a later snapshot of other code with the same estimators.
+
+Run:  python bench/bench_paper.py [--snapshot] [--runs 400] [--warm 2] [--skip-cold] [--jobs N]
+          [--cache DIR] [--numba-cache DIR]
 """
 
 from __future__ import annotations
@@ -16,17 +24,27 @@ import json
 import os
 import platform
 import resource
+import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
+ROOT = Path(__file__).resolve().parents[1]
 
-def run(args: list[str], env: dict[str, str]) -> tuple[float, float, dict]:
+
+def run(args: list[str], env: dict[str, str], cwd: Path | None = None) -> tuple[float, float, dict]:
     """Wall seconds, CPU seconds (children, user + sys) and report.json of one command."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
-    proc = subprocess.run(["ehafdi", *args], capture_output=True, text=True, env=env)
+    cmd = [
+        sys.executable,
+        "-c",
+        "import sys; from ehafdi.cli.app import main; sys.argv[0] = 'ehafdi'; main()",
+        *args,
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd)
     wall = time.perf_counter() - t
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
@@ -53,6 +71,12 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=None, help="local workers (default: all)")
     ap.add_argument("--skip-cold", action="store_true", help="only warm runs (reuse --cache)")
     ap.add_argument("--cache", default=None, help="bank directory (default: a fresh one)")
+    ap.add_argument(
+        "--snapshot", action="store_true", help="run a frozen copy of the package (see above)"
+    )
+    ap.add_argument(
+        "--numba-cache", default=None, help="NUMBA_CACHE_DIR (default: a fresh one per cold run)"
+    )
     a = ap.parse_args()
     isa = subprocess.run(
         "lscpu | grep -o 'avx512[a-z]*\\|avx2' | sort -u | tr '\\n' ' '",
@@ -67,7 +91,22 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         bank = a.cache or str(Path(tmp) / "bank")
         env = dict(os.environ)
-        if not a.skip_cold:
+        cwd = None
+        if a.snapshot:
+            snap = Path(tmp) / "snap"
+            for d in ("ehafdi", "hypotheses"):
+                shutil.copytree(ROOT / d, snap / d, ignore=shutil.ignore_patterns("__pycache__"))
+            env["PYTHONPATH"] = str(snap)
+            cwd = snap  # not the checkout: its ehafdi/ must not shadow the copy
+            check = subprocess.run(
+                [sys.executable, "-c", "import ehafdi.bank.bank as b; print(b.__file__, "
+                 "b.source_hash())"],
+                capture_output=True, text=True, env=env, cwd=cwd, check=True,
+            ).stdout.split()  # fmt: skip
+            print(f"snapshot: {check[0]} (source hash {check[1]}: keyed by version)")
+        if a.numba_cache:
+            env["NUMBA_CACHE_DIR"] = a.numba_cache
+        elif not a.skip_cold:
             env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba")  # every kernel compiled
         base = ["paper", "--json", "--cache-dir", bank]
         if a.runs is not None:
@@ -75,10 +114,10 @@ def main() -> None:
         if a.jobs is not None:
             base += ["--jobs", str(a.jobs)]
         if not a.skip_cold:
-            w, c, doc = run([*base, "--out", str(Path(tmp) / "cold")], env)
+            w, c, doc = run([*base, "--out", str(Path(tmp) / "cold")], env, cwd)
             print(line("cold (empty bank and numba caches)", w, c, doc), flush=True)
         for i in range(a.warm):
-            w, c, doc = run([*base, "--out", str(Path(tmp) / f"warm{i}")], env)
+            w, c, doc = run([*base, "--out", str(Path(tmp) / f"warm{i}")], env, cwd)
             print(line(f"warm {i + 1}", w, c, doc), flush=True)
     print(f"load after: {os.getloadavg()}")
 

@@ -123,6 +123,9 @@ CASES: list[tuple[str, list[str], str]] = [
         "--runs",
     ),
     ("limits", ["simulate", "--runs", "10", "--max-memory", "1KiB"], "--max-memory"),
+    ("limits", ["paper", "--runs", "1000000000", "--jobs", "1"], "--runs"),
+    ("limits", ["paper", "--max-memory", "1MiB", "--jobs", "1"], "memory"),
+    ("limits", ["paper", "--max-memory", "lots"], "--max-memory"),
     (
         "limits",
         ["roc", "--hyp", DH1, "--runs", "400", "--max-memory", "1MiB", "--jobs", "1"],
@@ -276,6 +279,7 @@ COMMANDS: dict[str, list[str]] = {
         "--csv",
         "--plot",
     ],
+    "paper": ["--out", "--runs", "--max-memory", "--scenario"],
     "simulate": ["--fault", "--seed", "--runs", "--out", "--plot", "--max-memory"],
     "residuals": ["--fault", "--estimators", "--seed", "--runs", "--plot", "--out", "--preset"],
     "dmatrix": ["--runs", "--fault", "--residuals", "--csv", "--plot", "--max-memory"],
@@ -301,6 +305,7 @@ COMMANDS: dict[str, list[str]] = {
 _BASE = {
     "design": ["design", "--jobs", "1"],
     "evaluate": ["evaluate", PAPER_SYSTEM, "--jobs", "1"],
+    "paper": ["paper", "--jobs", "1"],
     "simulate": ["simulate"],
     "residuals": ["residuals", "--jobs", "1"],
     "dmatrix": ["dmatrix", "--jobs", "1"],

@@ -9,6 +9,7 @@ prints the claims table and where the report is.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -156,13 +157,23 @@ def register(app: typer.Typer) -> None:
                 progress=progress,
                 ready=lambda: check_out_dir(out, force=force),
             )
-        report, files = write_paper_report(study, out, force=force)
+        report, files = write_paper_report(study, out, force=force, workers=_workers(jobs))
         if as_json:
             echo_json(json.loads((out / "report.json").read_text()))
             return
         _summary(report, out, files, time.perf_counter() - t0)
 
     del paper_cmd
+
+
+def _workers(jobs: int | None) -> int:
+    """Processes that draw the figures: ``--jobs``, else every core this process may use."""
+    if jobs is not None:
+        return jobs
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def _summary(report: Any, out: Path, files: list[str], seconds: float) -> None:

@@ -16,6 +16,7 @@ import numpy as np
 __all__ = [
     "MAX_POINTS",
     "confusion_figure",
+    "decimation",
     "joint_roc_figure",
     "residual_grid_figure",
     "residual_roc_figure",
@@ -32,6 +33,11 @@ def _fig(w: float, h: float) -> Any:
     return Figure(figsize=(w, h), dpi=90)
 
 
+def decimation(n_samples: int) -> int:
+    """``k``: every k-th of ``n_samples`` samples is drawn (at most :data:`MAX_POINTS`)."""
+    return max(1, -(-n_samples // MAX_POINTS))
+
+
 def residual_grid_figure(study: Any, title: str) -> tuple[Any, int]:
     """Figures 3, 4, 10, 11: every residual against time, one row per estimator.
 
@@ -45,7 +51,7 @@ def residual_grid_figure(study: Any, title: str) -> tuple[Any, int]:
             rows.append(mine)
     ncols = max(len(r) for r in rows)
     n = study.fault.n_samples
-    k = max(1, -(-n // MAX_POINTS))
+    k = decimation(n)
     t = study.fault.time[::k]
     fig = _fig(2.6 * ncols, 1.7 * len(rows) + 0.5)
     axes = fig.subplots(len(rows), ncols, squeeze=False, sharex=True)

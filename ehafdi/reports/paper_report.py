@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +43,7 @@ from ehafdi.reports.paper_doc import (
     MANIFEST_KEY,
     Bullets,
     Cell,
+    Figure,
     Report,
     Section,
     Table,
@@ -479,6 +482,49 @@ def build_claims(study: Any) -> tuple[Claim, ...]:
     return tuple(claims)
 
 
+# --- figures: drawn after the page is laid out, in worker processes ---------------------------
+
+_JOBS: list[tuple[str, Callable[[], Any], Path]] = []  # what a forked drawing worker reads
+
+
+def _draw_one(i: int) -> str:
+    fig_id, make, out = _JOBS[i]
+    fig = make()
+    save_figure(fig[0] if isinstance(fig, tuple) else fig, out, fig_id, "")
+    return fig_id
+
+
+class _FigureSink:
+    """The report's figures: :meth:`add` records how to draw one and returns its page block;
+    :meth:`draw` draws them all, in ``workers`` forked processes where the platform forks (each
+    figure is a pure function of the study, so the files are the same bits either way)."""
+
+    def __init__(self, out: Path):
+        self.out = out
+        self.jobs: list[tuple[str, Callable[[], Any]]] = []
+
+    def add(self, make: Callable[[], Any], fig_id: str, caption: str) -> Figure:
+        self.jobs.append((fig_id, make))
+        return Figure(fig_id, caption, f"figures/{fig_id}.png", f"figures/{fig_id}.svg")
+
+    def draw(self, workers: int = 1) -> None:
+        global _JOBS
+        _JOBS = [(fid, make, self.out) for fid, make in self.jobs]
+        try:
+            n = min(int(workers), len(_JOBS))
+            if n > 1 and "fork" in multiprocessing.get_all_start_methods():
+                # fork: the workers inherit the study and the matplotlib settings, nothing is
+                # pickled but the index; the largest figures (the residual grids) come first
+                with multiprocessing.get_context("fork").Pool(n) as pool:
+                    for _ in pool.imap_unordered(_draw_one, range(len(_JOBS)), chunksize=1):
+                        pass
+            else:
+                for i in range(len(_JOBS)):
+                    _draw_one(i)
+        finally:
+            _JOBS = []
+
+
 # --- sections ------------------------------------------------------------------------------------
 
 
@@ -584,15 +630,16 @@ def _cell_any(v: Any) -> Cell:
     return Cell(str(v), str(v))
 
 
-def _residuals_section(study: Any, out: Path) -> Section:
-    from ehafdi.reports.paper_figures import residual_grid_figure
+def _residuals_section(study: Any, out: _FigureSink) -> Section:
+    from ehafdi.reports.paper_figures import decimation, residual_grid_figure
 
     blocks: list[Any] = []
     names = {"fig3": "Figure 3", "fig4": "Figure 4", "fig10": "Figure 10", "fig11": "Figure 11"}
     for f in study.figures:
         mark = "" if f.in_table1 else " (the paper's magnitude, beyond Table 1's range)"
-        fig, k = residual_grid_figure(
-            f.study, f"{names[f.key]}: {f.case.label}, run {f.study.runs[0]}"
+        k = decimation(f.study.fault.n_samples)
+        make = partial(
+            residual_grid_figure, f.study, f"{names[f.key]}: {f.case.label}, run {f.study.runs[0]}"
         )
         every = f"every {k}th sample drawn; " if k > 1 else ""
         cap = (
@@ -601,7 +648,7 @@ def _residuals_section(study: Any, out: Path) -> Section:
             f"the fault's ramp; dashed: start of the steady window; {every}seed "
             f"{f.study.seed})."
         )
-        blocks.append(save_figure(fig, out, f.key, cap))
+        blocks.append(out.add(make, f.key, cap))
     # the largest shifts in each figure, in NF σ (one run: a picture, not a statistic)
     rows = []
     for f in study.figures:
@@ -814,7 +861,7 @@ def _logic_section(study: Any) -> Section:
     )
 
 
-def _single_section(study: Any, out: Path) -> Section:
+def _single_section(study: Any, out: _FigureSink) -> Section:
     from ehafdi.reports.paper_figures import residual_roc_figure
 
     rr = study.residual_rocs
@@ -831,9 +878,8 @@ def _single_section(study: Any, out: Path) -> Section:
         f"{rr['Rx3'].windows['sample'][1]:g} s).",
     )
     figs = [
-        save_figure(
-            residual_roc_figure(rr[r], f"ROC of {r} > T against NF, per sample"),
-            out,
+        out.add(
+            partial(residual_roc_figure, rr[r], f"ROC of {r} > T against NF, per sample"),
             f"fig{n}",
             f"Figure {n}: ROC of {r} at F1 = "
             f"{', '.join(lab.split('=')[1] for lab in rr[r].auc)} V (per sample; thresholds "
@@ -892,9 +938,13 @@ def _paper_table(
 
 
 def _hyp_name(path: str) -> str:
-    """``hypotheses/dh1.hyp`` for a shipped file, else the path as given."""
-    p = Path(path)
-    return f"{p.parent.name}/{p.name}" if p.parent.name == "hypotheses" else str(path)
+    """``hypotheses/dh1.hyp`` (``hypotheses/systems/paper.toml``) for a shipped file, else the
+    path as given."""
+    parts = Path(path).parts
+    if "hypotheses" in parts[:-1]:
+        i = len(parts) - 1 - parts[::-1].index("hypotheses")
+        return "/".join(parts[i:])
+    return str(path)
 
 
 def _rec_line(name: str, grid: Any, rate: str, acc: Any) -> str:
@@ -918,7 +968,7 @@ def _rec_line(name: str, grid: Any, rate: str, acc: Any) -> str:
     )
 
 
-def _dh1_section(study: Any, out: Path) -> Section:
+def _dh1_section(study: Any, out: _FigureSink) -> Section:
     from ehafdi.reports.paper_claims import MC_SPREAD
     from ehafdi.reports.paper_figures import joint_roc_figure
 
@@ -961,18 +1011,16 @@ def _dh1_section(study: Any, out: Path) -> Section:
     cols = sorted({k[1] for k in (*TABLE4, *TABLE5)})
     for rate, tag in (("sample", "per sample"), ("run", "per run")):
         blocks.append(
-            save_figure(
-                joint_roc_figure(dh1, rate, columns=cols),
-                out,
+            out.add(
+                partial(joint_roc_figure, dh1, rate, columns=cols),
                 f"dh1-{rate}",
                 f"Figures 7 and 8: DH1's joint ROC at F1 = +0.07 and +0.09 V, {tag} (one line "
                 "per Tp1 of Tables 4 and 5, and the starred point's).",
             )
         )
     blocks.append(
-        save_figure(
-            joint_roc_figure(study.dh1_mean, "sample", columns=cols),
-            out,
+        out.add(
+            partial(joint_roc_figure, study.dh1_mean, "sample", columns=cols),
             "dh1-mean-sample",
             "DH1_mean (variant: mean(Rx3, 30) > Tx3), per sample.",
         )
@@ -980,7 +1028,7 @@ def _dh1_section(study: Any, out: Path) -> Section:
     return Section("dh1", "DH1: Tables 4 and 5, Figures 7 and 8", tuple(blocks), "§4.3")
 
 
-def _table6_section(study: Any, out: Path) -> Section:
+def _table6_section(study: Any, out: _FigureSink) -> Section:
     from ehafdi.reports.paper_claims import MC_SPREAD
     from ehafdi.reports.paper_figures import joint_roc_figure
 
@@ -1005,9 +1053,8 @@ def _table6_section(study: Any, out: Path) -> Section:
         "paper's column header reads 'Rp2', DH1 gates on Rp1. The |Rx3| columns are the variant "
         "`consec(abs(Rx3) > Tx3, 2) & abs(mean(Rp1, 30)) < Tp1 & abs(B1) < 200` (not shipped)."
     )
-    fig = save_figure(
-        joint_roc_figure(study.table6, "sample"),
-        out,
+    fig = out.add(
+        partial(joint_roc_figure, study.table6, "sample"),
         "fig9",
         f"Figure 9: DH1's joint ROC at F1 = +0.09 V against FAS {{NF, {fas}}} (P_FA: the "
         "maximum over the FAS), per sample, at Table 6's thresholds.",
@@ -1015,7 +1062,7 @@ def _table6_section(study: Any, out: Path) -> Section:
     return Section("table6", "Table 6 and Figure 9: F2 in the FAS", (text, t6, fig), "§4.3")
 
 
-def _dh2_section(study: Any, out: Path) -> Section:
+def _dh2_section(study: Any, out: _FigureSink) -> Section:
     from ehafdi.reports.paper_figures import joint_roc_figure
 
     acc = study.dh2.acceptance
@@ -1034,9 +1081,8 @@ def _dh2_section(study: Any, out: Path) -> Section:
     for s, tag, fid in ((study.dh2, "as printed", "dh2"), (study.dh2_abs, "with |Rx3|", "dh2-abs")):
         for rate in ("sample", "run"):
             blocks.append(
-                save_figure(
-                    joint_roc_figure(s, rate),
-                    out,
+                out.add(
+                    partial(joint_roc_figure, s, rate),
                     f"{fid}-{rate}",
                     f"Figures 12 and 13: DH2 {tag} at F2 = +2 and F4 = +60, per {rate} (six Tp1 "
                     "lines of the sweep, and the starred point's).",
@@ -1098,7 +1144,7 @@ def _system_claim(study: Any, n: int) -> Claim | None:
     )
 
 
-def _system_section(study: Any, out: Path) -> Section:
+def _system_section(study: Any, out: _FigureSink) -> Section:
     from ehafdi.reports.paper_figures import confusion_figure
 
     es = study.system_eval
@@ -1206,9 +1252,8 @@ def _system_section(study: Any, out: Path) -> Section:
         t_det,
         t_conf,
         t_modes,
-        save_figure(
-            confusion_figure(ho),
-            out,
+        out.add(
+            partial(confusion_figure, ho),
             "system-confusion",
             f"The assembled system's run confusion matrix on held-out runs {first}–"
             f"{first + per - 1} (share of runs per decision; rows: the true mode).",
@@ -1217,7 +1262,7 @@ def _system_section(study: Any, out: Path) -> Section:
     return Section("system", "The assembled system on held-out runs", tuple(blocks), "§4.2, §5")
 
 
-def _small_section(study: Any, out: Path) -> Section:
+def _small_section(study: Any, out: _FigureSink) -> Section:
     from ehafdi.reports.paper_figures import small_faults_figure
     from ehafdi.study.paper_report import SMALL_PFA
 
@@ -1268,9 +1313,8 @@ def _small_section(study: Any, out: Path) -> Section:
         ),
         t_pd,
         t_delay,
-        save_figure(
-            small_faults_figure(matched, labels),
-            out,
+        out.add(
+            partial(small_faults_figure, matched, labels),
             "small-faults",
             f"P_D per run (left, 95 % Wilson bars) and median detection delay (right) against "
             f"the F1 magnitude, each detector at its matched point (per-run P_FA ≤ "
@@ -1311,7 +1355,11 @@ def _about_section(meta: Mapping[str, Any]) -> Section:
     rows += [(f"runs: {k}", v) for k, v in meta["run_ranges"].items()]
     rows += [(f"version: {k}", v) for k, v in meta["versions"].items()]
     rows += [("machine", meta["machine"])]
-    rows += [(f"time: {k}", f"{v:.1f} s") for k, v in meta["timings"].items()]
+    cpu = meta.get("cpu_timings", {})
+    rows += [
+        (f"time: {k}", f"{v:.1f} s" + (f" ({cpu[k]:.1f} s CPU)" if k in cpu else ""))
+        for k, v in meta["timings"].items()
+    ]
     rows += [("case-runs computed (not read from the bank)", str(meta["runs_computed"]))]
     t = Table(
         "about",
@@ -1386,10 +1434,17 @@ def _results(study: Any) -> dict[str, Any]:
 # --- the report ----------------------------------------------------------------------------
 
 
-def build_report(study: Any, out_dir: str | Path, meta: Mapping[str, Any] | None = None) -> Report:
-    """Draw the figures under ``out_dir`` and return the report of ``study``."""
+def build_report(
+    study: Any,
+    out_dir: str | Path,
+    meta: Mapping[str, Any] | None = None,
+    *,
+    workers: int = 1,
+) -> Report:
+    """Draw the figures under ``out_dir`` (in ``workers`` processes) and return the report of
+    ``study``."""
     _deterministic_matplotlib()
-    out = Path(out_dir)
+    out = _FigureSink(Path(out_dir))
     meta = dict(meta) if meta is not None else dict(study.meta)
     meta.setdefault("results", _results(study))
     claims = build_claims(study)
@@ -1421,6 +1476,7 @@ def build_report(study: Any, out_dir: str | Path, meta: Mapping[str, Any] | None
         f"Scenario seed {sc.monte_carlo.seed}; {study.runs} runs per ROC case, "
         f"{study.dmatrix_runs} per D-matrix case. **{len(claims)} claims: {summary}.**",
     )
+    out.draw(workers)
     return Report("The paper, reproduced by ehafdi", lead, claims, VERDICT_RULE, sections, meta)
 
 
@@ -1473,15 +1529,21 @@ def check_out_dir(out_dir: str | Path, *, force: bool = False) -> tuple[Path, li
 
 
 def write_paper_report(
-    study: Any, out_dir: str | Path, *, force: bool = False, meta: Mapping[str, Any] | None = None
+    study: Any,
+    out_dir: str | Path,
+    *,
+    force: bool = False,
+    meta: Mapping[str, Any] | None = None,
+    workers: int = 1,
 ) -> tuple[Report, list[str]]:
-    """Build the report of ``study`` into ``out_dir``; returns it and the files written.
+    """Build the report of ``study`` into ``out_dir`` (figures drawn in ``workers`` processes);
+    returns it and the files written.
 
     A previous report's files that this one no longer writes are removed (only those listed in
     its ``report.json``); nothing else in the folder is touched.
     """
     out, previous = check_out_dir(out_dir, force=force)
-    report = build_report(study, out, meta)
+    report = build_report(study, out, meta, workers=workers)
     files = write_report(report, out)
     for rel in set(previous) - set(files):
         p = out / rel

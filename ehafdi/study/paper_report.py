@@ -88,8 +88,11 @@ EVAL_RUNS = 200
 Table 1 magnitude. 200 runs give Wilson half-widths of at most ±0.07 and keep the cold report
 inside its budget (the full ``ehafdi evaluate`` is NF + 25 cases × 400 runs)."""
 
-SMALL_F1 = RESIDUAL_ROC_MAGNITUDES
-"""F1 magnitudes of the small-fault comparison (DH1 against the sequential detectors)."""
+SMALL_F1: tuple[float, ...] = (0.03, 0.05, 0.07)
+"""F1 magnitudes of the small-fault comparison (DH1 against the sequential detectors): the two
+smallest of Table 1 and +0.07 V, where the paper's Table 4 puts DH1 (its sweep is DH1's stage's
+own). The larger ones are left out: GLR's sweep (200 additions per sample) is the report's
+costliest, and at +0.09 V and above every detector here detects nearly every run."""
 
 SMALL_PFA = 0.05
 """The per-run false-alarm rate the small-fault comparison matches: each detector at its one
@@ -173,10 +176,10 @@ class MatchedPoint:
 
 
 def matched_point(study: Any, pfa_max: float, small: Sequence[str]) -> MatchedPoint:
-    """The one grid point of ``study`` (a per-run ROC over F1 magnitudes against NF) whose
-    per-run P_FA estimate is ≤ ``pfa_max`` and whose summed per-run P_D over the ``small``
-    targets is largest (ties: the larger P_D summed over every target, then the smaller P_FA,
-    then the first in grid order).
+    """The one grid point of ``study`` (a per-run ROC over F1 magnitudes against NF; its grids
+    on one threshold grid) whose per-run P_FA estimate is ≤ ``pfa_max`` and whose summed
+    per-run P_D over the ``small`` targets is largest (ties: the larger P_D summed over every
+    target, then the smaller P_FA, then the first in grid order).
 
     One point for every magnitude, as a deployed detector has one threshold.
     """
@@ -244,6 +247,7 @@ class PaperStudy:
     matched: Mapping[str, MatchedPoint] = field(default_factory=dict)
     system_eval: Any = None  # ehafdi.study.evaluate.EvaluateStudy (held-out runs)
     timings: Mapping[str, float] = field(default_factory=dict)
+    cpu_timings: Mapping[str, float] = field(default_factory=dict)  # this process's CPU s
     runs_computed: int = 0
     stage_runs: Mapping[str, int] = field(default_factory=dict)  # case-runs computed per stage
     memo: Mapping[str, Any] = field(default_factory=dict)  # residual reads served / made
@@ -293,14 +297,17 @@ class _Stages:
         self.base = 0  # runs done by the finished stages
         self.current = ""
         self.timings: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}  # this process's CPU seconds per stage (not workers')
         self.runs: dict[str, int] = {}  # case-runs the bank computed in each stage
         self._t0 = 0.0
+        self._c0 = 0.0
         self._last = 0
         self.known = False  # the total is known once the bank reported it or a stage finished
 
     def start(self, name: str) -> None:
         self.current = f"{self.names.index(name) + 1}/{len(self.names)} {name}"
         self._t0 = time.perf_counter()
+        self._c0 = time.process_time()
         self._last = 0
         if self.known:
             self.emit(0)
@@ -321,6 +328,7 @@ class _Stages:
 
     def finish(self, name: str, computed: int) -> None:
         self.timings[name] = time.perf_counter() - self._t0
+        self.cpu[name] = time.process_time() - self._c0
         self.runs[name] = int(computed)
         if not self.known:  # nothing was missing: say so once, for this stage
             self.known = True
@@ -491,7 +499,7 @@ def paper_study(
 
     options = options or PaperOptions()
     scenario = session.scenario
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.process_time()
     commit = _git_commit()  # the code that computes, read before it does
     paper_cases(scenario)
     runs = options.runs if options.runs is not None else scenario.monte_carlo.runs
@@ -567,8 +575,16 @@ def paper_study(
         h = hyps[k]
         cases = [FaultCase(f, m) for f, ms in h.magnitudes.items() for m in ms]
         roc_plan[k] = (k, roc_plan[k][1], [*cases, *(getattr(h, "fas", None) or (NF,))])
+    dh1_cases = roc_plan["dh1"][2]
+    t_end = scenario.timing.t_end
     for k in SMALL_HYPS:
-        roc_plan[f"small.{k}"] = (k, RocOptions(faults=tuple(small), runs=runs), [NF, *small])
+        # DH1's magnitudes that its own stage computes are taken from it (same grid, same NF)
+        mine = [c for c in small if k != "dh1" or c not in dh1_cases]
+        # the comparison reads the per-run rates only: the per-sample window is cut to the
+        # last ten samples, so that its sweep (the other half of the work) costs nothing
+        last = (t_end - 10.0 / scenario.timing.output_rate, t_end)
+        opts = RocOptions(faults=tuple(mine), runs=runs, window=last)
+        roc_plan[f"small.{k}"] = (k, opts, [NF, *mine])
     need: dict[FaultCase, list[str]] = {}
 
     def want(case: FaultCase, residuals: Sequence[str]) -> None:
@@ -778,7 +794,12 @@ def paper_study(
     small_studies = {}
     for k in SMALL_HYPS:
         s = roc(f"small.{k}")
-        small_studies[s.name] = s
+        grids = s.grids
+        if k == "dh1":
+            by_target = {g.target: g for g in (*s.grids, *studies["dh1"].grids)}
+            grids = tuple(by_target[c.label] for c in small if c.label in by_target)
+        # per run only: the per-sample rates and ceilings of a ten-sample window are dropped
+        small_studies[s.name] = dataclasses.replace(s, grids=grids, ceilings={})
     small_labels = [c.label for c in small if c.magnitude <= 0.05 + 1e-12]
     matched = {n: matched_point(s, SMALL_PFA, small_labels) for n, s in small_studies.items()}
     st.finish(stage_names[9], computed_total - before)
@@ -797,6 +818,8 @@ def paper_study(
 
     timings = dict(st.timings)
     timings["total_s"] = time.perf_counter() - t_start
+    cpu = dict(st.cpu)
+    cpu["total_s"] = time.process_time() - c_start
     study = PaperStudy(
         scenario=scenario,
         runs=runs,
@@ -817,6 +840,7 @@ def paper_study(
         matched=matched,
         system_eval=system_eval,
         timings=timings,
+        cpu_timings=cpu,
         runs_computed=computed_total,
         stage_runs=dict(st.runs),
         memo=memo_counts,
@@ -896,6 +920,7 @@ def study_meta(study: PaperStudy) -> dict[str, Any]:
         "git_commit": study.git_commit,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}",
         "timings": {k: round(float(v), 3) for k, v in study.timings.items()},
+        "cpu_timings": {k: round(float(v), 3) for k, v in study.cpu_timings.items()},
         "runs_computed": int(study.runs_computed),
         "stage_runs": dict(study.stage_runs),
         "residual_memo": dict(study.memo),

@@ -67,9 +67,16 @@ def setup(tmp_path_factory):
 def test_report_structure_on_a_reduced_scenario(setup):
     doc = check_report_dir(setup["out"])
     files = set(doc["files"])
-    for fig in ("fig3", "fig4", "fig5", "fig6", "fig9", "fig10", "fig11", "dh1-sample", "dh1-run"):
+    for fig in (
+        *("fig3", "fig4", "fig5", "fig6", "fig9", "fig10", "fig11", "dh1-sample", "dh1-run"),
+        *("small-faults", "system-confusion"),
+    ):
         assert {f"figures/{fig}.png", f"figures/{fig}.svg"} <= files
-    for t in ("claims", "table1", "table2", "table3", "table4", "table5", "table6", "auc"):
+    for t in (
+        *("claims", "table1", "table2", "table3", "table4", "table5", "table6", "auc"),
+        *("small-faults-pd", "small-faults-delay"),
+        *("system-detectors", "system-confusion", "system-modes"),
+    ):
         assert f"tables/{t}.csv" in files
     assert len(doc["claims"]) >= 15
     verdicts = {c["verdict"] for c in doc["claims"]}
@@ -80,6 +87,24 @@ def test_report_structure_on_a_reduced_scenario(setup):
     stages = list(meta["stage_runs"].items())
     assert stages[0][0] == "residual bank" and stages[0][1] == meta["runs_computed"] > 0
     assert all(n == 0 for _, n in stages[1:]), stages
+    assert [k for k, _ in stages][-2:] == [
+        "small faults: DH1, CUSUM, GLR",
+        "the assembled system (held-out runs)",
+    ]
+    # every later stage read its residuals from the first stage's read, not from the bank
+    memo = meta["residual_memo"]
+    assert memo["rows_served_from_memory"] > memo["rows_read"] > 0
+    # the held-out block: stated, and disjoint from paper.toml's design runs and the ROC runs
+    system = meta["results"]["system"]
+    ho = system["held_out"]
+    assert ho["runs"]["kind"] == "held-out" and not ho["in_sample"]
+    design = ho["design_runs"]
+    assert ho["runs"]["first"] > max(design["last"], RUNS - 1)
+    assert [m["mode"] for m in ho["modes"]] == [
+        "NF", "F1=+0.11", "F2=+5", "F3=+1", "F4=+100", "F5=-2000"
+    ]  # fmt: skip
+    (ranges,) = [v for k, v in meta["run_ranges"].items() if k.startswith("system evaluation")]
+    assert ranges == f"{ho['runs']['first']}..{ho['runs']['last']}"
     assert "paper:" in setup["stderr"]  # plain progress lines (stderr is not a terminal)
     # the summary leads with the claims and ends with where the report is
     lines = setup["stdout"].splitlines()
@@ -132,6 +157,64 @@ def test_report_agrees_with_dmatrix_and_roc_commands(setup):
                 assert cell[rate]["pfa"][case][0] == g[rate]["pfa"][case]["estimate"][i][j]
 
 
+def test_system_and_small_faults_agree_with_evaluate_and_roc(setup):
+    """The system section is ``ehafdi evaluate`` on the same held-out runs; each matched point
+    is the point of ``ehafdi roc --json`` that the stated rule picks."""
+    res = json.loads((setup["out"] / "report.json").read_text())["meta"]["results"]
+    common = setup["common"]
+    ho = res["system"]["held_out"]
+    code, out, err = run_cli(
+        "evaluate", "hypotheses/systems/paper.toml", *common, "--runs", str(RUNS),
+        "--runs-from", str(ho["runs"]["first"]), "--json",
+        *(x for c in ("F1=0.11", "F2=5", "F3=1", "F4=100", "F5=-2000") for x in ("--faults", c)),
+    )  # fmt: skip
+    assert code == 0, err
+    ev = json.loads(out)
+    assert ev["held_out"]["modes"] == ho["modes"]
+    assert ev["held_out"]["false_alarm_per_run"] == ho["false_alarm_per_run"]
+
+    small = res["small_faults"]
+    for hyp, name in (
+        ("dh1", "DH1"),
+        ("cusum_f1", "CUSUM_F1"),
+        ("glr_f1", "GLR_F1"),
+    ):
+        code, out, err = run_cli(
+            "roc", "--hyp", f"hypotheses/{hyp}.hyp", *common, "--runs", str(RUNS), "--json",
+            "--fault", "F1=0.03,0.05,0.07",
+        )  # fmt: skip
+        assert code == 0, err
+        roc = json.loads(out)
+        targets = {t["case"]: t["rates"]["run"] for t in roc["targets"]}
+        pfa = np.asarray(targets["F1=+0.03"]["pfa_max"]["estimate"], float)
+        pd = {k: np.asarray(v["pd"]["estimate"], float) for k, v in targets.items()}
+        mp = small[name]
+        # the rule, written out here: P_FA <= 0.05, then the largest P_D at +0.03 and +0.05,
+        # then over all five, then the smaller P_FA, then grid order
+        best = None
+        for idx in np.ndindex(pfa.shape):
+            if pfa[idx] > mp["pfa_max"] + 1e-12:
+                continue
+            key = (
+                -(pd["F1=+0.03"][idx] + pd["F1=+0.05"][idx]),
+                -sum(p[idx] for p in pd.values()),
+                pfa[idx],
+            )
+            if best is None or key < best[0]:
+                best = (key, idx)
+        assert best is not None and mp["candidates"] == int(np.sum(pfa <= mp["pfa_max"] + 1e-12))
+        idx = best[1]
+        th = {a: roc["values"][k][i] for k, (a, i) in enumerate(zip(roc["axes"], idx, strict=True))}
+        assert mp["thresholds"] == th
+        assert mp["pfa"][0] == pfa[idx]
+        for lab, p in pd.items():
+            assert mp["pd"][lab][0] == p[idx]
+            med = targets[lab]["delay_median"]
+            med = np.asarray([np.nan if v is None else v for v in np.ravel(med)]).reshape(pfa.shape)
+            got = mp["delay_median_p90_s"][lab][0]
+            assert (np.isnan(med[idx]) and got is None) or got == med[idx]
+
+
 def test_a_real_claim_follows_its_evidence(setup):
     """Same study, one D-matrix row changed: the verdicts that read it change."""
     from ehafdi.reports.paper_report import build_claims
@@ -152,6 +235,30 @@ def test_a_real_claim_follows_its_evidence(setup):
     study2 = dataclasses.replace(study, dmatrix=dataclasses.replace(study.dmatrix, dmatrix=dm2))
     flipped = {c.id: c.assess().verdict.value for c in build_claims(study2)}
     assert flipped["C1"] != page["C1"]
+
+    # the system claim: every own-group fault isolated and no NF false alarm → reproduced;
+    # then one false alarm in every NF run → not reproduced
+    from ehafdi.analysis.intervals import binomial_interval
+
+    (sys_id,) = [c.id for c in build_claims(study) if c.anchor == "system"]
+    ho = study.system_eval.held_out
+    n = ho.nf.n_runs
+
+    def with_modes(nf_alarms: int, correct: int):
+        modes = tuple(
+            dataclasses.replace(m, detected=binomial_interval(nf_alarms, n))
+            if m.is_nominal
+            else dataclasses.replace(m, correct=binomial_interval(correct, n))
+            for m in ho.modes
+        )
+        held = dataclasses.replace(ho, modes=modes)
+        se = dataclasses.replace(study.system_eval, held_out=held)
+        claims = build_claims(dataclasses.replace(study, system_eval=se))
+        return {c.id: c.assess().verdict.value for c in claims}[sys_id]
+
+    assert with_modes(0, n) == "reproduced"
+    assert with_modes(n, n) == "not reproduced"
+    assert with_modes(0, 0) == "not reproduced"
 
 
 def test_bad_out_and_scenario_inputs_fail_in_one_line_before_any_work(setup, tmp_path):
