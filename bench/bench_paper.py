@@ -13,8 +13,13 @@ the package instead (``ehafdi/`` and ``hypotheses/`` copied to a temporary folde
 what the cold run wrote whatever happens to the checkout meanwhile, and ``--cache DIR`` may be
 reused by a later snapshot of other code with the same estimators.
 
+``--peer REV`` also runs a snapshot of git revision ``REV`` (``git archive``) warm on the same
+bank, alternating with this code, and prints the ratio of CPU seconds: the same machine, the same
+minutes, so the ratio holds where the load makes the seconds themselves say little. With
+``--skip-cold`` each side first runs once untimed (numba compiles a fresh snapshot's kernels).
+
 Run:  python bench/bench_paper.py [--snapshot] [--runs 400] [--warm 2] [--skip-cold] [--jobs N]
-          [--cache DIR] [--numba-cache DIR]
+          [--cache DIR] [--numba-cache DIR] [--peer REV]
 """
 
 from __future__ import annotations
@@ -57,10 +62,14 @@ def line(what: str, wall: float, cpu: float, doc: dict) -> str:
     t = doc["meta"]["timings"]
     study = t.get("total_s", float("nan"))
     stages = ", ".join(f"{k} {v:.1f}" for k, v in t.items() if k != "total_s")
+    c = doc["meta"].get("cpu_timings", {})
+    cpu_stages = ", ".join(f"{k} {v:.1f}" for k, v in c.items() if k != "total_s")
     return (
         f"{what}: {wall:.1f} s wall, {cpu:.1f} s CPU; study {study:.1f} s "
         f"(stages: {stages}); figures + files {wall - study:.1f} s; "
-        f"{doc['meta']['runs_computed']} case-runs computed"
+        f"{doc['meta']['runs_computed']} case-runs computed\n"
+        f"  study CPU of the main process {c.get('total_s', float('nan')):.1f} s "
+        f"(stages: {cpu_stages}); the rest of the CPU: workers (bank, figures), start-up"
     )
 
 
@@ -77,7 +86,10 @@ def main() -> None:
     ap.add_argument(
         "--numba-cache", default=None, help="NUMBA_CACHE_DIR (default: a fresh one per cold run)"
     )
+    ap.add_argument("--peer", default=None, help="git revision to run beside (see above)")
     a = ap.parse_args()
+    if a.peer and not (a.skip_cold and a.cache):
+        raise SystemExit("--peer needs --skip-cold and --cache (a bank both sides can read)")
     isa = subprocess.run(
         "lscpu | grep -o 'avx512[a-z]*\\|avx2' | sort -u | tr '\\n' ' '",
         shell=True,
@@ -116,9 +128,33 @@ def main() -> None:
         if not a.skip_cold:
             w, c, doc = run([*base, "--out", str(Path(tmp) / "cold")], env, cwd)
             print(line("cold (empty bank and numba caches)", w, c, doc), flush=True)
+        sides = [("this code", env, cwd)]
+        if a.peer:
+            peer = Path(tmp) / "peer"
+            peer.mkdir()
+            tar = subprocess.run(
+                ["git", "-C", str(ROOT), "archive", a.peer, "ehafdi", "hypotheses"],
+                capture_output=True, check=True,
+            ).stdout  # fmt: skip
+            subprocess.run(["tar", "-x", "-C", str(peer)], input=tar, check=True)
+            sides.insert(0, (f"peer {a.peer}", dict(env, PYTHONPATH=str(peer)), peer))
+        if a.skip_cold:
+            for _name, e, d in sides:  # untimed: numba compiles the snapshot's kernels
+                run([*base, "--out", str(Path(tmp) / "prime")], e, d)
+        cpus: dict[str, list[float]] = {name: [] for name, _, _ in sides}
         for i in range(a.warm):
-            w, c, doc = run([*base, "--out", str(Path(tmp) / f"warm{i}")], env, cwd)
-            print(line(f"warm {i + 1}", w, c, doc), flush=True)
+            for name, e, d in sides:
+                w, c, doc = run([*base, "--out", str(Path(tmp) / f"warm{i}")], e, d)
+                cpus[name].append(c)
+                print(line(f"warm {i + 1} ({name})", w, c, doc), flush=True)
+        if a.peer:
+            ours, theirs = cpus["this code"], cpus[f"peer {a.peer}"]
+            print(
+                f"CPU seconds, this code / peer {a.peer}: "
+                + ", ".join(
+                    f"{x:.1f} / {y:.1f} = {x / y:.2f}" for x, y in zip(ours, theirs, strict=True)
+                )
+            )
     print(f"load after: {os.getloadavg()}")
 
 

@@ -1167,9 +1167,8 @@ def _system_section(study: Any, out: _FigureSink) -> Section:
         ("detector", "group", "hypothesis", "thresholds"),
         det_rows,
         note=(
-            f"Designed by `ehafdi design` on runs {design.describe()}."
-            if design is not None
-            else ""
+            (f"Designed by `ehafdi design` on runs {design.describe()}. " if design else "")
+            + "A bare `T` is the threshold of the residual beside it (`Rx1 … < T` → Tx1)."
         ),
     )
     cols = ho.columns

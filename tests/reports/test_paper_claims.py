@@ -128,3 +128,20 @@ def test_a_claims_verdict_flips_when_its_evidence_changes():
     doc = claim.to_json()
     assert doc["verdict"] == "reproduced in a variant"
     assert doc["variants"][0]["evidence"]["pd"]["value"] == 0.97
+
+
+def test_all_reach_needs_every_cell():
+    from ehafdi.reports.paper_claims import AllReach
+
+    cells = (("F1", "c1", "fa"), ("F3", "c3", "fa"))
+    good = ev(q("c1", 0.95, 0.9, 0.99), q("c3", 0.99), q("fa", 0.02))
+    assert AllReach(cells).check(good).holds
+    # one cell below 0.9 (strict, as the paper's P_D > 0.9), or the false alarms at 0.1: fails
+    assert not AllReach(cells).check({**good, "c1": q("c1", 0.9)}).holds
+    assert not AllReach(cells).check({**good, "fa": q("fa", 0.1)}).holds
+    detail = AllReach(cells, what="correct isolation").check({**good, "c3": q("c3", 0.4)}).detail
+    assert detail.startswith("1 of 2 meet it") and "F3" in detail and "F1" not in detail
+    claim = Claim("C", "t", "w", "a", AllReach(cells), good)
+    assert claim.assess().verdict is Verdict.REPRODUCED
+    bad = dataclasses.replace(claim, evidence={**good, "c3": q("c3", float("nan"))})
+    assert bad.assess().verdict is Verdict.NOT_EVALUATED
