@@ -1219,8 +1219,22 @@ def _system_section(study: Any, out: _FigureSink) -> Section:
             "delay to permanent correct isolation, median / p90",
         ),
         tuple(mode_rows),
-        note="Delays from the fault onset, over the runs where they exist. Intervals: Wilson.",
+        note="Delays from the fault onset, over the runs where they exist (under NF: to the "
+        "false alarm). Intervals: Wilson.",
     )
+    # each fault mode's most frequent decision when it is not the correct one
+    wrong_items = []
+    for m in ho.modes:
+        if m.is_nominal:
+            continue
+        right = set(sysm.correct_columns(m.fault))
+        j = int(np.argmax(m.run.estimate))
+        if j not in right:
+            wrong_items.append(
+                f"**{m.label}** is most often decided **{cols[j]}** "
+                f"({fmt(float(m.run.estimate[j]))} of its runs; correct isolation "
+                f"{fmt(float(m.correct.estimate)) if m.correct is not None else '–'})."
+            )
     fah = ho.false_alarms_per_hour or {}
     nf = ho.nf
     blocks: list[Any] = [
@@ -1250,6 +1264,11 @@ def _system_section(study: Any, out: _FigureSink) -> Section:
         else Text("No NF mode evaluated."),
         t_det,
         t_conf,
+        *(
+            (Text("Where the system decides wrongly or not at all:"), Bullets(tuple(wrong_items)))
+            if wrong_items
+            else ()
+        ),
         t_modes,
         out.add(
             partial(confusion_figure, ho),
