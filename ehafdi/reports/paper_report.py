@@ -1282,9 +1282,9 @@ def _system_section(study: Any, out: _FigureSink) -> Section:
 
 def _small_section(study: Any, out: _FigureSink) -> Section:
     from ehafdi.reports.paper_figures import small_faults_figure
-    from ehafdi.study.paper_report import SMALL_PFA
 
     matched = study.matched
+    pfa_cap = next(iter(matched.values())).pfa_max  # the study's SMALL_PFA
     studies = study.small_faults
     first = next(iter(studies.values()))
     labels = [g.target for g in first.grids]
@@ -1304,7 +1304,7 @@ def _small_section(study: Any, out: _FigureSink) -> Section:
         drows.append(tuple(drow))
     t_pd = Table(
         "small-faults-pd",
-        f"P_D per run at a matched per-run P_FA ≤ {SMALL_PFA:g} (NF), one point per detector",
+        f"P_D per run at a matched per-run P_FA ≤ {pfa_cap:g} (NF), one point per detector",
         ("detector", "point", "P_FA per run [95 %]", *(f"P_D {lab}" for lab in labels)),
         tuple(rows),
         note="Intervals: Wilson over runs. Green: P_D > 0.9.",
@@ -1324,7 +1324,7 @@ def _small_section(study: Any, out: _FigureSink) -> Section:
             f"{first.runs} runs per case as the rest of the report (runs 0–{first.runs - 1}, "
             "read from the bank entries the ROC stages use). Per run: at least one alarm in "
             f"[{first.windows['run'][0]:g} s, {first.windows['run'][1]:g} s). **The matched "
-            f"point**: each detector at its one grid point with per-run P_FA ≤ {SMALL_PFA:g} "
+            f"point**: each detector at its one grid point with per-run P_FA ≤ {pfa_cap:g} "
             f"that maximises P_D summed over the small magnitudes ({', '.join(small)}); ties: "
             "P_D over every magnitude, then the smaller P_FA — one threshold for every "
             "magnitude, as a deployed detector has."
@@ -1336,7 +1336,7 @@ def _small_section(study: Any, out: _FigureSink) -> Section:
             "small-faults",
             f"P_D per run (left, 95 % Wilson bars) and median detection delay (right) against "
             f"the F1 magnitude, each detector at its matched point (per-run P_FA ≤ "
-            f"{SMALL_PFA:g}).",
+            f"{pfa_cap:g}).",
         ),
     ]
     return Section("small", "Small faults: DH1 against CUSUM and GLR", tuple(blocks), "ours")
@@ -1510,6 +1510,8 @@ def check_out_dir(out_dir: str | Path, *, force: bool = False) -> tuple[Path, li
         are written over).
     """
     out = Path(out_dir)
+    if "\0" in str(out):
+        raise ConfigError(f"--out {str(out)!r}: holds a NUL character; expected a folder path")
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: exists and is not a folder; expected a folder")
     previous: list[str] = []

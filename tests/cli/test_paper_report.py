@@ -286,6 +286,12 @@ def test_bad_out_and_scenario_inputs_fail_in_one_line_before_any_work(setup, tmp
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "r").exists()
     code, _, err = run_cli("paper", *common, "--runs", "1", "--out", str(tmp_path / "r"))
     assert code == 2 and "--runs" in err
+    # a NUL in the folder name: click refuses it on the command line; the library says so too
+    from ehafdi.errors import ConfigError
+    from ehafdi.reports.paper_report import check_out_dir
+
+    with pytest.raises(ConfigError, match="NUL"):
+        check_out_dir(tmp_path / "a\0b")
 
 
 def test_force_keeps_other_files_and_a_rerun_replaces_only_the_reports(setup, tmp_path):
