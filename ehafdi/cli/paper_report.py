@@ -1,9 +1,11 @@
 """``ehafdi paper``: the whole paper recomputed into one report folder.
 
 The command checks every input first (the scenario and the fault cases the report needs, the run
-count, the output folder), then runs :func:`ehafdi.study.paper_report.paper_study` on one
-session, writes the report with :func:`ehafdi.reports.paper_report.write_paper_report` and
-prints the claims table and where the report is.
+counts, the ``.hyp`` and system files, the size against ``--max-memory``, then the output
+folder), before the bank is touched; then it runs
+:func:`ehafdi.study.paper_report.paper_study` on one session, writes the report with
+:func:`ehafdi.reports.paper_report.write_paper_report` (figures drawn in ``--jobs`` processes)
+and prints the claims table and where the report is.
 """
 
 from __future__ import annotations
@@ -120,7 +122,9 @@ def register(app: typer.Typer) -> None:
         runs: int | None = typer.Option(
             None, "--runs", help="Runs per ROC case (default: the scenario's, 400)."
         ),
-        jobs: int | None = typer.Option(None, "--jobs", help="Local worker processes."),
+        jobs: int | None = typer.Option(
+            None, "--jobs", help="Local worker processes (the bank's runs, the figures)."
+        ),
         scheduler: str | None = typer.Option(None, "--scheduler", help="Dask scheduler address."),
         scenario: Path | None = typer.Option(None, "--scenario", help="Scenario TOML."),
         as_json: bool = typer.Option(False, "--json", help="Print report.json on stdout."),
