@@ -382,8 +382,8 @@ class _ResidualMemo:
         sfp = self._sfp(req.scenario)
         runs = self._runs(req.runs)
         names = self._names(req)
-        if not names:
-            return None
+        if not names or (req.residuals is not None and len(names) != len(set(req.residuals))):
+            return None  # a residual the estimators do not produce: the bank says so
         arrays, base = [], None
         for r, efp in names:
             found = None
