@@ -312,3 +312,17 @@ def test_force_keeps_other_files_and_a_rerun_replaces_only_the_reports(setup, tm
 
     folder, previous = check_out_dir(setup["out"])
     assert folder == setup["out"] and set(previous) == set(doc["files"])
+
+
+def test_figures_drawn_in_worker_processes_are_the_same_files(setup, tmp_path):
+    """``--jobs 2`` draws the figures in two forked processes: the same bytes as one process."""
+    common = [a if a != "1" else "2" for a in setup["common"]]  # --jobs 1 -> --jobs 2
+    out = tmp_path / "two"
+    code, _, err = run_cli("paper", *common, "--out", str(out), "--runs", str(RUNS), "--json")
+    assert code == 0, err
+    figures = sorted(p.name for p in (setup["out"] / "figures").iterdir())
+    assert figures == sorted(p.name for p in (out / "figures").iterdir()) and figures
+    for name in figures:
+        assert (out / "figures" / name).read_bytes() == (
+            setup["out"] / "figures" / name
+        ).read_bytes(), name
