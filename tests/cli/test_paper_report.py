@@ -314,6 +314,7 @@ def test_force_keeps_other_files_and_a_rerun_replaces_only_the_reports(setup, tm
     assert folder == setup["out"] and set(previous) == set(doc["files"])
 
 
+@pytest.mark.slow  # a second report (about 40 s on the shared box); CI runs the slow tests too
 def test_figures_drawn_in_worker_processes_are_the_same_files(setup, tmp_path):
     """``--jobs 2`` draws the figures in two forked processes: the same bytes as one process."""
     common = [a if a != "1" else "2" for a in setup["common"]]  # --jobs 1 -> --jobs 2
