@@ -22,6 +22,8 @@ the machine), per run-step for the batches.
     python bench/bench_estimators.py --consistency --runs 50   # NIS / NEES summary
     python bench/bench_estimators.py --compile      # cold numba compile time per estimator
     python bench/bench_estimators.py --cpu          # CPU µs per run-step, one line (A/B)
+    python bench/bench_estimators.py --cpu --rows E1-dual-single,E3-dual-lanes32
+    python bench/bench_estimators.py --compile --rows E3+E2+E1    # one fresh process: E3, E2, E1
 
 ``--compile`` runs each estimator's first call (a 20-sample, 3-run batch: the lane kernel; ``E1:1``
 a single run: the scalar kernel) in a fresh process with an empty ``NUMBA_CACHE_DIR``, then again
@@ -47,7 +49,7 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from ehafdi.estimators.dekf import E1, E2, E3, declarations, models  # noqa: E402
+from ehafdi.estimators.dekf import E1, E2, E3, models  # noqa: E402
 from ehafdi.plant import simulate  # noqa: E402
 from ehafdi.scenario import NF, Scenario  # noqa: E402
 
@@ -88,6 +90,8 @@ def filterpy_steps(sc, meas, n_steps, repeat=3):
     from filterpy.common import van_loan_discretization
     from filterpy.kalman import ExtendedKalmanFilter
     from scipy.linalg import expm
+
+    from ehafdi.estimators.dekf import declarations
 
     cfg = E1.Config()
     prm = models.plant_vector(sc.plant, eps_dz=cfg.eps_dz, eps_sgn=cfg.eps_sgn, floor=cfg.floor)
@@ -142,10 +146,12 @@ def filterpy_steps(sc, meas, n_steps, repeat=3):
     return min(wall) / n_steps, min(cpu) / n_steps
 
 
-def cpu_steps() -> None:
-    """Process CPU µs per run-step of E1 and E3 (dual, joint): one run (best of 5 × 12 000 steps)
+def cpu_steps(rows: list[str] | None = None) -> None:
+    """Process CPU µs per run-step of E1-E3 (dual, joint): one run (best of 5 × 12 000 steps)
     and a lane batch of 32 on 1 thread (best of 3), on one line: a figure that survives a loaded
-    machine, for before/after runs alternated on the same load (``PYTHONPATH=<other checkout>``)."""
+    machine, for before/after runs alternated on the same load (``PYTHONPATH=<other checkout>``:
+    this function uses only what the engine of main d409b93 had too). ``rows``: names like
+    ``E1-dual-single`` to time only those."""
     import dataclasses
 
     from ehafdi.estimators.dekf import engine
@@ -153,7 +159,7 @@ def cpu_steps() -> None:
     sc = Scenario()
     sim = simulate(sc, runs=32)
     out = []
-    for cls in (E1, E3):
+    for cls in (E1, E2, E3):
         for mode in ("dual", "joint"):
             est = cls(sc, dataclasses.replace(cls.Config(), mode=mode))
             y, u, dec = est._inputs(sim.measurements)
@@ -162,15 +168,16 @@ def cpu_steps() -> None:
                 ("single", y[:1], u[:1], "scalar"),
                 ("lanes32", y, u, "lanes"),
             ):
+                row = f"{cls.name}-{mode}-{label}"
+                if rows and row not in rows:
+                    continue
                 engine.run_filter(**kw, y=yy[:, :50], u=uu[:, :50], threads=1, kernel=kern)
                 best = math.inf
                 for _ in range(5 if label == "single" else 3):
                     c = time.process_time()
                     engine.run_filter(**kw, y=yy, u=uu, threads=1, kernel=kern)
                     best = min(best, time.process_time() - c)
-                out.append(
-                    f"{cls.name}-{mode}-{label}={best / (yy.shape[0] * yy.shape[1]) * 1e6:.3f}"
-                )
+                out.append(f"{row}={best / (yy.shape[0] * yy.shape[1]) * 1e6:.3f}")
     print(" ".join(out))
 
 
@@ -266,8 +273,9 @@ print(json.dumps(out))
 """
 
 
-def compile_report() -> None:
-    """First-call CPU time of each estimator with an empty numba cache, then with the cache warm."""
+def compile_report(groups: list[list[str]] | None = None) -> None:
+    """First-call CPU time of each estimator with an empty numba cache, then with the cache warm
+    (``groups``: the estimators of each fresh process, default the six below)."""
     import json
     import subprocess
     import sys
@@ -282,7 +290,8 @@ def compile_report() -> None:
     print("first call of each estimator in a fresh process (CPU s, compilation included)")
     print(f"  {'':<28s} {'empty numba cache':>18s} {'second process':>15s}")
     print("  (3-run batches: the lane kernel; E1:1 = one run: the scalar kernel)")
-    for names in (["E1"], ["E2"], ["E3"], ["E3", "E2", "E1"], ["E1:1"], ["E1:1", "E1"]):
+    default = [["E1"], ["E2"], ["E3"], ["E3", "E2", "E1"], ["E1:1"], ["E1:1", "E1"]]
+    for names in groups or default:
         with tempfile.TemporaryDirectory() as cache:
             cold = child(cache, names)
             warm = child(cache, names)
@@ -293,9 +302,90 @@ def compile_report() -> None:
             print(f"  {label:<28s} {cold[n]:18.1f} {warm[n]:15.2f}")
 
 
+_CG_TOGGLE = r"""
+#include <valgrind/callgrind.h>
+void cg_start(void) { CALLGRIND_ZERO_STATS; CALLGRIND_START_INSTRUMENTATION; }
+void cg_stop(const char *label) { CALLGRIND_STOP_INSTRUMENTATION; CALLGRIND_DUMP_STATS_AT(label); }
+"""
+
+
+def _count_child(rows: list[str], big: int, small: int, lib: str) -> None:
+    """Under callgrind: each row's filter call of ``big`` and of ``small`` steps, counted alone."""
+    import ctypes
+    import dataclasses
+
+    from ehafdi.estimators.dekf import engine
+
+    cg = ctypes.CDLL(lib)
+    cg.cg_stop.argtypes = [ctypes.c_char_p]
+    sc = Scenario()
+    sim = simulate(sc, runs=8)
+    for row in rows:
+        name, mode, kind = row.split("-")
+        runs, kern = (1, "scalar") if kind == "single" else (int(kind[5:]), "lanes")
+        cls = {"E1": E1, "E2": E2, "E3": E3}[name]
+        est = cls(sc, dataclasses.replace(cls.Config(), mode=mode))
+        y, u, dec = est._inputs(sim.measurements)
+        kw = est._arrays(sim.measurements.dt * dec)
+        engine.run_filter(**kw, y=y[:runs, :20], u=u[:runs, :20], threads=1, kernel=kern)
+        for steps in (big, small):
+            yy = np.ascontiguousarray(y[:runs, :steps])
+            uu = np.ascontiguousarray(u[:runs, :steps])
+            cg.cg_start()
+            engine.run_filter(**kw, y=yy, u=uu, threads=1, kernel=kern)
+            cg.cg_stop(f"{row}:{steps}:{runs}".encode())
+
+
+def instructions(rows: list[str], big: int = 1000, small: int = 100) -> None:
+    """Instructions per run-step of the filter (valgrind's callgrind; independent of the load).
+
+    A child under ``valgrind --tool=callgrind --instr-atstart=no`` runs each row's filter for
+    ``big`` and for ``small`` steps (numba cache warm: a 20-step call first), each call counted
+    alone through callgrind's client requests (a 4-line C helper, compiled here with ``cc``);
+    (count(big) − count(small)) / ((big − small) · runs) cancels the call's fixed cost. Rows
+    ``E1-dual-single`` (one run, the scalar kernel) or ``E1-dual-lanes8`` (8 runs in lanes).
+    """
+    import re
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+
+    for tool in ("valgrind", "cc"):
+        if shutil.which(tool) is None:
+            print(f"bench_estimators.py: --instructions needs {tool} on PATH", file=sys.stderr)
+            raise SystemExit(2)
+    with tempfile.TemporaryDirectory() as tmp:
+        src, lib = os.path.join(tmp, "cgt.c"), os.path.join(tmp, "libcgt.so")
+        with open(src, "w") as fh:
+            fh.write(_CG_TOGGLE)
+        subprocess.run(["cc", "-O2", "-shared", "-fPIC", "-o", lib, src], check=True)
+        out = os.path.join(tmp, "cg.out")
+        cmd = ["valgrind", "--tool=callgrind", "--instr-atstart=no",
+               f"--callgrind-out-file={out}", sys.executable, os.path.abspath(__file__),
+               "--_count-child", lib, "--rows", ",".join(rows),
+               "--steps", f"{big},{small}"]  # fmt: skip
+        subprocess.run(cmd, check=True, capture_output=True)
+        counts: dict[str, dict[int, tuple[int, int]]] = {}
+        for fn in os.listdir(tmp):
+            if not fn.startswith("cg.out"):
+                continue
+            with open(os.path.join(tmp, fn), errors="replace") as fh:
+                txt = fh.read()
+            m = re.search(r"^desc: Trigger: Client Request: (\S+)", txt, re.M)
+            t = re.search(r"^totals: (\d+)", txt, re.M)
+            if m and t:
+                row, steps, runs = m.group(1).split(":")
+                counts.setdefault(row, {})[int(steps)] = (int(t.group(1)), int(runs))
+    print(f"instructions per run-step (callgrind, {big} − {small} steps)")
+    for row in rows:
+        (cb, r), (cs, _) = counts[row][big], counts[row][small]
+        print(f"  {row:<18s} {(cb - cs) / ((big - small) * r):10.0f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=300, help="filterpy steps to time")
+    ap.add_argument("--steps", default="300", help="filterpy steps to time")
     ap.add_argument("--batch", type=int, default=32, help="runs in the batched timing")
     ap.add_argument("--repeat", type=int, default=9, help="single-run timings (the best counts)")
     ap.add_argument("--fp-repeat", type=int, default=3, help="filterpy stretches (the best counts)")
@@ -305,12 +395,31 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=20, help="runs for --tradeoff / --consistency")
     ap.add_argument("--compile", action="store_true", help="cold numba compile time per estimator")
     ap.add_argument("--cpu", action="store_true", help="CPU µs per run-step only (A/B under load)")
+    ap.add_argument(
+        "--rows",
+        default="",
+        help="--cpu: rows to time (E1-dual-single,…); --compile: processes (E1,E3+E2+E1)",
+    )
+    ap.add_argument(
+        "--instructions", action="store_true", help="instructions per run-step (valgrind)"
+    )
+    ap.add_argument("--_count-child", dest="count_child", default="", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    rows = [r for r in args.rows.split(",") if r]
+    if args.count_child:
+        big, small = (int(v) for v in str(args.steps).split(","))
+        _count_child(rows, big, small, args.count_child)
+        return
+    if args.instructions:
+        modes = [f"E{i}-{m}-{k}" for i in (1, 2, 3) for m in ("dual", "joint")
+                 for k in ("single", "lanes8")]  # fmt: skip
+        instructions(rows or modes)
+        return
     if args.compile:
-        compile_report()
+        compile_report([r.split("+") for r in args.rows.split(",") if r])
         return
     if args.cpu:
-        cpu_steps()
+        cpu_steps([r for r in args.rows.split(",") if r])
         return
     if args.tradeoff or args.consistency:
         if args.tradeoff:
@@ -328,7 +437,7 @@ def main() -> None:
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"numba {numba.__version__}, {threads} numba threads when batched")  # fmt: skip
 
-    fp, fp_cpu = filterpy_steps(sc, sim.measurements, args.steps, args.fp_repeat)
+    fp, fp_cpu = filterpy_steps(sc, sim.measurements, int(args.steps), args.fp_repeat)
     rows = [("filterpy ExtendedKalmanFilter, joint, E1 model", fp, 1.0, fp_cpu, 1.0)]
     for mode in ("joint", "dual"):
         est = E1(sc, E1.Config(mode=mode))

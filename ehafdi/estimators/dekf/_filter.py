@@ -33,6 +33,7 @@ from ehafdi.estimators.dekf._simd import (
     _st8,
     bcm,
     bcv,
+    borrow,
     ld,
     ldm,
     lv,
@@ -310,15 +311,26 @@ def _ov_z_eye(x, Z):
     return impl
 
 
-def z_get(x, Z, i, j):
-    """Column ``j`` of row ``i`` of Z (a float, or a lane vector)."""
+def z_view(x, Z):
+    """Z as :func:`z_get` reads it: the (n, K·L) matrix of its columns (one run), Z (lanes)."""
+
+
+@overload(z_view, inline="always")
+def _ov_z_view(x, Z):
+    if x.ndim == 1:
+        return lambda x, Z: Z.reshape((Z.shape[0], Z.shape[1] * L))
+    return lambda x, Z: Z
+
+
+def z_get(x, Zv, i, j):
+    """Column ``j`` of row ``i`` of Z (a float, or a lane vector); ``Zv``: :func:`z_view`."""
 
 
 @overload(z_get, inline="always")
-def _ov_z_get(x, Z, i, j):
+def _ov_z_get(x, Zv, i, j):
     if x.ndim == 1:
-        return lambda x, Z, i, j: Z[i, j // L, j % L]
-    return lambda x, Z, i, j: _ld8(Z, i, j)
+        return lambda x, Zv, i, j: Zv[i, j]
+    return lambda x, Zv, i, j: _ld8(Zv, i, j)
 
 
 @njit(cache=True)
@@ -342,7 +354,9 @@ def rk4_tl(model, x, u0, u1, linear_input, th, aux, prm, T, nsub, c, xo, Z, w):
     hold) or, with ``linear_input``, interpolated from ``u0`` to ``u1``. ``aux``: the model's
     θ-only terms (fixed over the period). ``w``: a :func:`rk4_work` tuple.
     """
-    xs, kacc, ksum, f, Fu, A, Fth, Zs, dK, dKsum = w
+    # borrowed views (_simd.borrow): the model's calls, 4 a step, pay no atomic refcounts
+    x, th, aux, prm, xo, Z = borrow(x), borrow(th), borrow(aux), borrow(prm), borrow(xo), borrow(Z)
+    xs, kacc, ksum, f, Fu, A, Fth, Zs, dK, dKsum = borrow(w)
     n = x.shape[0]
     p = th.shape[0]
     K = Z.shape[1]
@@ -436,6 +450,7 @@ def vanloan(A, Qc, T, scale, Qd, w):
     In lanes ``s`` is each lane's own: the squarings run to the largest and a lane keeps its
     blocks once it has done its ``s`` (so its operations are the one-run kernel's).
     """
+    A, Qc, scale, Qd, w = borrow((A, Qc, scale, Qd, w))
     n = A.shape[0]
     X = w[0:n]
     Y = w[n : 2 * n]
@@ -531,6 +546,7 @@ def _ov_width_of(v):
 @njit(cache=True)
 def _inv_spd(A, out, Lc):
     """out = A⁻¹ for a small SPD matrix via Cholesky; NaN where A is not positive definite."""
+    A, out, Lc = borrow((A, out, Lc))
     n = A.shape[0]
     bad = bcm(A, 0.0)
     for i in range(n):
@@ -583,6 +599,7 @@ def _joseph(P, K, H, R, tmpA, tmpB, W, HP):
     The product is formed with H's low rank: T = P − K(HP), then T − (THᵀ)Kᵀ (m ≤ n).
     ``tmpA`` (n, n), ``tmpB``, ``W`` (n, m), ``HP`` (≥ m, n): scratch.
     """
+    P, K, H, R, tmpA, tmpB, W, HP = borrow((P, K, H, R, tmpA, tmpB, W, HP))
     n = P.shape[0]
     m = H.shape[0]
     for a in range(m):
@@ -755,6 +772,9 @@ def dekf(
     ``state_out[r]``. Both hold the ``engine.state_size(n, p)`` numbers packed by :func:`_pack`,
     so a resumed run gives the bits of an uninterrupted one.
     """
+    # borrowed views of the arrays the loop passes on (the caller holds them: _simd.borrow)
+    prm, H, R, Qc, scale, y, u = borrow((prm, H, R, Qc, scale, y, u))
+    innov, nis, theta, sig_th = borrow((innov, nis, theta, sig_th))
     n_runs, N, m = y.shape[0], y.shape[1], y.shape[2]
     n = x0.shape[0]
     p = th0.shape[0]
@@ -791,6 +811,7 @@ def dekf(
                 st(Hz, a, j, H[a, j])
         wrk = rk4_work(x, n, p, c)
         Z = np.zeros((n, wrk[7].shape[1], L))  # rk4_tl's layout: rows of lane vectors
+        Zv = z_view(x, Z)
         wvl = zm(kind, 9 * n, n)
         A, Qd, Qt, Phi, t_nn, t_nn2 = (zm(kind, n, n), zm(kind, n, n), zm(kind, n, n),
                                        zm(kind, n, n), zm(kind, n, n), zm(kind, n, n))  # fmt: skip
@@ -821,9 +842,9 @@ def dekf(
                 rk4_tl(model, x, u0, u1, linear_input, th, aux, prm, T, nsub, c, xp, Z, wrk)
                 for i in range(n):
                     for j in range(n):
-                        st(Phi, i, j, z_get(x, Z, i, j))
+                        st(Phi, i, j, z_get(x, Zv, i, j))
                     for j in range(p):
-                        st(G, i, j, z_get(x, Z, i, n + j))
+                        st(G, i, j, z_get(x, Zv, i, n + j))
                 if (k - 1) % qd_every == 0:
                     # Q_d by van Loan on the Jacobian at the step's start (the posterior); A,
                     # Fth, Fu hold zeros outside the structural entries, which fj rewrites
@@ -836,8 +857,8 @@ def dekf(
                         qt = ld(Qd, i, j)
                         if Ru > 0.0:
                             qt = qt + Ru * (
-                                z_get(x, Z, i, n + p) * z_get(x, Z, j, n + p)
-                                + z_get(x, Z, i, n + p + 1) * z_get(x, Z, j, n + p + 1)
+                                z_get(x, Zv, i, n + p) * z_get(x, Zv, j, n + p)
+                                + z_get(x, Zv, i, n + p + 1) * z_get(x, Zv, j, n + p + 1)
                             )
                         st(Qt, i, j, qt)
                 for i in range(n):

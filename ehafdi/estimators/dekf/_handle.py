@@ -13,6 +13,7 @@ from numba import types
 from numba.extending import NativeValue, overload, register_model, typeof_impl, unbox
 from numba.extending import models as nb_models
 
+from ehafdi.estimators.dekf._simd import borrow
 from ehafdi.estimators.dekf.model import DekfModel
 
 __all__ = ["DekfModelType", "call_aux", "call_fj", "handle", "model_n_aux"]
@@ -61,21 +62,22 @@ def call_aux(model, th, prm, aux):
     raise NotImplementedError("call_aux runs inside numba-compiled code only")
 
 
-# Not inlined at numba's IR level: an inlined call binds every array argument to a new variable,
-# and the model call between its incref and decref keeps LLVM's refcount pruning from removing
-# them (15 atomic incref/decref pairs per RK4 stage); a plain call borrows its arguments.
-@overload(call_fj)
+# Inlined, and the model called on borrowed views of its arrays (see _simd.borrow): a call with
+# an error check between an array's incref and decref keeps LLVM's refcount pruning from removing
+# them, and the model's fj is called 4 times a step; with views there is nothing to count.
+@overload(call_fj, inline="always")
 def _ov_call_fj(model, x, u, th, aux, prm, f, A, Fth, Fu):
     if isinstance(model, DekfModelType):
         fj = _MODELS[model.model_key].get("fj")
 
         def impl(model, x, u, th, aux, prm, f, A, Fth, Fu):
+            x, th, aux, prm, f, A, Fth, Fu = borrow((x, th, aux, prm, f, A, Fth, Fu))
             fj(x, u, th, aux, prm, f, A, Fth, Fu)
 
         return impl
 
 
-@overload(call_aux)  # (not inlined: as call_fj)
+@overload(call_aux, inline="always")  # (as call_fj)
 def _ov_call_aux(model, th, prm, aux):
     if isinstance(model, DekfModelType):
         fn = _MODELS[model.model_key].get("aux_fn")
@@ -83,6 +85,7 @@ def _ov_call_aux(model, th, prm, aux):
             return lambda model, th, prm, aux: None
 
         def impl(model, th, prm, aux):
+            th, prm, aux = borrow((th, prm, aux))
             fn(th, prm, aux)
 
         return impl

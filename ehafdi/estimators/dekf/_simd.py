@@ -84,6 +84,7 @@ __all__ = [
     "L",
     "bcm",
     "bcv",
+    "borrow",
     "ld",
     "lv",
     "sel",
@@ -298,6 +299,42 @@ def _vany8(typingctx, m):
         return builder.icmp_unsigned("!=", bits, ir.Constant(ir.IntType(L), 0))
 
     return signature(types.boolean, m), codegen
+
+
+@intrinsic
+def borrow(typingctx, a):
+    """``a`` (an array, or a tuple of arrays) as borrowed views: the same data, shape and strides
+    with no meminfo (nor parent).
+
+    Numba's reference counting on a view is then a null test instead of an atomic add (a locked
+    instruction, which drains the store buffer). A compiled function increfs each array argument
+    on entry and decrefs it on exit, and where a call with an error check lies between, LLVM's
+    refcount pruning keeps both: a model's ``fj``, called 4 times a step, paid ~15 atomic pairs
+    a call. Valid only while ``a`` itself is alive: the kernels borrow their own arguments (the
+    caller holds them for the whole call), and locals whose owner they keep referenced.
+    """
+
+    def view(context, builder, ty, val):
+        ary = context.make_array(ty)(context, builder, value=val)
+        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
+        ary.parent = cgutils.get_null_value(ary.parent.type)
+        return ary._getvalue()
+
+    if isinstance(a, types.Array):
+        return signature(a, a), lambda context, builder, sig, args: view(
+            context, builder, sig.args[0], args[0]
+        )
+    if isinstance(a, types.BaseTuple) and all(isinstance(t, types.Array) for t in a):
+
+        def codegen(context, builder, sig, args):
+            out = args[0]
+            for i, t in enumerate(sig.args[0]):
+                el = builder.extract_value(args[0], i)
+                out = builder.insert_value(out, view(context, builder, t, el), i)
+            return out
+
+        return signature(a, a), codegen
+    return None
 
 
 # --- masked row access: a run of up to L elements of one row of a plain 2-D array ---------------

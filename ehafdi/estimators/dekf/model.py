@@ -22,6 +22,8 @@ Contract of ``fj(x, u, th, aux, prm, f, A, Fth, Fu)``: write ``f`` (n) and the m
 structural Jacobian entries of ``A`` (n, n), ``Fth`` (n, p), ``Fu`` (n) — the same entries on
 every call; the engine zeroes the arrays once and relies on the others staying zero. ``aux``
 holds ``aux_fn(th, prm, aux)``'s θ-only terms (computed once per filter period, e.g. β = β_nom e^θ).
+The arrays are borrowed views without a reference count (``_simd.borrow``: the engine's calls
+pay no atomic increments), valid for the duration of the call.
 """
 
 from __future__ import annotations
