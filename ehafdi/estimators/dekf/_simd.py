@@ -310,8 +310,8 @@ def borrow(typingctx, a):
     instruction, which drains the store buffer). A compiled function increfs each array argument
     on entry and decrefs it on exit, and where a call with an error check lies between, LLVM's
     refcount pruning keeps both: a model's ``fj``, called 4 times a step, paid ~15 atomic pairs
-    a call. Valid only while ``a`` itself is alive: the kernels borrow their own arguments (the
-    caller holds them for the whole call), and locals whose owner they keep referenced.
+    a call. Valid only while ``a`` itself is alive: the kernels borrow only their own arguments,
+    which the caller holds for the whole call.
     """
 
     def view(context, builder, ty, val):
