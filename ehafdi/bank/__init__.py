@@ -2,6 +2,7 @@
 
 from ehafdi.bank.bank import (
     DEFAULT_CHUNK_RUNS,
+    DEFAULT_SAMPLE_CHUNK,
     DEFAULT_STORAGE,
     STORAGES,
     Request,
@@ -11,7 +12,6 @@ from ehafdi.bank.bank import (
     scenario_fingerprint,
     source_hash,
 )
-from ehafdi.bank.cache import ChunkStore, default_cache_dir
 from ehafdi.bank.executors import (
     DaskExecutor,
     InlineExecutor,
@@ -19,22 +19,26 @@ from ehafdi.bank.executors import (
     local_pool,
     make_executor,
 )
+from ehafdi.bank.store import ZarrStore, default_cache_dir, parse_age, parse_size
 
 __all__ = [
     "DEFAULT_CHUNK_RUNS",
+    "DEFAULT_SAMPLE_CHUNK",
     "DEFAULT_STORAGE",
     "STORAGES",
-    "ChunkStore",
     "DaskExecutor",
     "InlineExecutor",
     "Request",
     "ResidualBank",
+    "ZarrStore",
     "available_cores",
     "default_cache_dir",
     "effective_case",
     "entry_key",
     "local_pool",
     "make_executor",
+    "parse_age",
+    "parse_size",
     "scenario_fingerprint",
     "source_hash",
 ]

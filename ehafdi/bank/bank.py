@@ -18,10 +18,14 @@ kernel adds it, bit for bit.
 Progress is reported through the one protocol of :mod:`ehafdi.progress`:
 ``progress("residuals", case_runs_done, case_runs_total)``.
 
-A warm chunk is read row by row straight into the request's output array and its CRC-32
-verified (:meth:`ChunkStore.read_chunk` with a sink); residuals are stored as float64 by
-default, or as float32 with ``storage="float32"`` / ``$EHAFDI_BANK_STORAGE`` (half the disk;
-see ``tests/bank/test_storage.py`` for what it changes).
+Each entry is a Zarr v3 group (:mod:`ehafdi.bank.store`): a warm request decodes only the
+chunks of its runs, its residuals and its time window (:attr:`Request.samples`), each checked by
+its CRC-32C; residuals are stored as float32 by default (``storage="float64"`` /
+``$EHAFDI_BANK_STORAGE=float64`` keeps them exact; ``tests/bank/test_storage.py`` bounds what
+float32 changes). A bank given a size budget (``max_bytes``, ``$EHAFDI_BANK_MAX_SIZE``) prunes its
+least recently used entries after every build. With a shared store (``shared=True``,
+``$EHAFDI_BANK_SHARED=1``, or a Dask executor and a non-memory URL) workers write their own chunks
+(:func:`ehafdi.bank.worker.build_chunks`) and the client only reads.
 """
 
 from __future__ import annotations
@@ -39,10 +43,10 @@ from typing import Any
 
 import numpy as np
 
-from ehafdi.bank.cache import Chunk, ChunkHeader, ChunkStore, resolve_cache_dir
 from ehafdi.bank.compute import compute_chunks, plant_group, warm_up
 from ehafdi.bank.executors import InlineExecutor
-from ehafdi.bank.validate import check_residuals, expected_chunk
+from ehafdi.bank.store import CLAIM_TTL_S, Entry, Layout, ZarrStore, is_url, resolve_cache_dir
+from ehafdi.bank.validate import check_residuals, expected_time_base
 from ehafdi.errors import ConfigError, ExecutorError, PluginError
 from ehafdi.estimators.base import Estimator
 from ehafdi.progress import Progress
@@ -51,6 +55,7 @@ from ehafdi.signals import SignalSet
 
 __all__ = [
     "DEFAULT_CHUNK_RUNS",
+    "DEFAULT_SAMPLE_CHUNK",
     "DEFAULT_STORAGE",
     "STORAGES",
     "Progress",
@@ -66,10 +71,13 @@ __all__ = [
 # runs per chunk: one 8-run group of the plant's and of the dual EKF's SIMD lanes (a chunk of
 # 10 would cost 16 in both); a 20-run D-matrix case is three chunks (24 runs computed)
 DEFAULT_CHUNK_RUNS = 8
-BANK_FORMAT = 1  # bump when the meaning of a stored chunk changes
+BANK_FORMAT = 2  # bump when the meaning of a stored chunk changes (2: Zarr v3 groups)
 STORAGES = ("float64", "float32")
 """Storage dtypes of a bank's chunks (:class:`ResidualBank` ``storage``, ``$EHAFDI_BANK_STORAGE``)."""
-DEFAULT_STORAGE = "float64"  # exact: results bit-identical to the estimators' output
+# float32: tests/bank/test_storage.py shows it changes no rate, delay or D-matrix cell of the
+# default studies (largest difference measured there and in CHANGELOG.md)
+DEFAULT_STORAGE = "float32"
+DEFAULT_SAMPLE_CHUNK = 4000  # samples per chunk along time (4 s at 1 kHz; docs/performance.md)
 
 STAGE = "residuals"
 """The stage name the bank reports progress under (``progress(STAGE, done, total)``)."""
@@ -80,8 +88,12 @@ class Request:
     """One batch the bank should deliver: ``runs`` of ``case`` under ``scenario``.
 
     ``residuals`` (optional) names the residuals wanted, a subset of the estimators'; they come
-    back in estimator order, and on a warm bank only their rows are read from disk (an
+    back in estimator order, and on a warm bank only their chunks are decoded (an
     estimator none of whose residuals is wanted is dropped). ``None``: all of them.
+
+    ``samples`` (optional) a ``slice`` of sample indices (step 1): only that time window is
+    returned (``t0`` moved to its first sample), and on a warm bank only the chunks that cover
+    it are decoded. ``None``: every sample.
     """
 
     scenario: Scenario
@@ -89,6 +101,7 @@ class Request:
     runs: int | range | Sequence[int]
     estimators: Sequence[Estimator]
     residuals: Sequence[str] | None = None
+    samples: slice | None = None
 
 
 # --- keys -----------------------------------------------------------------------------------------
@@ -201,8 +214,8 @@ def entry_key(
 
     The key hashes the bank format, the package version, the package source hash (development
     installs), the scenario fingerprint, the fault case, the estimator fingerprint (class,
-    config, residual names, module source), the chunk size and, for a non-default storage,
-    the storage dtype (float32 and float64 entries never mix).
+    config, residual names, module source), the chunk size and the storage dtype (float32 and
+    float64 entries never mix).
     """
     ehafdi_version = _package_version()
     case = effective_case(case, estimator)
@@ -215,8 +228,7 @@ def entry_key(
         "estimator": _estimator_fingerprint(estimator),
         "chunk_runs": chunk_runs,
     }
-    if storage != DEFAULT_STORAGE:  # float64 keys stay as they were before the setting existed
-        content["storage"] = storage
+    content["storage"] = storage
     key = _digest(content)
     info = {
         "case": case.label,
@@ -255,15 +267,25 @@ class ResidualBank:
     Parameters
     ----------
     cache_dir
-        Cache root; default ``$EHAFDI_CACHE`` or the user cache directory (``platformdirs``).
+        Cache root: a folder or an fsspec URL (``s3://bucket/cache``, ``memory://x``); default
+        ``$EHAFDI_CACHE`` or the user cache directory (``platformdirs``).
     chunk_runs
         Runs per chunk (part of every key: banks with different chunk sizes do not share chunks).
     storage
-        ``"float64"`` (default: residuals stored exactly) or ``"float32"`` (half the disk and
-        read time; every value rounded to the nearest float32, relative error ≤ 2⁻²⁴, and
-        widened back to float64 on read). ``None`` reads ``$EHAFDI_BANK_STORAGE``, else the
-        default. Part of every key. ``tests/bank/test_storage.py`` bounds what float32 changes
-        in the D-matrix statistics and the DH1 ROC rates.
+        ``"float32"`` (default: every value rounded to the nearest float32, relative error
+        ≤ 2⁻²⁴, widened back to float64 on read) or ``"float64"`` (residuals stored exactly).
+        ``None`` reads ``$EHAFDI_BANK_STORAGE``, else the default. Part of every key.
+        ``tests/bank/test_storage.py`` shows what float32 changes in the default studies.
+    sample_chunk
+        Samples per chunk along time (a reader of a time window decodes only its chunks).
+    shared
+        Workers write their own chunks to the store and the client only reads (a store every
+        worker can reach). ``None`` reads ``$EHAFDI_BANK_SHARED`` (``1``/``0``), else: on for a
+        Dask executor with a URL store other than ``memory://``, off otherwise.
+    max_bytes
+        Size budget: after every build, least recently used entries are removed until the bank
+        is at most this size (the entries of the build are kept). ``None`` reads
+        ``$EHAFDI_BANK_MAX_SIZE`` (``5GB``, ``800MiB``), else no budget.
     """
 
     def __init__(
@@ -272,22 +294,48 @@ class ResidualBank:
         *,
         chunk_runs: int = DEFAULT_CHUNK_RUNS,
         storage: str | None = None,
+        sample_chunk: int = DEFAULT_SAMPLE_CHUNK,
+        shared: bool | None = None,
+        max_bytes: int | None = None,
     ):
+        from ehafdi.bank.store import parse_size
+
         if not isinstance(chunk_runs, int) or chunk_runs < 1:
             raise ConfigError(f"chunk_runs must be a positive integer, got {chunk_runs!r}")
+        if isinstance(sample_chunk, bool) or not isinstance(sample_chunk, int) or sample_chunk < 1:
+            raise ConfigError(f"sample_chunk must be a positive integer, got {sample_chunk!r}")
         where = "storage"
         if storage is None:
             where = "EHAFDI_BANK_STORAGE"
             storage = os.environ.get(where) or DEFAULT_STORAGE
         if storage not in STORAGES:
             raise ConfigError(f"{where}: {storage!r}; expected one of {', '.join(STORAGES)}")
+        if shared is None:
+            env = os.environ.get("EHAFDI_BANK_SHARED", "")
+            if env not in ("", "0", "1"):
+                raise ConfigError(f"EHAFDI_BANK_SHARED: {env!r}; expected 1 or 0")
+            shared = {"1": True, "0": False}.get(env)
+        if max_bytes is None:
+            env = os.environ.get("EHAFDI_BANK_MAX_SIZE")
+            if env:
+                max_bytes = parse_size(env, "EHAFDI_BANK_MAX_SIZE")
+        elif isinstance(max_bytes, bool) or not isinstance(max_bytes, int) or max_bytes < 0:
+            raise ConfigError(f"max_bytes must be a size in bytes, got {max_bytes!r}")
         self.storage = storage
         self.root = resolve_cache_dir(cache_dir)
         self.chunk_runs = chunk_runs
-        self.store = ChunkStore(self.root)
+        self.sample_chunk = sample_chunk
+        self.shared = shared
+        self.max_bytes = max_bytes
+        self.store = ZarrStore(self.root)
         self.computed_chunks = 0  # chunks computed (not read) by this bank object, for tests/bench
         self.last_runs_computed = 0  # case-runs computed by the last residuals(_many) call
-        self._memo: dict[tuple[str, int], Chunk] | None = None
+        self.last_prune: dict[str, Any] | None = None  # what the size budget removed last
+        self._memo: dict[tuple[str, int], np.ndarray] | None = None
+        self._entries: dict[str, tuple[Entry | None, set[int]]] = {}
+        self._layouts: dict[str, tuple[Layout | None, dict[str, Any]]] = {}
+        self._workers_write = False
+        self._waiting: set[tuple[str, int]] = set()  # (key, chunk) another builder holds
 
     # public API ---------------------------------------------------------------------------------
     def residuals(
@@ -337,42 +385,79 @@ class ResidualBank:
 
         ``executor_factory`` (used when ``executor`` is ``None``) is called only if more than one
         chunk is missing, and the executor it returns is shut down afterwards: a fully cached
-        request starts no worker processes, and a single missing chunk is computed here. :attr:`last_runs_computed` tells how many case-runs
-        (a run of one fault case) were computed.
+        request starts no worker processes, and a single missing chunk is computed here.
+        :attr:`last_runs_computed` tells how many case-runs (a run of one fault case) were
+        computed.
         """
-        # chunks read or computed during this call, so each is read from disk at most once
-        self._memo = {}
+        # chunks computed during this call, and each entry opened at most once
+        self._memo, self._entries, self._waiting = {}, {}, set()
         try:
             plans = [self._plan(req) for req in requests]
             tasks = self._missing(plans, fill=True)
             self.last_runs_computed = sum(t.case_runs for t in tasks)
             if tasks:
-                self.store.ensure_writable()
                 own = None
                 # one missing chunk is computed in this process: a pool's start-up would cost
                 # more than it saves (same bits: a chunk is a pure function of its arguments)
                 if executor is None and executor_factory is not None and len(tasks) > 1:
                     own = executor = executor_factory()
                 try:
+                    self._workers_write = self._shared_with(executor)
+                    if not self._workers_write:
+                        self.store.ensure_writable()
                     self._run(tasks, executor, progress)
                 finally:
+                    self._workers_write = False
                     if own is not None:
                         own.shutdown()
-            return [self._assemble(plan) for plan in plans]
+            out = [self._assemble(plan) for plan in plans]
+            used = {k for plan in plans for k, _ in plan["keys"]}
+            if not self._shared_with(executor):
+                for key in used:
+                    self.store.touch(key)
+                if tasks and self.max_bytes is not None:
+                    self.last_prune = self.store.prune(max_bytes=self.max_bytes, keep=used)
+            return out
         finally:
-            self._memo = None
+            self._memo, self._entries = None, {}
 
     def missing_runs(self, requests: Sequence[Request]) -> int:
         """How many case-runs (whole chunks) the requests would compute; 0 when all cached."""
-        return sum(t.case_runs for t in self._missing([self._plan(r) for r in requests]))
+        self._entries = {}
+        try:
+            return sum(t.case_runs for t in self._missing([self._plan(r) for r in requests]))
+        finally:
+            self._entries = {}
+
+    def entry_url(self, scenario: Scenario, case: FaultCase, estimator: Estimator) -> str:
+        """Where the entry of ``estimator`` under ``case`` lives: what ``xarray.open_zarr`` takes."""
+        key, _ = entry_key(scenario, case, estimator, self.chunk_runs, self.storage)
+        return self.store.entry_url(key)
 
     def info(self) -> dict[str, Any]:
-        """What the cache holds (see :meth:`ChunkStore.info`)."""
+        """What the cache holds (see :meth:`ZarrStore.info`)."""
         return self.store.info()
 
     def clear(self) -> int:
-        """Remove every cached entry; returns the bytes freed."""
+        """Remove every cached entry of this format; returns the bytes freed."""
         return self.store.clear()
+
+    def prune(self, **kw: Any) -> dict[str, Any]:
+        """Remove entries by age and size (see :meth:`ZarrStore.prune`)."""
+        return self.store.prune(**kw)
+
+    def _shared_with(self, executor: Executor | None) -> bool:
+        if executor is None or isinstance(executor, InlineExecutor):
+            return False
+        if self.shared is not None:
+            return self.shared
+        from ehafdi.bank.executors import DaskExecutor
+
+        return (
+            isinstance(executor, DaskExecutor)
+            and is_url(self.root)
+            and not str(self.root).startswith("memory://")
+        )
 
     # planning -----------------------------------------------------------------------------------
     def _plan(self, req: Request) -> dict[str, Any]:
@@ -398,7 +483,15 @@ class ResidualBank:
                     f"residuals {unknown or wanted}: the request's estimators produce {list(seen)}"
                 )
             ests = [e for e in ests if any(r in wanted for r in e.residuals)]
+        samples = req.samples
+        if samples is not None and (
+            not isinstance(samples, slice) or samples.step not in (None, 1)
+        ):
+            raise ConfigError(f"samples {samples!r}: expected a slice of sample indices, step 1")
         keys = [entry_key(req.scenario, req.case, e, self.chunk_runs, self.storage) for e in ests]
+        for est, (key, info) in zip(ests, keys, strict=True):
+            if key not in self._layouts:
+                self._layouts[key] = self._layout(req.scenario, est, info)
         rows: dict[int, list[int]] = {}
         for i, r in enumerate(runs):
             rows.setdefault(r, []).append(i)
@@ -412,8 +505,8 @@ class ResidualBank:
             cols.append(col)
             sels.append(sel)
             col += len(sel)
-        # "out" (runs, all residuals, samples) float64 is allocated at the first chunk read;
-        # "filled" lists the (key, chunk) already read straight into it
+        # "out" (runs, wanted residuals, window) float64 is allocated at the first chunk;
+        # "filled" lists the (key, chunk) already copied into it
         return {
             "req": req,
             "runs": runs,
@@ -427,19 +520,61 @@ class ResidualBank:
             "filled": set(),
         }
 
+    def _layout(
+        self, scenario: Scenario, est: Estimator, info: dict[str, Any]
+    ) -> tuple[Layout | None, dict[str, Any]]:
+        """The entry's layout and group attributes (``None`` layout: the rate is invalid, and
+        computing a chunk reports it)."""
+        try:
+            n, dt, t0 = expected_time_base(scenario, est)
+        except ConfigError:
+            return None, info
+        units = tuple(est.unit_of(r) for r in est.residuals)
+        layout = Layout(
+            tuple(est.residuals), units, n, dt, t0, self.storage, self.chunk_runs,
+            min(self.sample_chunk, n),
+        )  # fmt: skip
+        attrs = {
+            **info,
+            "format": BANK_FORMAT,
+            "dt": dt,
+            "t0": t0,
+            "n_samples": n,
+            "units": dict(zip(est.residuals, units, strict=True)),
+        }
+        return layout, _jsonable(attrs)
+
+    def _entry(self, key: str, *, create: bool = False) -> tuple[Entry | None, set[int]]:
+        """The entry of ``key`` (opened once per call) and its present chunks."""
+        got = self._entries.get(key)
+        if got is not None and (got[0] is not None or not create):
+            return got
+        layout, attrs = self._layouts[key]
+        if layout is None:
+            got = (None, set())
+        elif create:
+            entry = self.store.create_entry(key, layout, attrs)
+            got = (entry, entry.present())
+        else:
+            entry = self.store.open_entry(key, layout, attrs)
+            got = (entry, entry.present() if entry is not None else set())
+        self._entries[key] = got
+        return got
+
     def _missing(self, plans: list[dict[str, Any]], *, fill: bool = False) -> list[_Task]:
-        # with fill, every valid chunk on disk is read straight into its plan's output
+        # with fill, every valid chunk on disk is copied into its plan's output
         tasks: dict[tuple[str, int], _Task] = {}
         for plan in plans:
             req = plan["req"]
             chunks = sorted({r // self.chunk_runs for r in plan["runs"]})
             for j, (est, (key, info)) in enumerate(zip(plan["ests"], plan["keys"], strict=True)):
                 case = effective_case(req.case, est)
-                for c in chunks:
-                    if fill and self._fill(plan, j, key, c):
-                        continue
-                    if not fill and self._read(key, c, est) is not None:
-                        continue
+                _entry, present = self._entry(key)
+                if fill:
+                    filled = self._fill(plan, j, key, [c for c in chunks if c in present])
+                else:
+                    filled = [c for c in chunks if c in present]
+                for c in set(chunks) - set(filled):
                     # one task per plant simulation (compute.plant_group): NF and the sensor
                     # biases F1–F3 share one
                     group = plant_group(case)
@@ -449,104 +584,107 @@ class ResidualBank:
                     ests = task.parts.setdefault(case, [])
                     if all(k != key for _, k, _ in ests):
                         ests.append((est, key, info))
-        return list(tasks.values())
+        return sorted(tasks.values(), key=lambda t: t.chunk)
 
     def _alloc(self, plan: dict[str, Any], n_samples: int, dt: float, t0: float) -> np.ndarray:
+        # n_samples, dt, t0: the entry's full time base; the plan's window is cut from it
+        win = plan["req"].samples
+        lo, hi, _ = (win or slice(None)).indices(n_samples)
+        n = max(0, hi - lo)
+        t0w = t0 + lo * dt
         out = plan["out"]
         if out is None:
-            out = np.empty((len(plan["runs"]), plan["width"], n_samples), dtype=np.float64)
-            plan["out"], plan["dt"], plan["t0"] = out, dt, t0
-        elif out.shape[2] != n_samples or plan["dt"] != dt or plan["t0"] != t0:
+            out = np.empty((len(plan["runs"]), plan["width"], n), dtype=np.float64)
+            plan["out"], plan["dt"], plan["t0"], plan["n_full"] = out, dt, t0w, n_samples
+        elif plan["n_full"] != n_samples or plan["dt"] != dt or plan["t0"] != t0w:
             raise PluginError(
                 f"the residuals of {', '.join(e.name for e in plan['ests'])} differ in time "
-                f"base ({n_samples} samples, dt {dt:g}; expected {out.shape[2]}, "
+                f"base ({n_samples} samples, dt {dt:g}; expected {plan['n_full']}, "
                 f"dt {plan['dt']:g})"
             )
         return out
 
-    def _fill(self, plan: dict[str, Any], j: int, key: str, c: int) -> bool:
-        """Chunk ``c`` of ``plan``'s estimator ``j`` into ``plan["out"]``; ``False`` if missing."""
-        memo = self._memo
-        if memo is not None and (key, c) in memo:  # read or computed earlier in this call
-            return True
-        est, col, sel = plan["ests"][j], plan["cols"][j], plan["sels"][j]
-        width = len(sel)
-        full = width == len(est.residuals)
-        rows = plan["rows"]
+    def _fill(self, plan: dict[str, Any], j: int, key: str, chunks: list[int]) -> list[int]:
+        """Copy the present ``chunks`` of ``plan``'s estimator ``j`` into its output; the
+        chunks copied (a chunk that fails to decode is rejected and left out)."""
+        if not chunks:
+            return []
+        entry, present = self._entry(key)
+        if entry is None:
+            return []
+        lay = entry.layout
+        sel, col = plan["sels"][j], plan["cols"][j]
+        self._alloc(plan, lay.n_samples, lay.dt, lay.t0)
+        lo, hi, _ = (plan["req"].samples or slice(None)).indices(lay.n_samples)
+        blocks = entry.read(chunks, sel, slice(lo, max(lo, hi)))
+        self._scatter(plan, col, blocks)
+        for c in chunks:
+            if c not in blocks:
+                present.discard(c)
+            else:
+                plan["filled"].add((key, c))
+        return sorted(blocks)
 
-        def sink(head: ChunkHeader) -> list[Any] | None:
-            if head.names != tuple(est.residuals):
-                return None
-            out = self._alloc(plan, head.shape[2], head.dt, head.t0)
-            if full:
-                return [
-                    out[rows[r][0], col : col + width] if r in rows else None for r in head.runs
-                ]
-            # per run, a row of the output for each wanted residual, None for the others
-            where = {s: k for k, s in enumerate(sel)}
-            return [
-                [
-                    out[rows[r][0], col + where[s]] if s in where else None
-                    for s in range(len(head.names))
-                ]
-                if r in rows
-                else None
-                for r in head.runs
-            ]
-
-        ch = self.store.read_chunk(key, c, sink, expected_chunk(plan["req"].scenario, est))
-        if ch is None:
-            return False
-        out = plan["out"]
-        for r in ch.runs:  # a run asked for more than once: copy its first row
-            for i in rows.get(r, ())[1:]:
-                out[i, col : col + width] = out[rows[r][0], col : col + width]
-        plan["filled"].add((key, c))
-        got = [rows[r][0] if r in rows else -1 for r in ch.runs]
-        consecutive = got[0] >= 0 and got == list(range(got[0], got[0] + len(got)))
-        if memo is not None and full and consecutive:
-            # a view for another request of this call that needs the same entry (F3 → NF)
-            view = out[got[0] : got[0] + len(got), col : col + width]
-            memo[(key, c)] = Chunk(view, ch.names, ch.dt, ch.t0, ch.runs)
-        return True
-
-    def _read(self, key: str, chunk: int, est: Estimator):
-        memo = self._memo
-        if memo is not None and (key, chunk) in memo:
-            return memo[(key, chunk)]
-        ch = self.store.read_chunk(key, chunk)
-        if ch is not None and ch.names != tuple(est.residuals):
-            ch = None
-        if memo is not None and ch is not None:
-            memo[(key, chunk)] = ch
-        return ch
+    def _scatter(self, plan: dict[str, Any], col: int, blocks: dict[int, np.ndarray]) -> None:
+        out, rows = plan["out"], plan["rows"]
+        for c, block in blocks.items():
+            width = block.shape[1]
+            base = c * self.chunk_runs
+            for i in range(block.shape[0]):
+                for row in rows.get(base + i, ()):
+                    out[row, col : col + width] = block[i]  # float32 widened exactly
 
     # computing ----------------------------------------------------------------------------------
     def _run(
         self, tasks: list[_Task], executor: Executor | None, progress: Progress | None
     ) -> None:
+        from ehafdi.bank.worker import build_chunks
+
         total = sum(t.case_runs for t in tasks)
         done = 0
         if progress:
             progress(STAGE, 0, total)
-        for t in tasks:
-            for ests in t.parts.values():
-                for _, key, info in ests:
-                    self.store.write_entry_info(key, info)
+        workers_write = self._workers_write
+        claimed: list[tuple[str, int]] = []
+        if not workers_write:
+            # claim every (entry, chunk) to compute; one another live process holds is left to
+            # it, and read (or built, if its claim goes stale) at assembly
+            kept = []
+            for t in tasks:
+                for case in list(t.parts):
+                    mine = []
+                    for est, key, info in t.parts[case]:
+                        if self.store.claim(key, t.chunk):
+                            claimed.append((key, t.chunk))
+                            mine.append((est, key, info))
+                        else:
+                            self._waiting.add((key, t.chunk))
+                    if mine:
+                        t.parts[case] = mine
+                    else:
+                        del t.parts[case]
+                if t.parts:
+                    kept.append(t)
+            skipped = total - sum(t.case_runs for t in kept)
+            tasks, done = kept, skipped
 
         def finish(task: _Task, result) -> None:
             nonlocal done
-            for ests, res in zip(task.parts.values(), result, strict=True):
-                for (est, key, _), (names, values, dt, t0) in zip(ests, res, strict=True):
-                    check_residuals(est, names, values, dt, t0, task.runs, task.scenario)
-                    # stored (and memoised) at the bank's storage dtype: a warm read gives the same
-                    values = np.ascontiguousarray(values, dtype=self.storage)
-                    # each chunk is written as soon as it exists: a killed build keeps it
-                    self.store.write_chunk(key, task.chunk, values, names, dt, t0, task.runs)
-                    if self._memo is not None:  # what was just written need not be read back
+            if workers_write:  # the worker wrote and validated them; what it left to others
+                self._waiting.update(result)
+            else:
+                for ests, res in zip(task.parts.values(), result, strict=True):
+                    for (est, key, _), (names, values, dt, t0) in zip(ests, res, strict=True):
+                        check_residuals(est, names, values, dt, t0, task.runs, task.scenario)
+                        # stored (and memoised) at the bank's storage dtype: a warm read gives
+                        # the same
+                        values = np.ascontiguousarray(values, dtype=self.storage)
+                        # each chunk is written as soon as it exists: a killed build keeps it
+                        self._write(key, task.chunk, values, task.runs)
                         values.setflags(write=False)
-                        chunk = Chunk(values, tuple(names), dt, t0, task.runs)
-                        self._memo[(key, task.chunk)] = chunk
+                        if self._memo is not None:  # what was just written need not be read
+                            self._memo[(key, task.chunk)] = values
+                        self.store.release(key, task.chunk)
             self.computed_chunks += len(task.parts)
             done += task.case_runs
             if progress:
@@ -556,10 +694,25 @@ class ResidualBank:
             parts = tuple((c, tuple(e for e, _, _ in ests)) for c, ests in task.parts.items())
             return (task.scenario, task.runs, parts)
 
-        if executor is None or isinstance(executor, InlineExecutor):
-            for task in tasks:  # one at a time, so each finished chunk is on disk before the next
-                finish(task, compute_chunks(*args(task)))
-            return
+        def wargs(task: _Task):
+            parts = tuple(
+                (c, tuple((e, k, self._layouts[k]) for e, k, _ in ests))
+                for c, ests in task.parts.items()
+            )
+            return (str(self.root), task.scenario, task.chunk, task.runs, parts)
+
+        try:
+            if executor is None or isinstance(executor, InlineExecutor):
+                for task in tasks:  # one at a time, so each chunk is on disk before the next
+                    finish(task, compute_chunks(*args(task)))
+                return
+            self._run_on(executor, tasks, finish, build_chunks if workers_write else None,
+                         wargs if workers_write else args)  # fmt: skip
+        finally:
+            for key, c in claimed:
+                self.store.release(key, c)
+
+    def _run_on(self, executor: Executor, tasks: list[_Task], finish, fn, args) -> None:
         futures: dict[Future, _Task] = {}
         try:
             if len(tasks) > 1:
@@ -573,7 +726,7 @@ class ResidualBank:
                 for fut in warm:
                     fut.result()
             for task in tasks:
-                futures[executor.submit(compute_chunks, *args(task))] = task
+                futures[executor.submit(fn or compute_chunks, *args(task))] = task
             for fut in as_completed(futures):
                 finish(futures[fut], fut.result())
         except BrokenExecutor as exc:
@@ -588,41 +741,84 @@ class ResidualBank:
                 fut.cancel()
             raise
 
+    def _write(self, key: str, c: int, values: np.ndarray, runs: tuple[int, ...]) -> None:
+        entry, present = self._entry(key, create=True)
+        if entry is None:  # no layout: the estimator's rate is invalid (reported before this)
+            raise PluginError(f"chunk {c} of entry {key[:12]} has no valid time base")
+        entry = entry.write(c, values, runs)
+        present.add(c)
+        self._entries[key] = (entry, present)
+
+    def _wait_for(self, key: str, c: int) -> None:
+        """Wait while another live process holds the claim on chunk ``c`` of ``key``."""
+        import time
+
+        end = time.monotonic() + CLAIM_TTL_S
+        while time.monotonic() < end and self.store.claimed(key, c):
+            time.sleep(0.2)
+
     # assembling ---------------------------------------------------------------------------------
     def _assemble(self, plan: dict[str, Any]) -> SignalSet:
-        # chunks not read straight into the output (computed in this call, or another request's)
-        # are copied into it from the memo
-        runs, rows = plan["runs"], plan["rows"]
+        # chunks not copied into the output yet (computed in this call, or left to another
+        # builder or to the workers) are copied from the memo or read from the store
+        runs = plan["runs"]
         chunks = sorted({r // self.chunk_runs for r in runs})
-        for est, (key, info), col, sel in zip(
-            plan["ests"], plan["keys"], plan["cols"], plan["sels"], strict=True
+        for j, (est, (key, info), col, sel) in enumerate(
+            zip(plan["ests"], plan["keys"], plan["cols"], plan["sels"], strict=True)
         ):
-            width = len(sel)
-            for c in chunks:
-                if (key, c) in plan["filled"]:
+            todo = [c for c in chunks if (key, c) not in plan["filled"]]
+            if not todo:
+                continue
+            memo = self._memo or {}
+            for c in [c for c in todo if (key, c) in memo]:
+                values = memo[(key, c)]
+                lay = self._layouts[key][0]
+                self._alloc(plan, values.shape[2], lay.dt, lay.t0)
+                lo, hi, _ = (plan["req"].samples or slice(None)).indices(values.shape[2])
+                self._scatter(plan, col, {c: values[:, sel, lo:hi]})
+                plan["filled"].add((key, c))
+            todo = [c for c in todo if (key, c) not in plan["filled"]]
+            if not todo:
+                continue
+            for c in todo:
+                if (key, c) in self._waiting:
+                    self._wait_for(key, c)
+            self._entries.pop(key, None)  # written by others since: open again
+            self._fill(plan, j, key, todo)
+            todo = [c for c in todo if (key, c) not in plan["filled"]]
+            if todo:  # removed or corrupted between build and read: build it again, here
+                single = {**plan, "ests": [est], "keys": [(key, info)], "runs": [
+                    r for r in runs if r // self.chunk_runs in todo]}  # fmt: skip
+                tasks = self._missing([single])
+                if not tasks:
                     continue
-                ch = self._read(key, c, est)
-                if ch is None:  # removed or corrupted between build and read: build it again
-                    self._run(
-                        self._missing([{**plan, "ests": [est], "keys": [(key, info)]}]), None, None
-                    )
-                    ch = self._read(key, c, est)
-                    if ch is None:
-                        raise PluginError(
-                            f"{est.name}: chunk {c} could not be stored and read back from "
-                            f"{self.store.entry_dir(key)}"
-                        )
-                out = self._alloc(plan, ch.values.shape[2], ch.dt, ch.t0)
-                for i, r in enumerate(ch.runs):
-                    for row in rows.get(r, ()):
-                        # float32 widened exactly
-                        out[row, col : col + width] = ch.values[i][sel]
+                self.store.ensure_writable()
+                self._run(tasks, None, None)
+                self._assemble_memo(plan, j, key, todo)
         names = tuple(
             est.residuals[k]
             for est, sel in zip(plan["ests"], plan["sels"], strict=True)
             for k in sel
         )
+        if plan["out"] is None:
+            raise PluginError(f"no residuals of {', '.join(e.name for e in plan['ests'])}")
         return SignalSet(names, plan["out"], plan["dt"], plan["t0"])
+
+    def _assemble_memo(self, plan: dict[str, Any], j: int, key: str, todo: list[int]) -> None:
+        memo = self._memo or {}
+        sel, col = plan["sels"][j], plan["cols"][j]
+        for c in todo:
+            values = memo.get((key, c))
+            if values is None:
+                raise PluginError(
+                    f"{plan['ests'][j].name}: chunk {c} could not be stored and read back from "
+                    f"{self.store.entry_url(key)}"
+                )
+            lay = self._layouts[key][0]
+            self._alloc(plan, values.shape[2], lay.dt, lay.t0)
+            lo, hi, _ = (plan["req"].samples or slice(None)).indices(values.shape[2])
+            self._scatter(plan, col, {c: values[:, sel, lo:hi]})
+            plan["filled"].add((key, c))
 
 
 def _run_indices(runs: int | range | Sequence[int]) -> list[int]:

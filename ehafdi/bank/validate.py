@@ -7,23 +7,34 @@ value finite. A NaN or an infinity in a residual has no meaning downstream (a D-
 NaN compares false with every threshold, a ROC rate of NaN counts as no detection), so it is an
 error of the estimator, named with the residual and the first run and sample where it occurs,
 and nothing of that chunk reaches the cache. The same expectations, as a
-:class:`ehafdi.bank.cache.Expected`, let a reader reject a chunk on disk whose header is
-consistent but not what the entry holds (:func:`expected_chunk`).
+:class:`Expected`, describe what an entry holds (:func:`expected_chunk`); the store's entries
+are checked against their full metadata (:mod:`ehafdi.bank.store`).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from ehafdi.bank.cache import Expected
 from ehafdi.errors import ConfigError, PluginError
 from ehafdi.estimators.base import Estimator, decimation_factor
 from ehafdi.scenario import Scenario
 
-__all__ = ["check_residuals", "expected_chunk", "expected_time_base"]
+__all__ = ["Expected", "check_residuals", "expected_chunk", "expected_time_base"]
+
+
+@dataclass(frozen=True)
+class Expected:
+    """What a reader knows an entry's chunks must hold (``None``: not checked): residual
+    ``names`` in order, ``n_samples`` per row, sample period ``dt`` and first sample time ``t0``."""
+
+    names: tuple[str, ...] | None = None
+    n_samples: int | None = None
+    dt: float | None = None
+    t0: float | None = None
 
 
 def expected_time_base(scenario: Scenario, estimator: Estimator) -> tuple[int, float, float]:

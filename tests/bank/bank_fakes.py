@@ -104,3 +104,31 @@ class BadResidual(Estimator):
         elif mode == "slow":  # a wrong sample period: twice the measurements'
             return SignalSet(self.residuals, x, 2 * measurements.dt)
         return SignalSet(self.residuals, x, measurements.dt)
+
+
+# --- the store's files, for tests that damage them -------------------------------------------
+
+
+def markers(root) -> list:
+    """Every chunk's commit marker (``<entry>/run/c/<chunk>``) under a local bank ``root``."""
+    from pathlib import Path
+
+    return sorted(p for p in Path(root).rglob("run/c/*") if p.is_file())
+
+
+def data_chunks(root, estimator: str | None = None) -> list:
+    """Every residuals chunk file (``<entry>/residuals/c/<chunk>/<residual>/<block>``), of one
+    estimator's entries if given, in (entry, chunk, residual, block) order."""
+    import json
+    from pathlib import Path
+
+    out = []
+    for p in Path(root).rglob("residuals/c/*/*/*"):
+        if not p.is_file():
+            continue
+        if estimator is not None:
+            group = json.loads((p.parents[4] / "zarr.json").read_text())
+            if group["attributes"]["ehafdi"]["estimator"] != estimator:
+                continue
+        out.append(p)
+    return sorted(out, key=lambda p: (p.parents[4].name, *(int(x) for x in p.parts[-3:])))

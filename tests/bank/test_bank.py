@@ -10,9 +10,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bank_fakes import CurrentResidual, PosConfig, PosResidual, short_scenario
+from bank_fakes import (
+    CurrentResidual,
+    PosConfig,
+    PosResidual,
+    data_chunks,
+    markers,
+    short_scenario,
+)
 
-from ehafdi.bank import ChunkStore, ResidualBank, effective_case, make_executor
+from ehafdi.bank import ResidualBank, effective_case, make_executor
 from ehafdi.errors import BankError, ConfigError
 from ehafdi.plant import simulate
 from ehafdi.scenario import NF, FaultCase
@@ -25,6 +32,13 @@ def sc():
     return short_scenario()
 
 
+@pytest.fixture(autouse=True)
+def exact_storage(monkeypatch):
+    # these tests compare with the estimators' own float64 output bit for bit; float32 storage
+    # is covered by test_storage.py
+    monkeypatch.setenv("EHAFDI_BANK_STORAGE", "float64")
+
+
 def direct(sc, case, runs, ests):
     """The residuals computed without the bank: plant then each estimator, all runs at once."""
     meas = simulate(sc, fault=case, runs=list(runs)).measurements
@@ -33,14 +47,14 @@ def direct(sc, case, runs, ests):
 
 def test_matches_direct_computation_and_hits_cache(tmp_path, sc):
     ests = [PosResidual(sc), CurrentResidual(sc)]
-    bank = ResidualBank(tmp_path, chunk_runs=3)
+    bank = ResidualBank(tmp_path, chunk_runs=3, storage="float64")
     case = FaultCase("F4", 100.0)
     got = bank.residuals(sc, case, range(2, 8), ests)
     assert got.names == ("Ra", "Rb", "Rc")
     assert got.values.shape == (6, 3, 1200) and got.values.dtype == np.float64
     np.testing.assert_array_equal(got.values, direct(sc, case, range(2, 8), ests))
     assert bank.computed_chunks == 3  # chunks 0, 1, 2 (runs 0-8)
-    again = ResidualBank(tmp_path, chunk_runs=3)
+    again = ResidualBank(tmp_path, chunk_runs=3, storage="float64")
     seen = []
     got2 = again.residuals(sc, case, [7, 0, 4], ests, progress=lambda *a: seen.append(a))
     assert again.computed_chunks == 0 and seen == []
@@ -78,23 +92,37 @@ def test_sensor_fault_reuses_nf_for_estimators_that_do_not_read_the_channel(tmp_
     np.testing.assert_array_equal(got.values, direct(sc, f3, range(2), [pos, cur]))
 
 
-def test_corrupted_chunk_is_detected_and_rebuilt(tmp_path, sc):
+def test_corrupted_chunk_is_detected_and_rebuilt(tmp_path, sc, caplog):
     ests = [PosResidual(sc)]
     bank = ResidualBank(tmp_path, chunk_runs=2)
     ref = bank.residuals(sc, NF, 4, ests).values.copy()
-    files = sorted(tmp_path.rglob("*.chunk"))
-    assert len(files) == 2
-    # flip one payload byte in the first chunk, truncate the second
+    files = data_chunks(tmp_path)
+    assert len(files) == 2 * 2 and len(markers(tmp_path)) == 2  # 2 chunks × (Ra, Rb)
+    originals = [p.read_bytes() for p in files]
+    # flip one payload byte of chunk 0's Ra, truncate chunk 1's Rb
     data = bytearray(files[0].read_bytes())
-    data[-5] ^= 0xFF
+    data[len(data) // 2] ^= 0xFF
     files[0].write_bytes(bytes(data))
-    files[1].write_bytes(files[1].read_bytes()[:-100])
-    store = ChunkStore(tmp_path)
-    key = files[0].parent.name
-    assert store.read_chunk(key, 0) is None and not files[0].exists()  # detected, removed
+    files[3].write_bytes(files[3].read_bytes()[:-100])
     bank2 = ResidualBank(tmp_path, chunk_runs=2)
     got = bank2.residuals(sc, NF, 4, ests)
-    assert bank2.computed_chunks == 2
+    assert bank2.computed_chunks == 2  # both detected and rebuilt
+    np.testing.assert_array_equal(got.values, ref)
+    assert len(bank2.store.rejected) == 2 and "rejected" in caplog.text
+    assert [p.read_bytes() for p in data_chunks(tmp_path)] == originals  # rebuilt, same bytes
+    again = ResidualBank(tmp_path, chunk_runs=2)
+    np.testing.assert_array_equal(again.residuals(sc, NF, 4, ests).values, ref)
+    assert again.computed_chunks == 0
+
+
+def test_a_missing_chunk_file_is_rebuilt_never_read_as_fill(tmp_path, sc):
+    # a residuals chunk deleted under an intact marker: Zarr would read its fill value (NaN)
+    ests = [PosResidual(sc)]
+    ref = ResidualBank(tmp_path, chunk_runs=2).residuals(sc, NF, 4, ests).values.copy()
+    data_chunks(tmp_path)[1].unlink()
+    b = ResidualBank(tmp_path, chunk_runs=2)
+    got = b.residuals(sc, NF, 4, ests)
+    assert b.computed_chunks == 1 and np.isfinite(got.values).all()
     np.testing.assert_array_equal(got.values, ref)
 
 
@@ -102,12 +130,16 @@ def test_garbage_files_are_never_used(tmp_path, sc):
     ests = [PosResidual(sc)]
     bank = ResidualBank(tmp_path, chunk_runs=2)
     ref = bank.residuals(sc, NF, 2, ests).values.copy()
-    f = next(tmp_path.rglob("*.chunk"))
-    for junk in (b"", b"EHAFDI-CHUNK-1\n", b"EHAFDI-CHUNK-1\n\xff\xff\xff\x00{", os.urandom(300)):
-        f.write_bytes(junk)
-        b = ResidualBank(tmp_path, chunk_runs=2)
-        np.testing.assert_array_equal(b.residuals(sc, NF, 2, ests).values, ref)
-        assert b.computed_chunks == 1
+    (f,) = data_chunks(tmp_path)[:1]
+    (m,) = markers(tmp_path)
+    for target in (f, m):
+        good = target.read_bytes()
+        for junk in (b"", b"\x00" * 7, good[:9], good[:-4] + b"\0\0\0\0", os.urandom(300)):
+            target.write_bytes(junk)
+            b = ResidualBank(tmp_path, chunk_runs=2)
+            np.testing.assert_array_equal(b.residuals(sc, NF, 2, ests).values, ref)
+            assert b.computed_chunks == 1, (target.name, junk[:8])
+        assert target.read_bytes() == good  # rebuilt, byte for byte
 
 
 def test_interrupted_build_keeps_finished_chunks_and_resumes(tmp_path, sc):
@@ -148,8 +180,9 @@ def test_killed_process_resumes_with_the_same_bits(tmp_path, sc):
     )
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=120)
     assert proc.returncode == -9, proc.stderr.decode()
-    assert len(list((tmp_path / "cut").rglob("*.chunk"))) == 3
-    assert not list((tmp_path / "cut").rglob(".tmp-*"))
+    assert len(markers(tmp_path / "cut")) == 3
+    # nothing partial under a chunk's name (a write in flight is a *.partial temporary)
+    assert all(len(p.read_bytes()) > 0 for p in data_chunks(tmp_path / "cut"))
     resumed = ResidualBank(tmp_path / "cut", chunk_runs=2)
     got = resumed.residuals(sc, NF, 10, [PosResidual(sc)])
     assert resumed.computed_chunks == 2
@@ -193,7 +226,10 @@ def test_info_and_clear(tmp_path, sc):
     info = bank.info()
     assert len(info["entries"]) == 2 and sum(e["chunks"] for e in info["entries"]) == 4
     assert {e["estimator"] for e in info["entries"]} == {"FAKEPOS", "FAKECUR"}
-    assert info["bytes"] > 4 * 2 * 1200 * 8
+    assert {e["runs"] for e in info["entries"]} == {4}
+    on_disk = sum(p.stat().st_size for p in (tmp_path / "bank-v2").rglob("*") if p.is_file()
+                  and ".state" not in p.parts)  # fmt: skip
+    assert info["bytes"] == on_disk and info["legacy"] == []
     assert bank.clear() == info["bytes"]
     assert bank.info()["entries"] == [] and tmp_path.exists()
 
@@ -274,7 +310,7 @@ def test_one_plant_simulation_serves_nf_and_the_sensor_biases(tmp_path, sc, monk
     assert bank.last_runs_computed == 4 * 4  # case-runs: 4 cases × 4 runs
     assert bank.computed_chunks == 4 * 2  # (case, chunk) pairs
     # entries: NF and F4 both estimators, F1 FAKEPOS only, F3 FAKECUR only (the rest is NF's)
-    assert len(list(tmp_path.rglob("*.chunk"))) == 6 * 2
+    assert len(markers(tmp_path)) == 6 * 2
     for c, s in zip(cases, got, strict=True):
         np.testing.assert_array_equal(s.values, direct(sc, c, range(4), ests))
 
@@ -285,8 +321,8 @@ def test_repeated_and_unordered_runs_read_straight_into_the_output(tmp_path, sc)
     from ehafdi.bank import Request
 
     ests = [PosResidual(sc), CurrentResidual(sc)]
-    ResidualBank(tmp_path, chunk_runs=2).residuals(sc, NF, 6, ests)
-    bank = ResidualBank(tmp_path, chunk_runs=2)
+    ResidualBank(tmp_path, chunk_runs=2, storage="float64").residuals(sc, NF, 6, ests)
+    bank = ResidualBank(tmp_path, chunk_runs=2, storage="float64")
     runs = [5, 3, 3, 0, 4]
     a, b = bank.residuals_many([Request(sc, NF, runs, ests), Request(sc, NF, 6, ests[:1])])
     assert bank.computed_chunks == 0

@@ -1,13 +1,13 @@
-"""Chunk files whose header is valid JSON with valid CRCs but hostile fields: never trusted.
+"""Zarr metadata and chunks that are hostile, truncated or of another layout: never trusted.
 
-Every case starts from a chunk the bank wrote (2 runs × 2 residuals × 1200 float64 samples) and
-rewrites its header — a dtype the bank never writes (object, structured, integer, string), a
-shape whose product overflows int64 or does not match the payload, negative, zero or huge
-dimensions, a header length past the end of the file, runs of another chunk — with CRCs that
-are valid for the payload as the forged header describes it. The store must reject each one
-(deleted, reason recorded and logged), the bank must rebuild it with the original bits, and a
-child process doing all of this must exit 0: before the header was validated, the object dtype
-made ``ehafdi dmatrix`` segfault (the payload's bytes used as object pointers).
+Every case starts from an entry the bank wrote (2 runs × 2 residuals × 1200 float64 samples)
+and rewrites one ``zarr.json`` — a dtype the bank never writes (object, structured, integer,
+string), a shape whose product overflows int64, negative, zero or huge dimensions, another chunk
+grid, codecs removed or unknown, a fill value, dimension names, another entry's attributes,
+truncated or non-JSON text, a file over the size bound — or the run marker of a chunk. The store
+must reject each one (recorded with the reason and logged), the bank must rebuild it with the
+original bits, and a child process doing all of this must exit 0: before metadata was checked,
+an object dtype in the old chunk header made ``ehafdi dmatrix`` segfault.
 """
 
 from __future__ import annotations
@@ -15,189 +15,147 @@ from __future__ import annotations
 import json
 import logging
 import os
-import struct
+import re
 import subprocess
 import sys
 import textwrap
-import zlib
 from pathlib import Path
 
-import numpy as np
 import pytest
 from bank_fakes import PosResidual, short_scenario
 
-from ehafdi.bank import ChunkStore, ResidualBank
-from ehafdi.bank.cache import MAGIC, Expected
+from ehafdi.bank import ResidualBank
+from ehafdi.bank.store import MAX_METADATA_BYTES
 from ehafdi.scenario import NF
 
 HERE = Path(__file__).parent
-N_SAMPLES = 1200  # short_scenario: 1.2 s at the 1 kHz output rate
 
-# (id, header fields replaced, the reason the store must give)
+
+def _set(doc, path, value):
+    """``doc`` with ``doc[path[0]][path[1]]... = value`` (a copy)."""
+    doc = json.loads(json.dumps(doc))
+    d = doc
+    for k in path[:-1]:
+        d = d[k]
+    d[path[-1]] = value
+    return doc
+
+
+# (id, array ("" the group), change: (path, value) | raw text | callable(doc) -> doc, reason)
 CASES = [
-    ("object", {"dtype": "|O"}, r"dtype '\|O', expected one of"),
-    ("object-native", {"dtype": "O"}, r"dtype 'O'"),
-    ("structured-list", {"dtype": [["a", "<f8"], ["b", "<f8"]]}, r"dtype \[\['a'"),
-    ("structured-str", {"dtype": "<f8,<f8"}, r"dtype '<f8,<f8'"),
-    ("void", {"dtype": "|V8"}, r"dtype '\|V8'"),
-    ("int", {"dtype": "<i8"}, r"dtype '<i8'"),
-    ("unicode", {"dtype": "<U2"}, r"dtype '<U2'"),
-    ("bytes", {"dtype": "|S8"}, r"dtype '\|S8'"),
-    ("datetime", {"dtype": "<M8[s]"}, r"dtype '<M8\[s\]'"),
-    ("complex", {"dtype": "<c16"}, r"dtype '<c16'"),
-    ("dtype-number", {"dtype": 8}, r"dtype 8"),
-    # 2·2·(2⁶² + 1200) wraps to 4800 in int64: the old length check passed it
-    ("overflow", {"shape": [2, 2, 2**62 + N_SAMPLES]}, r"shape\[2\] is 4611686018427389104"),
-    ("overflow-product", {"shape": [2**31, 2**31, 2**2]}, r"shape\[0\] is 2147483648"),
-    ("huge", {"shape": [2, 2, 10**30]}, r"shape\[2\] is 10{30}"),
-    ("negative", {"shape": [2, 2, -N_SAMPLES]}, r"shape\[2\] is -1200, expected 1\.\."),
-    ("negative-pair", {"shape": [-2, -2, N_SAMPLES]}, r"shape\[0\] is -2"),
-    ("zero", {"shape": [0, 2, N_SAMPLES]}, r"shape\[0\] is 0"),
-    ("float-dim", {"shape": [2, 2, 1200.0]}, r"shape\[2\] is 1200\.0, expected an integer"),
-    ("bool-dim", {"shape": [True, 2, 2400]}, r"shape\[0\] is True, expected an integer"),
-    ("mismatch", {"shape": [2, 2, N_SAMPLES - 1]}, r"is 38368 bytes, the payload 38400"),
-    ("two-d", {"shape": [4, N_SAMPLES]}, r"shape \[4, 1200\], expected \[runs, signals"),
-    ("four-d", {"shape": [2, 2, 2, 600]}, r"shape \[2, 2, 2, 600\]"),
-    ("other-runs", {"runs": [2, 3]}, r"runs \[2, 3\], expected chunk 0's 0\.\.1"),
-    ("negative-run", {"runs": [-1, 0]}, r"runs\[0\] is -1"),
-    ("dup-names", {"names": ["Ra", "Ra"]}, r"names \['Ra', 'Ra'\], expected 2 distinct"),
-    ("name-number", {"names": ["Ra", 3]}, r"expected 2 distinct names"),
-    ("dt-nan", {"dt": float("nan")}, r"dt is nan, expected a finite number"),
-    ("dt-zero", {"dt": 0.0}, r"dt is 0\.0, expected a positive period"),
-    ("dt-string", {"dt": "0.001"}, r"dt is '0\.001'"),
-    ("t0-inf", {"t0": float("inf")}, r"t0 is inf"),
-    ("crc-count", {"crc32_rows": [0]}, r"crc32_rows is not a list of 4 checksums"),
-    ("crc-negative", {"crc32_rows": [-1, 0, 0, 0]}, r"crc32_rows\[\] is -1"),
-    ("no-shape", {"shape": None}, r"shape None"),
-    ("not-object", "[1, 2, 3]", r"header is list, expected a JSON object"),
-    ("not-json", "{not json", r"header is not JSON"),
-    ("past-the-end", 0xFFFFFFFF, r"header of 4294967295 bytes past the end"),
-    ("just-past", "SIZE", r"past the end of the"),
+    ("object", "residuals", (["data_type"], "object"), r"'data_type' is 'object'"),
+    ("object-O", "residuals", (["data_type"], "|O"), r"data_type"),
+    ("int", "residuals", (["data_type"], "int64"), r"data_type"),
+    ("complex", "residuals", (["data_type"], "complex128"), r"data_type"),
+    ("string", "residuals", (["data_type"], "string"), r"data_type"),
+    ("structured", "residuals", (["data_type"], {"name": "structured"}), r"data_type"),
+    ("float32", "residuals", (["data_type"], "float32"), r"data_type"),
+    ("overflow", "residuals", (["shape"], [2**62, 2, 1200]), r"has 4611686018427387904 runs"),
+    ("negative", "residuals", (["shape"], [-2, 2, 1200]), r"has -2 runs"),
+    ("float-dim", "residuals", (["shape"], [2.0, 2, 1200]), r"has 2\.0 runs"),
+    ("bool-dim", "residuals", (["shape"], [True, 2, 1200]), r"has True runs"),
+    ("not-multiple", "residuals", (["shape"], [3, 2, 1200]), r"not a multiple of 2"),
+    ("samples", "residuals", (["shape"], [2, 2, 10**30]), r"'shape'"),
+    ("two-d", "residuals", (["shape"], [2, 2400]), r"shape \[2, 2400\]"),
+    ("no-shape", "residuals", (["shape"], None), r"shape None"),
+    (
+        "grid",
+        "residuals",
+        (["chunk_grid", "configuration", "chunk_shape"], [2**40, 1, 1200]),
+        r"'chunk_grid'",
+    ),
+    ("zero-grid", "residuals", (["chunk_grid", "configuration", "chunk_shape"], [0, 1, 1200]), ""),
+    ("no-crc", "residuals", lambda d: {**d, "codecs": d["codecs"][:-1]}, r"'codecs'"),
+    ("evil-codec", "residuals", (["codecs", 1, "name"], "evil"), r"'codecs'"),
+    ("fill", "residuals", (["fill_value"], 0.0), r"'fill_value'"),
+    ("dims", "residuals", (["dimension_names"], ["a", "b", "c"]), r"'dimension_names'"),
+    ("extra-key", "residuals", lambda d: {**d, "storage_transformers": [{"name": "x"}]}, ""),
+    ("run-dtype", "run", (["data_type"], "float64"), r"run zarr.json field 'data_type'"),
+    ("run-shape", "run", (["shape"], [2**70]), r"run has \d+ runs"),
+    ("time-dtype", "time", (["data_type"], "object"), r"time zarr.json"),
+    ("names-dtype", "residual", (["data_type"], "int8"), r"residual zarr.json"),
+    ("group-attrs", "", (["attributes", "ehafdi", "estimator"], "OTHER"), r"'attributes'"),
+    ("group-node", "", (["node_type"], "array"), r"'node_type'"),
+    ("group-v2", "", (["zarr_format"], 2), r"'zarr_format'"),
+    ("not-json", "residuals", "{not json", r"residuals zarr.json is not JSON"),
+    ("truncated", "residuals", "HALF", r"not JSON"),
+    ("empty", "residuals", "", r"not JSON"),
+    ("list", "residuals", "[1, 2, 3]", r"is list, not an object"),
+    ("group-truncated", "", "HALF", r"group zarr.json is not JSON"),
+    ("deep", "residuals", "[" * 100_000, r"not JSON"),
+    ("huge", "residuals", "BIG", r"zarr.json of \d+ bytes"),
+    ("missing", "time", None, r"time/zarr.json is missing"),
 ]
 
 
 def _fresh(root: Path):
     """A bank under ``root`` with one NF chunk of FAKEPOS (runs 0-1) on disk; its values."""
     sc = short_scenario()
-    bank = ResidualBank(root, chunk_runs=2)
+    bank = ResidualBank(root, chunk_runs=2, storage="float64")
     ref = bank.residuals(sc, NF, 2, [PosResidual(sc)])
-    (path,) = root.rglob("*.chunk")
-    return sc, ref.values, path
+    (entry,) = [p for p in (root / "bank-v2").iterdir() if not p.name.startswith(".")]
+    return sc, ref.values, entry
 
 
-def forge(path: Path, change) -> None:
-    """Rewrite ``path``'s header per ``change`` (a dict of fields, raw header text, or a length).
-
-    CRCs stay valid: per-row CRC-32s over the payload split into the forged shape's rows where
-    that split exists (else the original rows'), and a whole-payload CRC-32 besides.
-    """
-    data = path.read_bytes()
-    n = len(MAGIC)
-    (hlen,) = struct.unpack("<I", data[n : n + 4])
-    header = json.loads(data[n + 4 : n + 4 + hlen])
-    payload = data[n + 4 + hlen :]
-    if isinstance(change, int):  # a header length past the file
-        path.write_bytes(MAGIC + struct.pack("<I", change) + data[n + 4 :])
-        return
-    if change == "SIZE":
-        path.write_bytes(MAGIC + struct.pack("<I", len(data)) + data[n + 4 :])
+def forge(entry: Path, array: str, change) -> None:
+    """Rewrite ``entry``'s ``array/zarr.json`` (the group's for ``""``) per ``change``."""
+    path = entry / array / "zarr.json" if array else entry / "zarr.json"
+    text = path.read_text()
+    if change is None:
+        path.unlink()
         return
     if isinstance(change, str):
-        hb = change.encode()
-    else:
-        header.update(change)
-        shape = header.get("shape")
-        if isinstance(shape, list) and len(shape) == 3:
-            try:
-                rows = int(shape[0]) * int(shape[1])
-            except (TypeError, ValueError):
-                rows = 0
-            if 0 < rows <= 64 and len(payload) % rows == 0:
-                step = len(payload) // rows
-                header["crc32_rows"] = change.get(
-                    "crc32_rows",
-                    [zlib.crc32(payload[i * step : (i + 1) * step]) for i in range(rows)],
-                )
-        header["crc32"] = zlib.crc32(payload)
-        hb = json.dumps(header).encode()
-    path.write_bytes(MAGIC + struct.pack("<I", len(hb)) + hb + payload)
+        if change == "HALF":
+            change = text[: len(text) // 2]
+        elif change == "BIG":
+            change = text[:-1] + " " * MAX_METADATA_BYTES + "}"
+        path.write_text(change)
+        return
+    doc = json.loads(text)
+    doc = change(doc) if callable(change) else _set(doc, *change)
+    path.write_text(json.dumps(doc))
 
 
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    root = tmp_path_factory.mktemp("bank")
-    sc, ref, path = _fresh(root)
-    return root, sc, ref, path, path.read_bytes()
+def snapshot(entry: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(entry)): p.read_bytes() for p in entry.rglob("*") if p.is_file()}
 
 
-@pytest.mark.parametrize("change, reason", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
-def test_store_rejects_hostile_header(built, change, reason, caplog):
-    root, _sc, _ref, path, good = built
-    path.write_bytes(good)
-    forge(path, change)
-    store = ChunkStore(root)
-    called = []
+def restore(entry: Path, files: dict[str, bytes]) -> None:
+    import shutil
+
+    shutil.rmtree(entry, ignore_errors=True)
+    for rel, data in files.items():
+        p = entry / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(data)
+
+
+@pytest.mark.parametrize("array, change, reason", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bank_rejects_and_rebuilds_hostile_metadata(tmp_path, array, change, reason, caplog):
+    sc, ref, entry = _fresh(tmp_path)
+    good = snapshot(entry)
+    forge(entry, array, change)
+    bank = ResidualBank(tmp_path, chunk_runs=2, storage="float64")
     with caplog.at_level(logging.WARNING, logger="ehafdi.bank"):
-        got = store.read_chunk(path.parent.name, 0, lambda head: called.append(head))
-    assert got is None and not path.exists()  # rejected and deleted
-    assert called == []  # the sink never saw the header: no array was sized from it
-    ((where, why),) = store.rejected
-    assert where == path
-    import re
-
+        got = bank.residuals(sc, NF, 2, [PosResidual(sc)])
+    assert bank.computed_chunks == 1  # detected and rebuilt
+    assert got.values.tobytes() == ref.tobytes()
+    ((_key, why),) = bank.store.rejected
     assert re.search(reason, why), why
     assert "rejected" in caplog.text and why in caplog.text  # reported, with the reason
-    # and without a sink (the plain read) it is rejected the same way
-    path.write_bytes(good)
-    forge(path, change)
-    assert ChunkStore(root).read_chunk(path.parent.name, 0) is None and not path.exists()
+    assert snapshot(entry) == good  # the rebuilt entry is the original, file for file
 
 
-def test_a_consistent_chunk_of_the_wrong_time_base_is_rejected(built):
-    # a header that agrees with its payload (1199 samples, CRCs right) but not with the entry
-    root, _sc, _ref, path, good = built
-    n = len(MAGIC)
-    (hlen,) = struct.unpack("<I", good[n : n + 4])
-    header = json.loads(good[n + 4 : n + 4 + hlen])
-    values = np.frombuffer(good[n + 4 + hlen :], dtype="<f8").reshape(2, 2, N_SAMPLES)
-    short = np.ascontiguousarray(values[..., :-1])
-    header.update(shape=[2, 2, N_SAMPLES - 1])
-    header["crc32_rows"] = [zlib.crc32(r.tobytes()) for r in short.reshape(4, -1)]
-    hb = json.dumps(header).encode()
-    path.write_bytes(MAGIC + struct.pack("<I", len(hb)) + hb + short.tobytes())
-    store = ChunkStore(root)
-    assert store.read_chunk(path.parent.name, 0) is not None  # structurally sound
-    exp = Expected(names=("Ra", "Rb"), n_samples=N_SAMPLES, dt=header["dt"], t0=0.0)
-    assert store.read_chunk(path.parent.name, 0, expect=exp) is None and not path.exists()
-    assert "1199 samples per row, expected 1200" in store.rejected[-1][1]
-    for field, value, needle in [
-        ("names", ("Ra", "Rc"), "names ['Ra', 'Rb'], expected ['Ra', 'Rc']"),
-        ("dt", 2 * header["dt"], "dt 0.001, expected 0.002"),
-        ("t0", 0.5, "t0 0.0, expected 0.5"),
-    ]:
-        path.write_bytes(good)
-        bad = Expected(**{**exp.__dict__, "n_samples": N_SAMPLES, field: value})
-        assert store.read_chunk(path.parent.name, 0, expect=bad) is None
-        assert needle in store.rejected[-1][1]
-    path.write_bytes(good)
-    assert store.read_chunk(path.parent.name, 0, expect=exp) is not None  # the real one passes
+def test_a_marker_of_other_runs_is_rejected(tmp_path):
+    import zarr
 
-
-def test_bank_rebuilds_every_hostile_chunk_with_the_same_bits(tmp_path, caplog):
-    sc, ref, path = _fresh(tmp_path)
-    good = path.read_bytes()
-    cases = [*CASES, ("wrong-time-base", {"shape": [2, 2, 600]}, "")]
-    for name, change, _ in cases:
-        path.write_bytes(good)
-        forge(path, change)
-        bank = ResidualBank(tmp_path, chunk_runs=2)
-        with caplog.at_level(logging.WARNING, logger="ehafdi.bank"):
-            got = bank.residuals(sc, NF, 2, [PosResidual(sc)])
-        assert bank.computed_chunks == 1, name  # detected and rebuilt
-        assert got.values.tobytes() == ref.tobytes(), name
-        assert path.read_bytes() == good, name  # the rebuilt chunk is the original, byte for byte
-        assert "rejected" in caplog.text, name
-        caplog.clear()
+    sc, ref, entry = _fresh(tmp_path)
+    arr = zarr.open_array(str(entry / "run"), mode="r+")
+    arr[0:2] = [5, 6]  # a valid chunk (CRC right) that does not hold chunk 0's runs
+    bank = ResidualBank(tmp_path, chunk_runs=2, storage="float64")
+    got = bank.residuals(sc, NF, 2, [PosResidual(sc)])
+    assert bank.computed_chunks == 1 and got.values.tobytes() == ref.tobytes()
+    assert "run marker does not hold" in bank.store.rejected[0][1]
 
 
 CHILD = """
@@ -205,23 +163,24 @@ import sys
 sys.path.insert(0, {here!r})
 from pathlib import Path
 from bank_fakes import PosResidual
-from test_hostile_chunks import CASES, _fresh, forge
+from test_hostile_chunks import CASES, _fresh, forge, restore, snapshot
 from ehafdi.bank import ResidualBank
 from ehafdi.scenario import NF
 
-sc, ref, path = _fresh(Path({root!r}))
-good = path.read_bytes()
-for name, change, _ in CASES:
-    path.write_bytes(good)
-    forge(path, change)
-    got = ResidualBank({root!r}, chunk_runs=2).residuals(sc, NF, 2, [PosResidual(sc)])
+sc, ref, entry = _fresh(Path({root!r}))
+good = snapshot(entry)
+for name, array, change, _ in CASES:
+    restore(entry, good)
+    forge(entry, array, change)
+    got = ResidualBank({root!r}, chunk_runs=2, storage="float64").residuals(
+        sc, NF, 2, [PosResidual(sc)])
     assert got.values.tobytes() == ref.tobytes(), name
     print("ok", name, flush=True)
 """
 
 
-def test_hostile_chunks_do_not_crash_a_process(tmp_path):
-    # in a child: a segfault (what an object dtype did) would kill the test runner otherwise
+def test_hostile_metadata_does_not_crash_a_process(tmp_path):
+    # in a child: a segfault would kill the test runner otherwise
     code = CHILD.format(here=str(HERE), root=str(tmp_path / "cache"))
     env = {**os.environ, "PYTHONFAULTHANDLER": "1"}
     r = subprocess.run(

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from bank_fakes import BadConfig, BadResidual, PosResidual, short_scenario
+from bank_fakes import BadConfig, BadResidual, PosResidual, data_chunks, markers, short_scenario
 
 from ehafdi.bank import ResidualBank, make_executor
 from ehafdi.bank.validate import check_residuals, expected_chunk, expected_time_base
@@ -22,10 +22,6 @@ from ehafdi.scenario import NF
 @pytest.fixture(scope="module")
 def sc():
     return short_scenario()
-
-
-def _chunks(root):
-    return sorted(p.name for p in root.rglob("*") if p.is_file() and p.suffix != ".json")
 
 
 @pytest.mark.parametrize(
@@ -47,12 +43,8 @@ def test_bad_plugin_output_is_rejected_and_nothing_cached(tmp_path, sc, mode, ne
     with pytest.raises(PluginError, match=needle):
         bank.residuals(sc, NF, 2, [PosResidual(sc), bad])
     # the good estimator of the same chunk may be stored (it is valid); the bad one is not
-    assert not [p for p in tmp_path.rglob("*.chunk") if _is_bad(p)]
-    assert not list(tmp_path.rglob(".tmp-*"))
-
-
-def _is_bad(path) -> bool:
-    return b'"Rbad"' in path.read_bytes()[:4096] or b'"Rother"' in path.read_bytes()[:4096]
+    assert not data_chunks(tmp_path, "FAKEBAD")
+    assert not list(tmp_path.rglob("*.partial"))
 
 
 def test_nan_plugin_on_a_process_pool_caches_nothing(tmp_path, sc, monkeypatch):
@@ -68,12 +60,12 @@ def test_nan_plugin_on_a_process_pool_caches_nothing(tmp_path, sc, monkeypatch):
             ResidualBank(tmp_path, chunk_runs=2).residuals(sc, NF, 4, [bad], executor=ex)
     finally:
         ex.shutdown()
-    assert not list(tmp_path.rglob("*.chunk")) and not list(tmp_path.rglob(".tmp-*"))
+    assert not markers(tmp_path) and not list(tmp_path.rglob("*.partial"))
 
 
 def test_a_valid_plugin_passes_and_its_time_base_is_the_plants(tmp_path, sc):
     good = BadResidual(sc, BadConfig(mode="ok"))
-    got = ResidualBank(tmp_path, chunk_runs=2).residuals(sc, NF, 2, [good])
+    got = ResidualBank(tmp_path, chunk_runs=2, storage="float64").residuals(sc, NF, 2, [good])
     meas = simulate(sc, NF, runs=2).measurements  # independent: the plant's own time base
     assert expected_time_base(sc, good) == (meas.n_samples, meas.dt, meas.t0)
     np.testing.assert_array_equal(got.values[:, 0], meas["x_m"])

@@ -1,24 +1,22 @@
-"""float32 storage: what it stores, and what it changes in the D-matrix and the DH1 ROC.
+"""float32 storage (the default): what it stores, and what it changes in the D-matrix and the ROC.
 
 float32 rounds every residual sample to the nearest float32 (relative error ≤ 2⁻²⁴ ≈ 6e-8). The
-fast tests check the round trip and the bookkeeping on the cheap fake estimators; the slow one
-runs the real estimators through both storages and bounds every statistic (tolerances fixed
-before measuring, each with where it comes from).
+fast tests check the round trip and the bookkeeping on the cheap fake estimators; the slow ones
+run the real estimators through both storages and bound every statistic (tolerances fixed
+before measuring, each with where it comes from), and compare the default commands' JSON.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
-import struct
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
-from bank_fakes import CurrentResidual, PosResidual, short_scenario
+from bank_fakes import CurrentResidual, PosResidual, data_chunks, short_scenario
 
-from ehafdi.bank import ChunkStore, ResidualBank
-from ehafdi.bank.cache import MAGIC
+from ehafdi.bank import DEFAULT_STORAGE, ResidualBank
 from ehafdi.errors import ConfigError
 from ehafdi.scenario import NF, FaultCase
 
@@ -33,7 +31,9 @@ def sc():
 def test_float32_storage_is_the_rounded_float64(tmp_path, sc):
     ests = [PosResidual(sc), CurrentResidual(sc)]
     case = FaultCase("F4", 100.0)
-    exact = ResidualBank(tmp_path / "a", chunk_runs=2).residuals(sc, case, 4, ests)
+    exact = ResidualBank(tmp_path / "a", chunk_runs=2, storage="float64").residuals(
+        sc, case, 4, ests
+    )
     b32 = ResidualBank(tmp_path / "b", chunk_runs=2, storage="float32")
     built = b32.residuals(sc, case, 4, ests)
     # widened back to float64, and each value the float64 one rounded to float32
@@ -44,24 +44,26 @@ def test_float32_storage_is_the_rounded_float64(tmp_path, sc):
     again = ResidualBank(tmp_path / "b", chunk_runs=2, storage="float32")
     np.testing.assert_array_equal(again.residuals(sc, case, 4, ests).values, built.values)
     assert again.computed_chunks == 0
-    # stored as float32: half the payload; every chunk says so in its header
-    size = {d: sum(p.stat().st_size for p in (tmp_path / d).rglob("*.chunk")) for d in "ab"}
-    assert size["b"] < 0.51 * size["a"]
-    for p in (tmp_path / "b").rglob("*.chunk"):
-        data = p.read_bytes()
-        (hlen,) = struct.unpack("<I", data[len(MAGIC) : len(MAGIC) + 4])
-        assert json.loads(data[len(MAGIC) + 4 : len(MAGIC) + 4 + hlen])["dtype"] == "<f4"
+    # stored as float32 (the arrays' metadata says so), the chunks at most 0.75 of float64's:
+    # half the raw bytes, and the codecs remove no more of float32's redundancy than of
+    # float64's (the 29 extra mantissa bits of a float64 are the least compressible)
+    size = {d: sum(p.stat().st_size for p in data_chunks(tmp_path / d)) for d in "ab"}
+    assert size["b"] < 0.75 * size["a"], size
+    for d, want in (("a", "float64"), ("b", "float32")):
+        for p in (tmp_path / d).rglob("residuals/zarr.json"):
+            assert json.loads(p.read_text())["data_type"] == want
 
 
 def test_storage_is_part_of_the_key_and_set_by_env(tmp_path, sc, monkeypatch):
+    monkeypatch.delenv("EHAFDI_BANK_STORAGE", raising=False)
+    assert DEFAULT_STORAGE == "float32" and ResidualBank(tmp_path).storage == "float32"
     ests = [PosResidual(sc)]
     ResidualBank(tmp_path, chunk_runs=2).residuals(sc, NF, 2, ests)
-    monkeypatch.setenv("EHAFDI_BANK_STORAGE", "float32")
+    monkeypatch.setenv("EHAFDI_BANK_STORAGE", "float64")
     b = ResidualBank(tmp_path, chunk_runs=2)
-    assert b.storage == "float32"
+    assert b.storage == "float64"
     b.residuals(sc, NF, 2, ests)
-    assert b.computed_chunks == 1  # not served from the float64 entry
-    assert len(list(tmp_path.rglob("*.chunk"))) == 2
+    assert b.computed_chunks == 1  # not served from the float32 entry
     assert sorted(e["storage"] for e in b.info()["entries"]) == ["float32", "float64"]
     monkeypatch.setenv("EHAFDI_BANK_STORAGE", "float16")
     with pytest.raises(ConfigError, match="EHAFDI_BANK_STORAGE: 'float16'; expected one of"):
@@ -70,51 +72,39 @@ def test_storage_is_part_of_the_key_and_set_by_env(tmp_path, sc, monkeypatch):
         ResidualBank(tmp_path, storage="int8")
 
 
-def test_float32_chunk_corruption_is_detected(tmp_path, sc):
+@pytest.mark.parametrize("where", ["start", "middle", "end"])
+def test_float32_chunk_corruption_is_detected(tmp_path, sc, where):
     ests = [PosResidual(sc)]
     ref = ResidualBank(tmp_path, chunk_runs=2, storage="float32").residuals(sc, NF, 2, ests)
-    f = next(tmp_path.rglob("*.chunk"))
-    data = bytearray(f.read_bytes())
-    data[-3] ^= 0x01  # one bit of one float32's mantissa: the CRC must see it
+    f = data_chunks(tmp_path)[0]
+    good = f.read_bytes()
+    data = bytearray(good)
+    at = {"start": 20, "middle": len(data) // 2, "end": len(data) - 5}[where]
+    data[at] ^= 0x01  # one bit: in the Blosc frame, the compressed stream or the CRC-32C itself
     f.write_bytes(bytes(data))
-    # the bank's warm path (rows read and widened into the output) sees it and rebuilds
     b = ResidualBank(tmp_path, chunk_runs=2, storage="float32")
     np.testing.assert_array_equal(b.residuals(sc, NF, 2, ests).values, ref.values)
-    assert b.computed_chunks == 1
-    # and so does a plain read
-    f.write_bytes(bytes(data))
-    assert ChunkStore(tmp_path).read_chunk(f.parent.name, 0) is None and not f.exists()
+    assert b.computed_chunks == 1 and len(b.store.rejected) == 1
+    assert f.read_bytes() == good
 
 
-def test_sha256_chunks_from_before_the_crc_are_still_verified(tmp_path):
-    # a chunk in the previous format (SHA-256 in the header) is read, and its corruption seen
-    store = ChunkStore(tmp_path)
-    values = np.arange(2 * 3 * 5, dtype=np.float64).reshape(2, 3, 5) / 7
-    payload = values.tobytes()
-    header = {
-        "shape": [2, 3, 5],
-        "dtype": "<f8",
-        "names": ["a", "b", "c"],
-        "dt": 0.001,
-        "t0": 0.0,
-        "runs": [4, 5],
-        "sha256": hashlib.sha256(payload).hexdigest(),
-    }
-    hb = json.dumps(header, sort_keys=True).encode()
-    path = store.chunk_path("k" * 64, 2)
-    path.parent.mkdir(parents=True)
-    path.write_bytes(MAGIC + struct.pack("<I", len(hb)) + hb + payload)
-    ch = store.read_chunk("k" * 64, 2)
-    assert ch is not None and ch.runs == (4, 5) and ch.names == ("a", "b", "c")
-    np.testing.assert_array_equal(ch.values, values)
-    # and through a sink (the bank's warm path): rows land in the caller's array
-    out = np.full((2, 3, 5), np.nan)
-    assert store.read_chunk("k" * 64, 2, lambda head: [out[1], out[0]]) is not None
-    np.testing.assert_array_equal(out, values[::-1])
-    bad = bytearray(path.read_bytes())
-    bad[-1] ^= 0x80
-    path.write_bytes(bytes(bad))
-    assert store.read_chunk("k" * 64, 2) is None and not path.exists()
+def test_an_older_format_is_reported_never_read_never_deleted_unasked(tmp_path, sc):
+    # a bank-v1 folder (the chunk format before Zarr) beside the new store
+    old = tmp_path / "bank-v1" / ("k" * 64)
+    old.mkdir(parents=True)
+    (old / "c000000.chunk").write_bytes(b"EHAFDI-CHUNK-1\n" + os.urandom(5000))
+    (old / "entry.json").write_text("{}")
+    bank = ResidualBank(tmp_path, chunk_runs=2)
+    bank.residuals(sc, NF, 2, [PosResidual(sc)])
+    assert bank.computed_chunks == 1  # computed: nothing of v1 is read
+    (leg,) = bank.info()["legacy"]
+    assert leg["format"] == "bank-v1" and leg["bytes"] == 5015 + 2 and leg["entries"] == 1
+    bank.clear()
+    bank.prune(max_bytes=0)
+    assert old.is_dir() and len(list(old.iterdir())) == 2  # neither clear nor prune touched it
+    got = bank.prune(format_v1=True)
+    assert not (tmp_path / "bank-v1").exists() and got["bytes_freed"] == 5017
+    assert bank.info()["legacy"] == []
 
 
 # --- the real statistics ---------------------------------------------------------------------
@@ -190,7 +180,7 @@ def test_float32_keeps_dmatrix_and_dh1_roc_within_tolerance(tmp_path, monkeypatc
             )
 
 
-def test_a_subset_of_residuals_reads_and_verifies_only_its_rows(tmp_path, sc):
+def test_a_subset_of_residuals_reads_and_verifies_only_its_chunks(tmp_path, sc):
     from ehafdi.bank import Request
 
     ests = [PosResidual(sc), CurrentResidual(sc)]
@@ -199,22 +189,41 @@ def test_a_subset_of_residuals_reads_and_verifies_only_its_rows(tmp_path, sc):
     (got,) = bank.residuals_many([Request(sc, NF, [3, 0, 1], ests, residuals=["Rc", "Ra"])])
     assert got.names == ("Ra", "Rc") and bank.computed_chunks == 0  # estimator order
     np.testing.assert_array_equal(got.values, full.values[[3, 0, 1]][:, [0, 2]])
-    # corrupt the last row of FAKEPOS's first chunk (run 1, Rb): a request for Ra does not read
-    # it, so it still comes from disk; a request for Rb detects it and rebuilds the chunk
-    f = sorted(
-        p
-        for p in tmp_path.rglob("*.chunk")
-        if "FAKEPOS" in p.parent.joinpath("entry.json").read_text()
-    )[0]
+    # corrupt FAKEPOS's chunk 0 of Rb: a request for Ra does not decode it, so it still comes
+    # from disk; a request for Rb detects it and rebuilds the chunk
+    f = next(p for p in data_chunks(tmp_path, "FAKEPOS") if p.parts[-3:] == ("0", "1", "0"))
     data = bytearray(f.read_bytes())
-    data[-5] ^= 0xFF
+    data[len(data) // 2] ^= 0xFF
     f.write_bytes(bytes(data))
     b = ResidualBank(tmp_path, chunk_runs=2)
     (ra,) = b.residuals_many([Request(sc, NF, 2, ests, residuals=["Ra"])])
     np.testing.assert_array_equal(ra.values, full.values[:2, :1])
-    assert b.computed_chunks == 0 and f.exists()
+    assert b.computed_chunks == 0 and f.read_bytes() == bytes(data)
     (rb,) = b.residuals_many([Request(sc, NF, 2, ests, residuals=["Rb"])])
     np.testing.assert_array_equal(rb.values, full.values[:2, 1:2])
     assert b.computed_chunks == 1
     with pytest.raises(ConfigError, match="residuals \\['Rz'\\]"):
         b.residuals_many([Request(sc, NF, 2, ests, residuals=["Rz"])])
+
+
+def test_a_time_window_reads_only_its_chunks(tmp_path, sc, monkeypatch):
+    from ehafdi.bank import Request
+
+    ests = [PosResidual(sc)]
+    full = ResidualBank(tmp_path, chunk_runs=2, sample_chunk=500).residuals(sc, NF, 4, ests)
+    # 1200 samples in blocks of 500: samples 600..899 lie in block 1 only; damage blocks 0 and
+    # 2 of every chunk: a window inside block 1 still reads from disk, untouched
+    for p in data_chunks(tmp_path):
+        if p.parts[-1] in ("0", "2"):
+            p.write_bytes(b"garbage")
+    b = ResidualBank(tmp_path, chunk_runs=2, sample_chunk=500)
+    (w,) = b.residuals_many([Request(sc, NF, [3, 1], ests, samples=slice(600, 900))])
+    assert b.computed_chunks == 0 and w.values.shape == (2, 2, 300)
+    np.testing.assert_array_equal(w.values, full.values[[3, 1]][..., 600:900])
+    assert w.t0 == pytest.approx(full.t0 + 600 * full.dt, abs=1e-15) and w.dt == full.dt
+    # the whole run needs every block: the damaged ones are detected and rebuilt
+    again = b.residuals(sc, NF, 4, ests)
+    assert b.computed_chunks == 2
+    np.testing.assert_array_equal(again.values, full.values)
+    with pytest.raises(ConfigError, match="samples"):
+        b.residuals_many([Request(sc, NF, 2, ests, samples=slice(0, 10, 2))])

@@ -1,0 +1,860 @@
+"""The residual bank's store: one Zarr (v3) group per entry, in a local folder or any fsspec URL.
+
+Layout under the cache root (a folder, or a URL such as ``s3://bucket/cache`` or ``memory://x``)::
+
+    <root>/bank-v2/<entry key>/zarr.json          the group; attributes["ehafdi"]: what it holds
+    <root>/bank-v2/<entry key>/residuals/         float32 or float64 (run, residual, time)
+    <root>/bank-v2/<entry key>/run/               int64 (run,): run indices, -1 where not built
+    <root>/bank-v2/<entry key>/residual/          str (residual,): the residual names
+    <root>/bank-v2/<entry key>/time/              float64 (time,): sample times in seconds
+    <root>/bank-v2/.state/<entry key>/            last use, claims (not part of the Zarr group)
+
+``xarray.open_zarr(<root>/bank-v2/<key>)`` gives the entry as a labelled dataset (``docs/bank.md``).
+
+**Chunks.** ``residuals`` is chunked ``(chunk_runs, 1, sample_chunk)``: a block of runs (the
+bank's chunk), one residual (a reader that wants some residuals decodes only theirs), and
+``sample_chunk`` samples (a reader of a time window decodes only the chunks that cover it).
+Codecs: little-endian bytes, Blosc (zstd, bit shuffle: the exponents and high mantissa bits of
+neighbouring samples agree) and a CRC-32C of every encoded chunk (:data:`CODECS`).
+
+**What is trusted.** Nothing on disk. Every ``zarr.json`` is read as bytes (at most
+:data:`MAX_METADATA_BYTES`), parsed, and compared with the document this code would write for
+the entry (:func:`expected_metadata`): equal in every field, except the number of runs of
+``residuals`` and ``run``, which must be a multiple of the chunk size. A crafted dtype, shape,
+codec or chunk grid is therefore never handed to Zarr. An entry whose metadata fails is
+*rejected*: logged on the ``ehafdi.bank`` logger, recorded in :attr:`ZarrStore.rejected`, deleted
+and rebuilt. A chunk is *present* when its ``run`` chunk (written last: the commit marker) holds
+the chunk's run indices and every ``residuals`` chunk of its block exists; a chunk whose bytes
+fail the CRC-32C, the Blosc frame or the length check is rejected the same way (its files
+deleted) and rebuilt. A local store writes every file to a temporary name and renames it
+(Zarr's ``LocalStore``), so a killed build leaves whole chunks; object stores put whole objects.
+
+**Concurrent builds** use a claim file per (entry, chunk) (:meth:`ZarrStore.claim`): created
+exclusively (``O_EXCL`` locally), holding host, process id and time. A claim held by a live
+process makes another builder wait for that chunk instead of computing it; a claim whose process
+is gone (same host) or that is older than :data:`CLAIM_TTL_S` is stale and taken over. A claim
+file rather than a lock: it works across machines on any store that can create a file
+exclusively, survives a SIGKILL as a recognisable stale claim, and needs no lock daemon. A
+metadata change (the run count growing) is serialised by ``flock`` on a local store; elsewhere
+two growths may race, and the only effect is that the smaller one wins and the chunks beyond it
+read as missing and are built again (with the same bits).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import os
+import socket
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ehafdi.errors import BankError
+
+__all__ = [
+    "CLAIM_TTL_S",
+    "CODECS",
+    "FORMAT_DIR",
+    "LEGACY_DIRS",
+    "MAX_METADATA_BYTES",
+    "Layout",
+    "ZarrStore",
+    "default_cache_dir",
+    "expected_metadata",
+    "resolve_cache_dir",
+]
+
+FORMAT_DIR = "bank-v2"
+LEGACY_DIRS = ("bank-v1",)
+"""Folders of older bank formats: recognised and reported, never read, removed only on request."""
+STATE_DIR = ".state"
+MAX_METADATA_BYTES = 1 << 20
+"""Largest ``zarr.json`` read (1 MiB; an entry's group document is about 10 KiB)."""
+CLAIM_TTL_S = 900.0
+"""A claim older than this (15 min; a chunk takes seconds) is stale even if its holder lives."""
+ZSTD_LEVEL = 1  # measured: zstd 1-5 within 1 % in size on residuals (noise), 1 the fastest
+CODECS = ("bytes", "blosc(zstd, bitshuffle)", "crc32c")
+"""The codec chain of ``residuals`` chunks, for ``bank info`` and the docs."""
+
+log = logging.getLogger("ehafdi.bank")
+
+
+def default_cache_dir() -> Path:
+    """``$EHAFDI_CACHE`` if set, else the platform's user cache directory for ``ehafdi``."""
+    env = os.environ.get("EHAFDI_CACHE")
+    if env:
+        return Path(env).expanduser()
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("ehafdi"))
+
+
+def is_url(root: str | os.PathLike[str]) -> bool:
+    """Whether ``root`` is an fsspec URL (``proto://...``) other than a local ``file://`` one."""
+    text = os.fspath(root)
+    return "://" in text and not text.startswith("file://")
+
+
+def resolve_cache_dir(cache_dir: str | os.PathLike[str] | None) -> Path | str:
+    """The cache root: a local :class:`Path`, or an fsspec URL string; default :func:`default_cache_dir`."""
+    if cache_dir is None:
+        return default_cache_dir()
+    text = os.fspath(cache_dir)
+    if is_url(text):
+        return text.rstrip("/")
+    if text.startswith("file://"):
+        text = text[len("file://") :]
+    return Path(text).expanduser()
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What one entry holds: residual ``names`` (with ``units``), the time base and storage.
+
+    ``n_samples`` samples at ``dt`` from ``t0``; ``dtype`` ``"float32"`` or ``"float64"``;
+    ``chunk_runs`` runs per chunk; ``sample_chunk`` samples per chunk along time.
+    """
+
+    names: tuple[str, ...]
+    units: tuple[str, ...]
+    n_samples: int
+    dt: float
+    t0: float
+    dtype: str
+    chunk_runs: int
+    sample_chunk: int
+
+    @property
+    def sample_blocks(self) -> int:
+        return -(-self.n_samples // self.sample_chunk)
+
+
+def _compressors(dtype: str) -> list[Any]:
+    from zarr.codecs import BloscCodec, Crc32cCodec
+
+    size = np.dtype(dtype).itemsize
+    return [
+        BloscCodec(cname="zstd", clevel=ZSTD_LEVEL, shuffle="bitshuffle", typesize=size),
+        Crc32cCodec(),
+    ]
+
+
+@lru_cache(maxsize=32)
+def _expected_arrays(layout: Layout) -> dict[str, dict[str, Any]]:
+    """The ``zarr.json`` documents of the entry's arrays, as Zarr itself writes them."""
+    import zarr
+    from zarr.storage import MemoryStore
+
+    mem = MemoryStore()
+    g = zarr.create_group(mem)
+    n_res = len(layout.names)
+    g.create_array(
+        "residuals",
+        shape=(0, n_res, layout.n_samples),
+        chunks=(layout.chunk_runs, 1, layout.sample_chunk),
+        dtype=layout.dtype,
+        fill_value=np.nan,
+        compressors=_compressors(layout.dtype),
+        dimension_names=("run", "residual", "time"),
+        attributes={
+            "long_name": "residual",
+            "units": dict(zip(layout.names, layout.units, strict=True)),
+        },
+    )
+    g.create_array(
+        "run",
+        shape=(0,),
+        chunks=(layout.chunk_runs,),
+        dtype="int64",
+        fill_value=-1,
+        compressors=_compressors("int64")[1:],
+        dimension_names=("run",),
+        attributes={"long_name": "Monte Carlo run index (-1: not built)"},
+    )
+    g.create_array(
+        "residual",
+        shape=(n_res,),
+        chunks=(n_res,),
+        dtype=str,
+        dimension_names=("residual",),
+        attributes={"long_name": "residual name"},
+    )
+    g.create_array(
+        "time",
+        shape=(layout.n_samples,),
+        chunks=(layout.sample_chunk,),
+        dtype="float64",
+        fill_value=np.nan,
+        compressors=_compressors("float64")[1:],
+        dimension_names=("time",),
+        attributes={"units": "s", "long_name": "time", "dt": layout.dt, "t0": layout.t0},
+    )
+    out = {}
+    for name in ("residuals", "run", "residual", "time"):
+        buf = mem._store_dict[f"{name}/zarr.json"]
+        out[name] = json.loads(buf.to_bytes())
+    return out
+
+
+def expected_metadata(layout: Layout, attrs: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Every ``zarr.json`` of an entry, keyed by its path in the group (``""`` the group).
+
+    ``residuals`` and ``run`` have 0 runs here; on disk they hold a multiple of ``chunk_runs``.
+    """
+    docs = {"": {"zarr_format": 3, "node_type": "group", "attributes": {"ehafdi": attrs}}}
+    docs.update(_expected_arrays(layout))
+    return docs
+
+
+class RejectedEntry(Exception):
+    """An entry's metadata that must not be used; the message says why."""
+
+
+def _shorten(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _check_doc(name: str, got: Any, want: dict[str, Any], chunk_runs: int) -> int | None:
+    """Compare one parsed ``zarr.json`` with what this code writes; the run count or ``None``."""
+    if not isinstance(got, dict):
+        raise RejectedEntry(f"{name or 'group'} zarr.json is {type(got).__name__}, not an object")
+    runs = None
+    if name in ("residuals", "run"):
+        shape = got.get("shape")
+        if not isinstance(shape, list) or len(shape) != len(want["shape"]):
+            raise RejectedEntry(f"{name} shape {_shorten(shape)}, expected {want['shape']}")
+        n = shape[0]
+        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= 2**40:
+            raise RejectedEntry(f"{name} has {_shorten(n)} runs, expected 0..2**40")
+        if n % chunk_runs:
+            raise RejectedEntry(f"{name} has {n} runs, not a multiple of {chunk_runs}")
+        got = {**got, "shape": [0, *shape[1:]]}
+        runs = n
+    if got != want:
+        bad = sorted(k for k in set(got) | set(want) if got.get(k) != want.get(k))
+        field = bad[0] if bad else "?"
+        raise RejectedEntry(
+            f"{name or 'group'} zarr.json field {field!r} is {_shorten(got.get(field))}, "
+            f"expected {_shorten(want.get(field))}"
+        )
+    return runs
+
+
+class ZarrStore:
+    """Entries of the residual bank as Zarr v3 groups under ``root/bank-v2``.
+
+    Parameters
+    ----------
+    root
+        The cache root: a local folder (created on first write) or an fsspec URL.
+    """
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        import fsspec
+
+        self.root: Path | str = resolve_cache_dir(root)
+        self.local = isinstance(self.root, Path)
+        if self.local:
+            self.fs = fsspec.filesystem("file")
+            self.base = str(Path(self.root).absolute() / FORMAT_DIR)
+        else:
+            self.fs, path = fsspec.core.url_to_fs(str(self.root))
+            self.base = path.rstrip("/") + "/" + FORMAT_DIR
+        self.rejected: list[tuple[str, str]] = []  # (what, why), in the order seen
+        self._zstore: Any = None
+
+    # paths --------------------------------------------------------------------------------------
+    def entry_url(self, key: str) -> str:
+        """Where an entry's group lives (a path, or a URL): what ``xarray.open_zarr`` takes."""
+        if self.local:
+            return f"{self.base}/{key}"
+        return f"{str(self.root).rstrip('/')}/{FORMAT_DIR}/{key}"
+
+    def _p(self, *parts: str) -> str:
+        return "/".join([self.base, *parts])
+
+    @property
+    def zstore(self) -> Any:
+        """The Zarr store rooted at ``bank-v2`` (made on first use)."""
+        if self._zstore is None:
+            from zarr.storage import FsspecStore, LocalStore
+
+            if self.local:
+                self._zstore = LocalStore(self.base)
+            else:
+                self._zstore = FsspecStore.from_url(f"{str(self.root).rstrip('/')}/{FORMAT_DIR}")
+        return self._zstore
+
+    # writability --------------------------------------------------------------------------------
+    def ensure_writable(self) -> None:
+        """Create the store's folder and prove it writable, or raise :class:`BankError`."""
+        probe = self._p(f".probe-{os.getpid()}-{time.monotonic_ns()}")
+        try:
+            self.fs.makedirs(self.base, exist_ok=True)
+            self.fs.pipe_file(probe, b"")
+            self.fs.rm_file(probe)
+        except (OSError, ValueError) as exc:
+            reason = getattr(exc, "strerror", None) or type(exc).__name__
+            with contextlib.suppress(Exception):
+                self.fs.rm_file(probe)
+            raise BankError(
+                f"cache directory {self.root} is not writable ({reason}); choose another with "
+                f"--cache-dir or EHAFDI_CACHE"
+            ) from None
+
+    # metadata -----------------------------------------------------------------------------------
+    def _cat(self, path: str) -> bytes | None:
+        try:
+            size = self.fs.size(path)
+            if size is not None and size > MAX_METADATA_BYTES:
+                raise RejectedEntry(f"{path.rsplit('/', 2)[-2]} zarr.json of {size} bytes")
+            return self.fs.cat_file(path)
+        except (FileNotFoundError, NotADirectoryError, IsADirectoryError):
+            return None
+
+    def _docs(self, key: str, layout: Layout, attrs: dict[str, Any]) -> dict[str, int] | None:
+        """Validate an entry's metadata; its run counts, ``None`` if it does not exist.
+
+        Raises :class:`RejectedEntry` for metadata that is not exactly this code's.
+        """
+        want = expected_metadata(layout, attrs)
+        counts: dict[str, int] = {}
+        for name, doc in want.items():
+            raw = self._cat(self._p(key, name, "zarr.json") if name else self._p(key, "zarr.json"))
+            if raw is None:
+                if name == "":
+                    return None
+                raise RejectedEntry(f"{name}/zarr.json is missing")
+            try:
+                got = json.loads(raw)
+            except (ValueError, UnicodeDecodeError, RecursionError):
+                raise RejectedEntry(f"{name or 'group'} zarr.json is not JSON") from None
+            n = _check_doc(name, got, doc, layout.chunk_runs)
+            if n is not None:
+                counts[name] = n
+        return counts
+
+    def reject_entry(self, key: str, why: str) -> None:
+        """Record, log and delete an entry that must not be used."""
+        self.rejected.append((key, why))
+        log.warning("cache entry %s rejected (%s); it will be rebuilt", self.entry_url(key), why)
+        with contextlib.suppress(FileNotFoundError, OSError):
+            self.fs.rm(self._p(key), recursive=True)
+
+    def open_entry(self, key: str, layout: Layout, attrs: dict[str, Any]) -> Entry | None:
+        """The entry if its metadata is exactly what this code writes; ``None`` if absent.
+
+        An entry whose metadata is not (hostile, truncated, another layout) is rejected and
+        deleted, and ``None`` returned.
+        """
+        try:
+            counts = self._docs(key, layout, attrs)
+        except RejectedEntry as exc:
+            self.reject_entry(key, str(exc))
+            return None
+        except OSError as exc:
+            raise BankError(f"cannot read cache entry {self.entry_url(key)}: {exc}") from None
+        if counts is None:
+            return None
+        return Entry(self, key, layout, min(counts.values()))
+
+    def create_entry(self, key: str, layout: Layout, attrs: dict[str, Any]) -> Entry:
+        """Open the entry, or write its metadata and coordinates (idempotent, race-safe)."""
+        entry = self.open_entry(key, layout, attrs)
+        if entry is not None:
+            return entry
+        import zarr
+        from zarr.core.buffer import default_buffer_prototype
+
+        proto = default_buffer_prototype()
+        docs = expected_metadata(layout, attrs)
+        for name in ("residuals", "run", "residual", "time", ""):  # the group last
+            path = f"{key}/{name}/zarr.json" if name else f"{key}/zarr.json"
+            data = proto.buffer.from_bytes(json.dumps(docs[name], indent=1).encode())
+            # another builder may have created it first: its document is the same bytes, and a
+            # grown run count must not be reset (set_if_not_exists)
+            zarr.core.sync.sync(self.zstore.set_if_not_exists(path, data))
+        names = zarr.open_array(self.zstore, path=f"{key}/residual", mode="r+")
+        names[:] = np.array(layout.names, dtype=object)
+        times = zarr.open_array(self.zstore, path=f"{key}/time", mode="r+")
+        times[:] = layout.t0 + layout.dt * np.arange(layout.n_samples)
+        entry = self.open_entry(key, layout, attrs)
+        if entry is None:
+            raise BankError(f"cache entry {self.entry_url(key)} could not be created")
+        return entry
+
+    # entries, sizes, last use ---------------------------------------------------------------------
+    def keys(self) -> list[str]:
+        """Entry keys present (folders of ``bank-v2`` with a ``zarr.json``)."""
+        try:
+            items = self.fs.ls(self.base, detail=True)
+        except (FileNotFoundError, NotADirectoryError):
+            return []
+        out = []
+        for it in items:
+            name = it["name"].rstrip("/").rsplit("/", 1)[-1]
+            if it.get("type") == "directory" and not name.startswith("."):
+                out.append(name)
+        return sorted(out)
+
+    def _size(self, path: str) -> int:
+        try:
+            return int(self.fs.du(path, total=True))
+        except (FileNotFoundError, NotADirectoryError):
+            return 0
+
+    def touch(self, key: str) -> None:
+        """Stamp an entry's last use (best effort: a read-only cache is still read)."""
+        with contextlib.suppress(Exception):
+            self.fs.makedirs(self._p(STATE_DIR, key), exist_ok=True)
+            self.fs.pipe_file(self._p(STATE_DIR, key, "used"), repr(time.time()).encode())
+
+    def last_use(self, key: str) -> float | None:
+        """When an entry was last read or written (seconds since the epoch), if known."""
+        raw = None
+        with contextlib.suppress(Exception):
+            raw = self.fs.cat_file(self._p(STATE_DIR, key, "used"))
+        if raw is not None:
+            with contextlib.suppress(ValueError):
+                t = float(raw.decode("ascii", "replace"))
+                if math.isfinite(t):
+                    return t
+        with contextlib.suppress(Exception):
+            return float(self.fs.modified(self._p(key, "zarr.json")).timestamp())
+        return None
+
+    def describe(self, key: str) -> dict[str, Any]:
+        """What ``bank info`` shows of one entry (read loosely: nothing here is used for data)."""
+        meta: dict[str, Any] = {}
+        with contextlib.suppress(Exception):
+            raw = self._cat(self._p(key, "zarr.json"))
+            doc = json.loads(raw) if raw else {}
+            m = doc.get("attributes", {}).get("ehafdi", {})
+            meta = m if isinstance(m, dict) else {}
+        chunks = 0
+        with contextlib.suppress(Exception):
+            chunks = len(self.fs.ls(self._p(key, "run", "c"), detail=False))
+        return {
+            "key": key,
+            "chunks": chunks,
+            "runs": chunks * int(meta.get("chunk_runs") or 0),
+            "bytes": self._size(self._p(key)),
+            "last_use": self.last_use(key),
+            "case": meta.get("case"),
+            "seed": meta.get("seed"),
+            "estimator": meta.get("estimator"),
+            "residuals": meta.get("residuals"),
+            "chunk_runs": meta.get("chunk_runs"),
+            "storage": meta.get("storage"),
+            "url": self.entry_url(key),
+        }
+
+    def legacy(self) -> list[dict[str, Any]]:
+        """Older bank formats under the root: ``[{"format", "path", "bytes", "entries"}]``."""
+        out = []
+        parent = self.base.rsplit("/", 1)[0]
+        for d in LEGACY_DIRS:
+            p = f"{parent}/{d}"
+            with contextlib.suppress(FileNotFoundError, NotADirectoryError):
+                if self.fs.isdir(p):
+                    n = len(self.fs.ls(p, detail=False))
+                    out.append({"format": d, "path": p, "bytes": self._size(p), "entries": n})
+        return out
+
+    def info(self) -> dict[str, Any]:
+        """Entries, sizes and last use under the root, and older formats found (nothing changes)."""
+        entries = [self.describe(k) for k in self.keys()]
+        return {
+            "path": str(self.root),
+            "format": FORMAT_DIR,
+            "entries": entries,
+            "bytes": sum(e["bytes"] for e in entries),
+            "legacy": self.legacy(),
+        }
+
+    def remove(self, key: str) -> int:
+        """Delete one entry and its state; the bytes freed."""
+        size = self._size(self._p(key))
+        for p in (self._p(key), self._p(STATE_DIR, key)):
+            with contextlib.suppress(FileNotFoundError):
+                self.fs.rm(p, recursive=True)
+        return size
+
+    def clear(self) -> int:
+        """Remove every entry of this format (older formats are left: ``prune(format_v1=True)``)."""
+        freed = sum(self.remove(k) for k in self.keys())
+        with contextlib.suppress(FileNotFoundError):
+            self.fs.rm(self._p(STATE_DIR), recursive=True)
+        return freed
+
+    def prune(
+        self,
+        *,
+        max_bytes: int | None = None,
+        older_than_s: float | None = None,
+        format_v1: bool = False,
+        keep: Sequence[str] = (),
+        now: float | None = None,
+    ) -> dict[str, Any]:
+        """Remove entries unused for ``older_than_s``, then least recently used ones until the
+        bank is at most ``max_bytes``; with ``format_v1`` the older formats' folders too.
+
+        ``keep`` names entries never removed (those a build just used). Returns ``{"removed":
+        [entry descriptions], "bytes_freed", "bytes_left", "legacy_removed": [paths]}``.
+        """
+        now = time.time() if now is None else now
+        entries = [self.describe(k) for k in self.keys()]
+        entries.sort(key=lambda e: (e["last_use"] or 0.0, e["key"]))  # least recent first
+        total = sum(e["bytes"] for e in entries)
+        removed, freed = [], 0
+        for e in entries:
+            if e["key"] in keep:
+                continue
+            old = older_than_s is not None and (now - (e["last_use"] or 0.0)) > older_than_s
+            big = max_bytes is not None and total - freed > max_bytes
+            if old or big:
+                freed += self.remove(e["key"])
+                removed.append(e)
+        legacy_removed = []
+        if format_v1:
+            for leg in self.legacy():
+                freed += leg["bytes"]
+                self.fs.rm(leg["path"], recursive=True)
+                legacy_removed.append(leg["path"])
+        return {
+            "removed": removed,
+            "bytes_freed": freed,
+            "bytes_left": total - sum(e["bytes"] for e in removed),
+            "legacy_removed": legacy_removed,
+        }
+
+    # claims -------------------------------------------------------------------------------------
+    def claim(self, key: str, chunk: int) -> bool:
+        """Claim chunk ``chunk`` of ``key`` for this process; ``False`` if a live claim holds it.
+
+        A stale claim (its process gone on this host, or older than :data:`CLAIM_TTL_S`) is
+        removed and taken over.
+        """
+        path = self._p(STATE_DIR, key, f"claim-{chunk}")
+        body = json.dumps({"host": socket.gethostname(), "pid": os.getpid(), "time": time.time()})
+        for _ in range(2):
+            if self._create_exclusive(path, body.encode()):
+                return True
+            if not self._stale(path):
+                return False
+            with contextlib.suppress(FileNotFoundError, OSError):
+                self.fs.rm_file(path)
+        return False
+
+    def release(self, key: str, chunk: int) -> None:
+        """Drop this process's claim on a chunk (nothing if it holds none)."""
+        path = self._p(STATE_DIR, key, f"claim-{chunk}")
+        with contextlib.suppress(Exception):
+            doc = json.loads(self.fs.cat_file(path))
+            if doc.get("pid") == os.getpid() and doc.get("host") == socket.gethostname():
+                self.fs.rm_file(path)
+
+    def claimed(self, key: str, chunk: int) -> bool:
+        """Whether a live claim (not this process's) holds the chunk."""
+        path = self._p(STATE_DIR, key, f"claim-{chunk}")
+        try:
+            doc = json.loads(self.fs.cat_file(path))
+        except FileNotFoundError:
+            return False
+        except Exception:
+            return not self._stale(path)
+        if doc.get("pid") == os.getpid() and doc.get("host") == socket.gethostname():
+            return False
+        return not self._stale(path)
+
+    def _create_exclusive(self, path: str, data: bytes) -> bool:
+        self.fs.makedirs(path.rsplit("/", 1)[0], exist_ok=True)
+        if self.local:
+            try:
+                fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                return False
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+            return True
+        try:  # an object store: exclusive where the filesystem supports it, else check-then-put
+            with self.fs.open(path, "xb") as f:
+                f.write(data)
+            return True
+        except FileExistsError:
+            return False
+        except (ValueError, NotImplementedError, TypeError):
+            if self.fs.exists(path):
+                return False
+            self.fs.pipe_file(path, data)
+            return True
+
+    def _stale(self, path: str) -> bool:
+        try:
+            doc = json.loads(self.fs.cat_file(path))
+            host, pid, t = doc["host"], int(doc["pid"]), float(doc["time"])
+        except FileNotFoundError:
+            return True
+        except Exception:  # unreadable: stale once it is old (a claim being written is young)
+            with contextlib.suppress(Exception):
+                return time.time() - self.fs.modified(path).timestamp() > 5.0
+            return True
+        if time.time() - t > CLAIM_TTL_S:
+            return True
+        if host == socket.gethostname():
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                return True
+            except PermissionError:
+                return False
+        return False
+
+    # growth -------------------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def _grow_lock(self, key: str) -> Iterator[None]:
+        if not self.local:
+            yield
+            return
+        import fcntl
+
+        d = Path(self._p(STATE_DIR, key))
+        d.mkdir(parents=True, exist_ok=True)
+        with open(d / "grow.lock", "a+b") as f:
+            fcntl.flock(f, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f, fcntl.LOCK_UN)
+
+    def grow(self, entry: Entry, n_runs: int) -> Entry:
+        """Make ``residuals`` and ``run`` hold at least ``n_runs`` runs (never shrinks)."""
+        import zarr
+        from zarr.core.buffer import default_buffer_prototype
+
+        if entry.n_runs >= n_runs:
+            return entry
+        proto = default_buffer_prototype()
+        with self._grow_lock(entry.key):
+            for name in ("residuals", "run"):
+                path = self._p(entry.key, name, "zarr.json")
+                raw = self._cat(path)
+                doc = json.loads(raw) if raw else None
+                if not isinstance(doc, dict) or not isinstance(doc.get("shape"), list):
+                    raise BankError(f"cache entry {entry.key[:12]}: {name} metadata vanished")
+                have = doc["shape"][0]
+                if isinstance(have, int) and have >= n_runs:
+                    continue
+                doc["shape"][0] = n_runs
+                data = proto.buffer.from_bytes(json.dumps(doc, indent=1).encode())
+                zarr.core.sync.sync(self.zstore.set(f"{entry.key}/{name}/zarr.json", data))
+        return Entry(self, entry.key, entry.layout, max(entry.n_runs, n_runs))
+
+
+class Entry:
+    """One validated entry: read present chunks, write chunks. Made by :class:`ZarrStore`."""
+
+    def __init__(self, store: ZarrStore, key: str, layout: Layout, n_runs: int) -> None:
+        self.store, self.key, self.layout, self.n_runs = store, key, layout, n_runs
+        self._arrays: dict[str, Any] = {}
+
+    def array(self, name: str) -> Any:
+        """The Zarr array ``name`` of this entry (opened from its validated metadata)."""
+        arr = self._arrays.get(name)
+        if arr is None:
+            import zarr
+
+            arr = zarr.open_array(self.store.zstore, path=f"{self.key}/{name}", mode="r+")
+            self._arrays[name] = arr
+        return arr
+
+    def present(self) -> set[int]:
+        """The chunks whose run marker and every residual chunk are on disk."""
+        lay, st = self.layout, self.store
+        n_chunks = self.n_runs // lay.chunk_runs
+        if n_chunks == 0:
+            return set()
+        marked = set()
+        with contextlib.suppress(FileNotFoundError, NotADirectoryError):
+            for p in st.fs.ls(st._p(self.key, "run", "c"), detail=False):
+                tail = p.rstrip("/").rsplit("/", 1)[-1]
+                if tail.isdigit() and int(tail) < n_chunks:
+                    marked.add(int(tail))
+        if not marked:
+            return set()
+        data: dict[int, int] = {}
+        with contextlib.suppress(FileNotFoundError, NotADirectoryError):
+            base = st._p(self.key, "residuals", "c") + "/"
+            for p in st.fs.find(base):
+                parts = p[len(base) :].split("/") if p.startswith(base) else []
+                if len(parts) == 3 and parts[0].isdigit():
+                    data[int(parts[0])] = data.get(int(parts[0]), 0) + 1
+        need = len(lay.names) * lay.sample_blocks
+        ok = {c for c in marked if data.get(c, 0) == need}
+        if not ok:
+            return set()
+        # the markers themselves: each must hold its block's run indices (read in one call;
+        # a corrupt one is found chunk by chunk)
+        good = set()
+        try:
+            runs = self.array("run")[: self.n_runs]
+            for c in ok:
+                lo = c * lay.chunk_runs
+                if np.array_equal(
+                    runs[lo : lo + lay.chunk_runs], np.arange(lo, lo + lay.chunk_runs)
+                ):
+                    good.add(c)
+        except Exception:
+            for c in ok:
+                lo = c * lay.chunk_runs
+                try:
+                    got = self.array("run")[lo : lo + lay.chunk_runs]
+                except Exception as exc:
+                    self.reject_chunk(c, f"run marker: {type(exc).__name__}: {exc}")
+                    continue
+                if np.array_equal(got, np.arange(lo, lo + lay.chunk_runs)):
+                    good.add(c)
+        for c in ok - good:
+            if (
+                c in marked
+                and c in ok
+                and self.store.fs.exists(self.store._p(self.key, "run", "c", str(c)))
+            ):
+                self.reject_chunk(c, "run marker does not hold the chunk's runs")
+        return good
+
+    def reject_chunk(self, c: int, why: str) -> None:
+        """Record, log and delete chunk ``c`` (marker first, then its residual chunks)."""
+        st = self.store
+        st.rejected.append((f"{self.key}/{c}", why))
+        log.warning(
+            "cache chunk %s of %s rejected (%s); it will be rebuilt", c, st.entry_url(self.key), why
+        )
+        with contextlib.suppress(Exception):
+            st.fs.rm_file(st._p(self.key, "run", "c", str(c)))
+        with contextlib.suppress(Exception):
+            st.fs.rm(st._p(self.key, "residuals", "c", str(c)), recursive=True)
+
+    def read(
+        self, chunks: Sequence[int], residuals: Sequence[int], samples: slice
+    ) -> dict[int, np.ndarray]:
+        """Chunks ``chunks`` (present ones) of the wanted residual rows and samples.
+
+        Returns chunk → array ``(chunk_runs, len(residuals), len(samples))`` in the stored
+        dtype. A chunk that fails to decode (CRC-32C, Blosc, length) is rejected and left out.
+        """
+        lay = self.layout
+        arr = self.array("residuals")
+        sel = list(residuals)
+        full = sel == list(range(len(lay.names)))
+        out: dict[int, np.ndarray] = {}
+        for lo_c, hi_c in _runs_of(sorted(chunks)):
+            lo, hi = lo_c * lay.chunk_runs, hi_c * lay.chunk_runs
+            try:
+                block = (
+                    arr[lo:hi, :, samples]
+                    if full
+                    else arr.get_orthogonal_selection((slice(lo, hi), sel, samples))
+                )
+            except Exception:
+                block = None
+            if block is not None:
+                for c in range(lo_c, hi_c):
+                    a = (c - lo_c) * lay.chunk_runs
+                    out[c] = block[a : a + lay.chunk_runs]
+                continue
+            for c in range(lo_c, hi_c):  # one of them is bad: find it
+                a = c * lay.chunk_runs
+                try:
+                    out[c] = arr.get_orthogonal_selection(
+                        (slice(a, a + lay.chunk_runs), sel, samples)
+                    )
+                except Exception as exc:
+                    self.reject_chunk(c, f"{type(exc).__name__}: {str(exc)[:120]}")
+        return out
+
+    def write(self, c: int, values: np.ndarray, runs: Sequence[int]) -> Entry:
+        """Write chunk ``c`` (``values`` (chunk_runs, residuals, samples)), marker last."""
+        lay = self.layout
+        lo = c * lay.chunk_runs
+        if tuple(runs) != tuple(range(lo, lo + lay.chunk_runs)):
+            raise BankError(f"chunk {c} of entry {self.key[:12]}: runs {list(runs)[:4]}...")
+        want = (lay.chunk_runs, len(lay.names), lay.n_samples)
+        if values.shape != want:
+            raise BankError(
+                f"chunk {c} of entry {self.key[:12]}: values of shape {values.shape}, expected {want}"
+            )
+        entry = self.store.grow(self, lo + lay.chunk_runs)
+        try:
+            entry.array("residuals")[lo : lo + lay.chunk_runs] = np.ascontiguousarray(
+                values, dtype=lay.dtype
+            )
+            entry.array("run")[lo : lo + lay.chunk_runs] = np.arange(lo, lo + lay.chunk_runs)
+        except OSError as exc:
+            raise BankError(
+                f"cannot write cache entry {self.store.entry_url(self.key)}: {exc}"
+            ) from None
+        return entry
+
+
+def _runs_of(sorted_chunks: Sequence[int]) -> list[tuple[int, int]]:
+    """Consecutive stretches ``[lo, hi)`` of sorted chunk indices."""
+    out: list[tuple[int, int]] = []
+    for c in sorted_chunks:
+        if out and out[-1][1] == c:
+            out[-1] = (out[-1][0], c + 1)
+        else:
+            out.append((c, c + 1))
+    return out
+
+
+_SIZE_UNITS = {
+    "": 1, "b": 1, "kb": 10**3, "mb": 10**6, "gb": 10**9, "tb": 10**12,
+    "k": 10**3, "m": 10**6, "g": 10**9, "t": 10**12,
+    "kib": 2**10, "mib": 2**20, "gib": 2**30, "tib": 2**40,
+}  # fmt: skip
+_AGE_UNITS = {"s": 1, "m": 60, "min": 60, "h": 3600, "d": 86400, "w": 7 * 86400}
+
+
+def _number_unit(text: str) -> tuple[float, str] | None:
+    import re
+
+    m = re.fullmatch(r"\s*([0-9]+(?:\.[0-9]*)?|\.[0-9]+)\s*([A-Za-z]*)\s*", text)
+    if not m:
+        return None
+    return float(m.group(1)), m.group(2).lower()
+
+
+def parse_size(text: str, where: str = "--max-size") -> int:
+    """Bytes of a size such as ``5GB``, ``800MiB``, ``120MB`` or ``1000`` (decimal kB/MB/GB/TB,
+    binary KiB/MiB/GiB/TiB); :class:`~ehafdi.errors.ConfigError` naming ``where`` otherwise."""
+    from ehafdi.errors import ConfigError
+
+    got = _number_unit(str(text))
+    if got is None or got[1] not in _SIZE_UNITS or not math.isfinite(got[0]):
+        raise ConfigError(
+            f"{where} {str(text)[:40]!r}: expected a size such as 5GB, 800MiB or 120MB"
+        )
+    return int(got[0] * _SIZE_UNITS[got[1]])
+
+
+def parse_age(text: str, where: str = "--older-than") -> float:
+    """Seconds of an age such as ``30d``, ``12h``, ``2w``, ``90m`` or ``45s``;
+    :class:`~ehafdi.errors.ConfigError` naming ``where`` otherwise."""
+    from ehafdi.errors import ConfigError
+
+    got = _number_unit(str(text))
+    if got is None or got[1] not in _AGE_UNITS or not math.isfinite(got[0]):
+        raise ConfigError(
+            f"{where} {str(text)[:40]!r}: expected an age such as 30d, 12h, 2w, 90m or 45s"
+        )
+    return got[0] * _AGE_UNITS[got[1]]

@@ -1,0 +1,78 @@
+"""Workers that write their own chunks: what an executor runs when the store is shared.
+
+:func:`build_chunks` claims each (entry, chunk) of its task in the store, computes the claimed
+ones with :func:`ehafdi.bank.compute.compute_chunks` (one plant simulation), validates them
+(:func:`~ehafdi.bank.validate.check_residuals`), writes them (marker last) and releases the
+claims. It returns only the (key, chunk) pairs it left to another live builder: the client
+receives no residuals and writes nothing; it reads the chunks from the store when it assembles.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ehafdi.bank.compute import compute_chunks
+from ehafdi.bank.store import Layout, ZarrStore
+from ehafdi.bank.validate import check_residuals
+from ehafdi.errors import PluginError
+from ehafdi.estimators.base import Estimator
+from ehafdi.scenario import FaultCase, Scenario
+
+__all__ = ["build_chunks"]
+
+Part = tuple[FaultCase, tuple[tuple[Estimator, str, tuple[Layout | None, dict[str, Any]]], ...]]
+
+
+def build_chunks(
+    root: str, scenario: Scenario, chunk: int, runs: tuple[int, ...], parts: tuple[Part, ...]
+) -> list[tuple[str, int]]:
+    """Compute and store chunk ``chunk`` (``runs``) of every (case, estimator) in ``parts``.
+
+    Parameters
+    ----------
+    root
+        The store's root (a folder or a URL every worker reaches).
+    scenario, runs
+        What to simulate (one plant simulation for all parts: they share its plant case).
+    parts
+        Per case, ``(estimator, entry key, (layout, group attributes))``.
+
+    Returns
+    -------
+    list of (key, chunk)
+        The chunks another live builder had claimed (left to it).
+    """
+    store = ZarrStore(root)
+    mine: list[tuple[FaultCase, list[tuple[Estimator, str, Any]]]] = []
+    others: list[tuple[str, int]] = []
+    claimed: list[str] = []
+    try:
+        for case, ests in parts:
+            keep = []
+            for est, key, lay in ests:
+                if store.claim(key, chunk):
+                    claimed.append(key)
+                    keep.append((est, key, lay))
+                else:
+                    others.append((key, chunk))
+            if keep:
+                mine.append((case, keep))
+        if not mine:
+            return others
+        result = compute_chunks(
+            scenario, runs, tuple((case, tuple(e for e, _, _ in ests)) for case, ests in mine)
+        )
+        for (_case, ests), res in zip(mine, result, strict=True):
+            for (est, key, (layout, attrs)), (names, values, dt, t0) in zip(ests, res, strict=True):
+                check_residuals(est, names, values, dt, t0, runs, scenario)
+                if layout is None:
+                    raise PluginError(f"estimator {est.name}: no valid time base for the bank")
+                entry = store.create_entry(key, layout, attrs)
+                entry.write(chunk, np.ascontiguousarray(values, dtype=layout.dtype), runs)
+                store.release(key, chunk)
+        return others
+    finally:
+        for key in claimed:
+            store.release(key, chunk)
