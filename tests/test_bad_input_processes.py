@@ -106,6 +106,6 @@ def test_ctrl_c_on_dmatrix_is_one_line_and_exit_130(tmp_path, group):
             time.sleep(0.05)
         assert [p.pid for p in procs if _alive(p)] == []
         # nothing half-written: chunks are whole or absent
-        assert not list((tmp_path / "cache").rglob(".tmp-*"))
+        assert not list((tmp_path / "cache").rglob("*.partial"))
     finally:
         _cleanup(proc, me, procs)

@@ -103,10 +103,31 @@ def is_url(root: str | os.PathLike[str]) -> bool:
     return "://" in text and not text.startswith("file://")
 
 
+def _repaired_url(path: os.PathLike[str]) -> str | None:
+    """A URL that went through :class:`Path` (``memory://x`` → ``memory:/x``), restored.
+
+    Only for a first component ``proto:`` whose protocol fsspec knows (a CLI option typed as a
+    path turns ``--cache-dir s3://bucket/cache`` into ``s3:/bucket/cache``).
+    """
+    import re
+
+    text = os.fspath(path)
+    m = re.fullmatch(r"([A-Za-z][A-Za-z0-9+.-]*):/([^/].*)", text)
+    if not m or m.group(1) in ("file", "local"):
+        return None
+    from fsspec.registry import known_implementations
+
+    if m.group(1) not in known_implementations:
+        return None
+    return f"{m.group(1)}://{m.group(2)}"
+
+
 def resolve_cache_dir(cache_dir: str | os.PathLike[str] | None) -> Path | str:
     """The cache root: a local :class:`Path`, or an fsspec URL string; default :func:`default_cache_dir`."""
     if cache_dir is None:
         return default_cache_dir()
+    if isinstance(cache_dir, Path) and (url := _repaired_url(cache_dir)):
+        return url
     text = os.fspath(cache_dir)
     if is_url(text):
         return text.rstrip("/")
@@ -817,12 +838,27 @@ def _runs_of(sorted_chunks: Sequence[int]) -> list[tuple[int, int]]:
     return out
 
 
-_SIZE_UNITS = {
-    "": 1, "b": 1, "kb": 10**3, "mb": 10**6, "gb": 10**9, "tb": 10**12,
-    "k": 10**3, "m": 10**6, "g": 10**9, "t": 10**12,
-    "kib": 2**10, "mib": 2**20, "gib": 2**30, "tib": 2**40,
-}  # fmt: skip
 _AGE_UNITS = {"s": 1, "m": 60, "min": 60, "h": 3600, "d": 86400, "w": 7 * 86400}
+
+
+def parse_size(text: str, where: str = "--max-size") -> int:
+    """Bytes of a size such as ``5GB``, ``800MiB``, ``120M`` or ``2e9``: the grammar of
+    ``--max-memory`` (K, M, G, T are powers of 1024, with or without ``i``/``B``); 0 allowed.
+    :class:`~ehafdi.errors.ConfigError` naming ``where`` otherwise."""
+    import re
+
+    from ehafdi.errors import ConfigError
+
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*([KMGT]i?B?|B)?\s*", str(text))
+    value = None
+    if m is not None:
+        scale = {"": 1, "B": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+        value = float(m.group(1)) * scale[(m.group(2) or "").rstrip("B").rstrip("i")]
+    if value is None or not 0 <= value < 2**62:
+        raise ConfigError(
+            f"{where} {str(text)[:40]!r}: expected a size such as 5GB, 800MiB or 2e9 (bytes)"
+        )
+    return int(value)
 
 
 def _number_unit(text: str) -> tuple[float, str] | None:
@@ -832,19 +868,6 @@ def _number_unit(text: str) -> tuple[float, str] | None:
     if not m:
         return None
     return float(m.group(1)), m.group(2).lower()
-
-
-def parse_size(text: str, where: str = "--max-size") -> int:
-    """Bytes of a size such as ``5GB``, ``800MiB``, ``120MB`` or ``1000`` (decimal kB/MB/GB/TB,
-    binary KiB/MiB/GiB/TiB); :class:`~ehafdi.errors.ConfigError` naming ``where`` otherwise."""
-    from ehafdi.errors import ConfigError
-
-    got = _number_unit(str(text))
-    if got is None or got[1] not in _SIZE_UNITS or not math.isfinite(got[0]):
-        raise ConfigError(
-            f"{where} {str(text)[:40]!r}: expected a size such as 5GB, 800MiB or 120MB"
-        )
-    return int(got[0] * _SIZE_UNITS[got[1]])
 
 
 def parse_age(text: str, where: str = "--older-than") -> float:

@@ -189,7 +189,7 @@ def test_bad_input_is_one_line_exit_2(extra, needle, short_toml, tmp_path, cli):
     assert code == 2, (out, err)
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in err, err
-    assert not list(c.rglob("*.chunk")) and not list(c.rglob(".tmp-*"))  # nothing half-written
+    assert not list(c.rglob("run/c/*")) and not list(c.rglob("*.partial"))  # nothing half-written
 
 
 def test_not_writable_cache_dir(short_toml, tmp_path, cli):
@@ -206,7 +206,7 @@ def test_env_cache_dir(short_toml, tmp_path, monkeypatch, cli):
         "dmatrix", "--scenario", str(short_toml), "--runs", "2", "--residuals", "K3", "--jobs", "1"
     )
     assert code == 0, err
-    assert list((tmp_path / "env").rglob("*.chunk"))
+    assert list((tmp_path / "env").rglob("run/c/*"))
 
 
 @pytest.mark.slow

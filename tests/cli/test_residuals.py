@@ -183,12 +183,12 @@ def test_a_repeated_command_is_read_from_the_bank(plugins, tmp_path, cli):
     args += ["--runs", "3", "--json", "--cache-dir", str(bank)]
     code, out1, _ = cli(*args)
     assert code == 0
-    chunks = sorted(bank.rglob("*.chunk"))
+    chunks = sorted(bank.rglob("run/c/*"))
     assert len(chunks) == 2  # F4 and NF, one chunk of 8 runs each
     stamps = [p.stat().st_mtime_ns for p in chunks]
     code, out2, _ = cli(*args)
     assert code == 0 and out2 == out1
-    assert sorted(bank.rglob("*.chunk")) == chunks
+    assert sorted(bank.rglob("run/c/*")) == chunks
     assert [p.stat().st_mtime_ns for p in chunks] == stamps  # read, not written again
     code, info, _ = cli("bank", "info", "--cache-dir", str(bank), "--json")
     cases = sorted(e["case"] for e in json.loads(info)["entries"])
