@@ -535,14 +535,14 @@ class ResidualBank:
             min(self.sample_chunk, n),
         )  # fmt: skip
         attrs = {
-            **info,
+            **_jsonable(info),  # the key's content: floats as exact repr strings
             "format": BANK_FORMAT,
-            "dt": dt,
-            "t0": t0,
-            "n_samples": n,
+            "dt": float(dt),  # the time base as numbers, for a reader of the attributes
+            "t0": float(t0),
+            "n_samples": int(n),
             "units": dict(zip(est.residuals, units, strict=True)),
         }
-        return layout, _jsonable(attrs)
+        return layout, attrs
 
     def _entry(self, key: str, *, create: bool = False) -> tuple[Entry | None, set[int]]:
         """The entry of ``key`` (opened once per call) and its present chunks."""
