@@ -646,27 +646,25 @@ class ResidualBank:
             progress(STAGE, 0, total)
         workers_write = self._workers_write
         claimed: list[tuple[str, int]] = []
-        if not workers_write:
-            # claim every (entry, chunk) to compute; one another live process holds is left to
+
+        def claim(t: _Task) -> bool:
+            # claim each (entry, chunk) of the task; one another live process holds is left to
             # it, and read (or built, if its claim goes stale) at assembly
-            kept = []
-            for t in tasks:
-                for case in list(t.parts):
-                    mine = []
-                    for est, key, info in t.parts[case]:
-                        if self.store.claim(key, t.chunk):
-                            claimed.append((key, t.chunk))
-                            mine.append((est, key, info))
-                        else:
-                            self._waiting.add((key, t.chunk))
-                    if mine:
-                        t.parts[case] = mine
+            nonlocal done
+            for case in list(t.parts):
+                mine = []
+                for est, key, info in t.parts[case]:
+                    if self.store.claim(key, t.chunk):
+                        claimed.append((key, t.chunk))
+                        mine.append((est, key, info))
                     else:
-                        del t.parts[case]
-                if t.parts:
-                    kept.append(t)
-            skipped = total - sum(t.case_runs for t in kept)
-            tasks, done = kept, skipped
+                        self._waiting.add((key, t.chunk))
+                        done += len(t.runs)
+                if mine:
+                    t.parts[case] = mine
+                else:
+                    del t.parts[case]
+            return bool(t.parts)
 
         def finish(task: _Task, result) -> None:
             nonlocal done
@@ -704,10 +702,16 @@ class ResidualBank:
         try:
             if executor is None or isinstance(executor, InlineExecutor):
                 for task in tasks:  # one at a time, so each chunk is on disk before the next
-                    finish(task, compute_chunks(*args(task)))
+                    # claimed just before it is computed: a second process building the same
+                    # entries at the same time takes the chunks this one has not reached yet
+                    if claim(task):
+                        finish(task, compute_chunks(*args(task)))
                 return
-            self._run_on(executor, tasks, finish, build_chunks if workers_write else None,
-                         wargs if workers_write else args)  # fmt: skip
+            if not workers_write:  # the workers claim their own
+                tasks = [t for t in tasks if claim(t)]
+            if tasks:
+                self._run_on(executor, tasks, finish, build_chunks if workers_write else None,
+                             wargs if workers_write else args)  # fmt: skip
         finally:
             for key, c in claimed:
                 self.store.release(key, c)

@@ -132,3 +132,17 @@ def data_chunks(root, estimator: str | None = None) -> list:
                 continue
         out.append(p)
     return sorted(out, key=lambda p: (p.parents[4].name, *(int(x) for x in p.parts[-3:])))
+
+
+class SlowResidual(PosResidual):
+    """FAKEPOS's residuals, 0.4 s late per call: two builders of the same entry overlap."""
+
+    name = "FAKESLOW"
+    residuals = ("Rs", "Rt")
+
+    def run(self, measurements: SignalSet) -> SignalSet:
+        import time
+
+        time.sleep(0.4)
+        out = super().run(measurements)
+        return SignalSet(self.residuals, out.values, out.dt)
