@@ -227,3 +227,61 @@ def test_a_time_window_reads_only_its_chunks(tmp_path, sc, monkeypatch):
     np.testing.assert_array_equal(again.values, full.values)
     with pytest.raises(ConfigError, match="samples"):
         b.residuals_many([Request(sc, NF, 2, ests, samples=slice(0, 10, 2))])
+
+
+# the continuous statistics of the two default commands (not rates, delays, cells, intervals):
+# what float32 storage may move, by at most 1e-4·max(1, |value|) (the z-score and AUC bound
+# above; means and spreads move by ≤ 2⁻²⁴ of the largest |residual|, far less)
+CONTINUOUS = (
+    r"^\.effect\.(delta|z_rr|z_ps|auc)\[",
+    r"^\.nf_scale\.",
+    r"^\.nf_spread\.",
+    r"^\.targets\[\d+\]\.ceiling\.(shift|shift_sd|sigma|shift_over_sigma|pd_at_pfa_max|max_excess)$",
+)
+
+
+def _leaves(doc, path=""):
+    if isinstance(doc, dict):
+        for k, v in doc.items():
+            if k != "timings":
+                yield from _leaves(v, f"{path}.{k}")
+    elif isinstance(doc, list):
+        for i, v in enumerate(doc):
+            yield from _leaves(v, f"{path}[{i}]")
+    else:
+        yield path, doc
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "command",
+    [["dmatrix", "--json"], ["roc", "--hyp", str(ROOT / "hypotheses" / "dh1.hyp"), "--json"]],
+    ids=["dmatrix", "roc-dh1"],
+)
+def test_float32_changes_no_rate_delay_or_cell_of_the_default_commands(tmp_path, command):
+    # the commands a user runs, at their defaults (dmatrix: 20 runs per case; DH1: 400 runs of
+    # NF, F1 = 0.07, 0.09), once per storage; every leaf of the JSON less timings compared
+    import re
+
+    docs = {}
+    for st in ("float64", "float32"):
+        env = {**os.environ, "EHAFDI_BANK_STORAGE": st}
+        r = subprocess.run(
+            [sys.executable, "-c", "from ehafdi.cli.app import main; main()", *command, "--cache-dir", str(tmp_path / st)],
+            capture_output=True, text=True, env=env, timeout=1800,
+        )  # fmt: skip
+        assert r.returncode == 0, r.stderr[-2000:]
+        docs[st] = dict(_leaves(json.loads(r.stdout)))
+    a, b = docs["float64"], docs["float32"]
+    assert a.keys() == b.keys()
+    moved, worst = 0, (0.0, "")
+    for k, x in a.items():
+        y = b[k]
+        if any(re.search(p, k) for p in CONTINUOUS):
+            d = abs(x - y)
+            assert d <= 1e-4 * max(1.0, abs(x)), (k, x, y)
+            moved += d > 0
+            worst = max(worst, (d, k))
+        else:  # every rate, delay, interval, D-matrix cell, count and label: identical
+            assert x == y, (k, x, y)
+    print(f"{command[0]}: {len(a)} values, {moved} continuous ones moved, largest {worst}")
