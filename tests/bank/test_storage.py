@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -240,6 +242,9 @@ CONTINUOUS = (
 )
 
 
+ENTRY = "from ehafdi.cli.app import main; main()"
+
+
 def _leaves(doc, path=""):
     if isinstance(doc, dict):
         for k, v in doc.items():
@@ -267,9 +272,12 @@ def test_float32_changes_no_rate_delay_or_cell_of_the_default_commands(tmp_path,
     for st in ("float64", "float32"):
         env = {**os.environ, "EHAFDI_BANK_STORAGE": st}
         r = subprocess.run(
-            [sys.executable, "-c", "from ehafdi.cli.app import main; main()", *command, "--cache-dir", str(tmp_path / st)],
-            capture_output=True, text=True, env=env, timeout=1800,
-        )  # fmt: skip
+            [sys.executable, "-c", ENTRY, *command, "--cache-dir", str(tmp_path / st)],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=1800,
+        )
         assert r.returncode == 0, r.stderr[-2000:]
         docs[st] = dict(_leaves(json.loads(r.stdout)))
     a, b = docs["float64"], docs["float32"]
