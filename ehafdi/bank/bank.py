@@ -77,7 +77,9 @@ STORAGES = ("float64", "float32")
 # float32: tests/bank/test_storage.py shows it changes no rate, delay or D-matrix cell of the
 # default studies (largest difference measured there and in CHANGELOG.md)
 DEFAULT_STORAGE = "float32"
-DEFAULT_SAMPLE_CHUNK = 4000  # samples per chunk along time (4 s at 1 kHz; docs/performance.md)
+# samples per chunk along time: 3 s at 1 kHz, so the default scenario's 6 s before the fault's
+# onset are two whole blocks that a fault entry leaves to NF's (docs/performance.md)
+DEFAULT_SAMPLE_CHUNK = 3000
 
 STAGE = "residuals"
 """The stage name the bank reports progress under (``progress(STAGE, done, total)``)."""
@@ -334,6 +336,7 @@ class ResidualBank:
         self._memo: dict[tuple[str, int], np.ndarray] | None = None
         self._entries: dict[str, tuple[Entry | None, set[int]]] = {}
         self._layouts: dict[str, tuple[Layout | None, dict[str, Any]]] = {}
+        self._twins: dict[str, str] = {}  # a fault entry's key → its NF twin's
         self._workers_write = False
         self._waiting: set[tuple[str, int]] = set()  # (key, chunk) another builder holds
 
@@ -412,6 +415,7 @@ class ResidualBank:
                         own.shutdown()
             out = [self._assemble(plan) for plan in plans]
             used = {k for plan in plans for k, _ in plan["keys"]}
+            used |= {self._twins[k] for k in used if k in self._twins}
             if not self._shared_with(executor):
                 for key in used:
                     self.store.touch(key)
@@ -433,6 +437,26 @@ class ResidualBank:
         """Where the entry of ``estimator`` under ``case`` lives: what ``xarray.open_zarr`` takes."""
         key, _ = entry_key(scenario, case, estimator, self.chunk_runs, self.storage)
         return self.store.entry_url(key)
+
+    def dataset(self, scenario: Scenario, case: FaultCase, estimator: Estimator) -> Any:
+        """The entry of ``estimator`` under ``case`` as an :class:`xarray.Dataset`, complete.
+
+        ``xarray.open_zarr(entry_url)`` of a fault entry shows NaN in the time blocks it leaves
+        to its NF twin (``nf_blocks``, attribute ``nf_entry``); this fills them from NF's.
+        Runs not built are NaN. Needs the optional ``xarray`` package.
+        """
+        import xarray as xr
+
+        ds = xr.open_zarr(self.entry_url(scenario, case, estimator), consolidated=False)
+        if "nf_entry" in ds.attrs.get("ehafdi", {}):
+            nf = xr.open_zarr(
+                self.store.entry_url(ds.attrs["ehafdi"]["nf_entry"]), consolidated=False
+            )
+            nf_res = nf["residuals"].reindex(run=ds["run"])
+            shared = ds["nf_blocks"].isel(time_block=xr.DataArray(
+                np.arange(ds.sizes["time"]) // self.sample_chunk, dims="time")) == 1  # fmt: skip
+            ds["residuals"] = ds["residuals"].where(~shared, nf_res)
+        return ds
 
     def info(self) -> dict[str, Any]:
         """What the cache holds (see :meth:`ZarrStore.info`)."""
@@ -491,7 +515,7 @@ class ResidualBank:
         keys = [entry_key(req.scenario, req.case, e, self.chunk_runs, self.storage) for e in ests]
         for est, (key, info) in zip(ests, keys, strict=True):
             if key not in self._layouts:
-                self._layouts[key] = self._layout(req.scenario, est, info)
+                self._register(req.scenario, req.case, est, key, info)
         rows: dict[int, list[int]] = {}
         for i, r in enumerate(runs):
             rows.setdefault(r, []).append(i)
@@ -520,11 +544,23 @@ class ResidualBank:
             "filled": set(),
         }
 
+    def _register(
+        self, scenario: Scenario, case: FaultCase, est: Estimator, key: str, info: dict[str, Any]
+    ) -> None:
+        """Remember the layout of entry ``key``, and for a fault entry its NF twin's."""
+        twin = None
+        if not effective_case(case, est).is_nominal:
+            twin = entry_key(scenario, NF, est, self.chunk_runs, self.storage)
+            if twin[0] not in self._layouts:
+                self._layouts[twin[0]] = self._layout(scenario, est, twin[1], None)
+            self._twins[key] = twin[0]
+        self._layouts[key] = self._layout(scenario, est, info, twin[0] if twin else None)
+
     def _layout(
-        self, scenario: Scenario, est: Estimator, info: dict[str, Any]
+        self, scenario: Scenario, est: Estimator, info: dict[str, Any], nf_key: str | None
     ) -> tuple[Layout | None, dict[str, Any]]:
         """The entry's layout and group attributes (``None`` layout: the rate is invalid, and
-        computing a chunk reports it)."""
+        computing a chunk reports it). ``nf_key``: the NF twin of a fault entry."""
         try:
             n, dt, t0 = expected_time_base(scenario, est)
         except ConfigError:
@@ -532,7 +568,7 @@ class ResidualBank:
         units = tuple(est.unit_of(r) for r in est.residuals)
         layout = Layout(
             tuple(est.residuals), units, n, dt, t0, self.storage, self.chunk_runs,
-            min(self.sample_chunk, n),
+            min(self.sample_chunk, n), twin=nf_key is not None,
         )  # fmt: skip
         attrs = {
             **_jsonable(info),  # the key's content: floats as exact repr strings
@@ -542,6 +578,8 @@ class ResidualBank:
             "n_samples": int(n),
             "units": dict(zip(est.residuals, units, strict=True)),
         }
+        if nf_key is not None:  # time blocks flagged in nf_blocks are that entry's
+            attrs["nf_entry"] = nf_key
         return layout, attrs
 
     def _entry(self, key: str, *, create: bool = False) -> tuple[Entry | None, set[int]]:
@@ -554,10 +592,14 @@ class ResidualBank:
             got = (None, set())
         elif create:
             entry = self.store.create_entry(key, layout, attrs)
-            got = (entry, entry.present())
+            old = self._entries.get(key)
+            got = (entry, old[1] if old else entry.present())
         else:
             entry = self.store.open_entry(key, layout, attrs)
             got = (entry, entry.present() if entry is not None else set())
+        entry = got[0]
+        if entry is not None and key in self._twins:
+            entry.nf, entry.nf_present = self._entry(self._twins[key])
         self._entries[key] = got
         return got
 
@@ -584,7 +626,11 @@ class ResidualBank:
                     ests = task.parts.setdefault(case, [])
                     if all(k != key for _, k, _ in ests):
                         ests.append((est, key, info))
-        return sorted(tasks.values(), key=lambda t: t.chunk)
+        # NF first, in every task and among tasks: a fault chunk's time blocks equal to NF's are
+        # stored once (Entry.write), which needs NF's chunk when the fault's is written
+        for t in tasks.values():
+            t.parts = dict(sorted(t.parts.items(), key=lambda kv: not kv[0].is_nominal))
+        return sorted(tasks.values(), key=lambda t: (not next(iter(t.parts)).is_nominal, t.chunk))
 
     def _alloc(self, plan: dict[str, Any], n_samples: int, dt: float, t0: float) -> np.ndarray:
         # n_samples, dt, t0: the entry's full time base; the plan's window is cut from it
@@ -612,6 +658,8 @@ class ResidualBank:
         entry, present = self._entry(key)
         if entry is None:
             return []
+        if key in self._twins:  # NF's entry as it is now (a write since replaces it)
+            entry.nf, entry.nf_present = self._entry(self._twins[key])
         lay = entry.layout
         sel, col = plan["sels"][j], plan["cols"][j]
         self._alloc(plan, lay.n_samples, lay.dt, lay.t0)
@@ -654,10 +702,11 @@ class ResidualBank:
             for case in list(t.parts):
                 mine = []
                 for est, key, info in t.parts[case]:
-                    if self.store.claim(key, t.chunk):
+                    if self.store.claim(key, t.chunk) and not self.store.built(key, t.chunk):
                         claimed.append((key, t.chunk))
                         mine.append((est, key, info))
-                    else:
+                    else:  # another process holds it, or finished it since the plan
+                        self.store.release(key, t.chunk)
                         self._waiting.add((key, t.chunk))
                         done += len(t.runs)
                 if mine:
@@ -694,7 +743,7 @@ class ResidualBank:
 
         def wargs(task: _Task):
             parts = tuple(
-                (c, tuple((e, k, self._layouts[k]) for e, k, _ in ests))
+                (c, tuple((e, k, self._layouts[k], self._twin_of(k)) for e, k, _ in ests))
                 for c, ests in task.parts.items()
             )
             return (str(self.root), task.scenario, task.chunk, task.runs, parts)
@@ -749,9 +798,23 @@ class ResidualBank:
         entry, present = self._entry(key, create=True)
         if entry is None:  # no layout: the estimator's rate is invalid (reported before this)
             raise PluginError(f"chunk {c} of entry {key[:12]} has no valid time base")
-        entry = entry.write(c, values, runs)
+        nf = None
+        twin = self._twins.get(key)
+        if twin is not None:
+            nf = (self._memo or {}).get((twin, c))
+            if nf is None:  # NF's chunk on disk (computed by an earlier build)
+                nf_entry, nf_present = self._entry(twin)
+                if nf_entry is not None and c in nf_present:
+                    lay = nf_entry.layout
+                    nf = nf_entry.read([c], range(len(lay.names)), slice(0, lay.n_samples)).get(c)
+        new = entry.write(c, values, runs, nf=nf)
         present.add(c)
-        self._entries[key] = (entry, present)
+        new.shared = {**entry.shared, c: frozenset(int(b) for b in new.last_shared)}
+        self._entries[key] = (new, present)
+
+    def _twin_of(self, key: str) -> tuple[str, Layout | None, dict[str, Any]] | None:
+        twin = self._twins.get(key)
+        return None if twin is None else (twin, *self._layouts[twin])
 
     def _wait_for(self, key: str, c: int) -> None:
         """Wait while another live process holds the claim on chunk ``c`` of ``key``."""

@@ -141,7 +141,10 @@ class Layout:
     """What one entry holds: residual ``names`` (with ``units``), the time base and storage.
 
     ``n_samples`` samples at ``dt`` from ``t0``; ``dtype`` ``"float32"`` or ``"float64"``;
-    ``chunk_runs`` runs per chunk; ``sample_chunk`` samples per chunk along time.
+    ``chunk_runs`` runs per chunk; ``sample_chunk`` samples per chunk along time. ``twin``:
+    a fault entry with an NF twin (same estimator, NF): a time block of a chunk that is bit for
+    bit NF's (before the fault's onset: the estimators share that prefix) is stored once, in
+    the NF entry, and flagged in ``nf_blocks``.
     """
 
     names: tuple[str, ...]
@@ -152,6 +155,7 @@ class Layout:
     dtype: str
     chunk_runs: int
     sample_chunk: int
+    twin: bool = False  # a fault entry whose time blocks equal to NF's are NF's (nf_blocks)
 
     @property
     def sample_blocks(self) -> int:
@@ -218,8 +222,21 @@ def _expected_arrays(layout: Layout) -> dict[str, dict[str, Any]]:
         dimension_names=("time",),
         attributes={"units": "s", "long_name": "time", "dt": layout.dt, "t0": layout.t0},
     )
+    names = ["residuals", "run", "residual", "time"]
+    if layout.twin:
+        g.create_array(
+            "nf_blocks",
+            shape=(0, layout.sample_blocks),
+            chunks=(layout.chunk_runs, layout.sample_blocks),
+            dtype="int8",
+            fill_value=-1,
+            compressors=_compressors("int8")[1:],
+            dimension_names=("run", "time_block"),
+            attributes={"long_name": "1: this time block is stored in the NF entry (nf_entry)"},
+        )
+        names.append("nf_blocks")
     out = {}
-    for name in ("residuals", "run", "residual", "time"):
+    for name in names:
         buf = mem._store_dict[f"{name}/zarr.json"]
         out[name] = json.loads(buf.to_bytes())
     return out
@@ -249,7 +266,7 @@ def _check_doc(name: str, got: Any, want: dict[str, Any], chunk_runs: int) -> in
     if not isinstance(got, dict):
         raise RejectedEntry(f"{name or 'group'} zarr.json is {type(got).__name__}, not an object")
     runs = None
-    if name in ("residuals", "run"):
+    if name in ("residuals", "run", "nf_blocks"):
         shape = got.get("shape")
         if not isinstance(shape, list) or len(shape) != len(want["shape"]):
             raise RejectedEntry(f"{name} shape {_shorten(shape)}, expected {want['shape']}")
@@ -398,7 +415,7 @@ class ZarrStore:
 
         proto = default_buffer_prototype()
         docs = expected_metadata(layout, attrs)
-        for name in ("residuals", "run", "residual", "time", ""):  # the group last
+        for name in [*(n for n in docs if n), ""]:  # the group last
             path = f"{key}/{name}/zarr.json" if name else f"{key}/zarr.json"
             data = proto.buffer.from_bytes(json.dumps(docs[name], indent=1).encode())
             # another builder may have created it first: its document is the same bytes, and a
@@ -476,6 +493,7 @@ class ZarrStore:
             "residuals": meta.get("residuals"),
             "chunk_runs": meta.get("chunk_runs"),
             "storage": meta.get("storage"),
+            "nf_entry": meta.get("nf_entry"),
             "url": self.entry_url(key),
         }
 
@@ -534,17 +552,31 @@ class ZarrStore:
         """
         now = time.time() if now is None else now
         entries = [self.describe(k) for k in self.keys()]
-        entries.sort(key=lambda e: (e["last_use"] or 0.0, e["key"]))  # least recent first
-        total = sum(e["bytes"] for e in entries)
-        removed, freed = [], 0
+        # an NF entry holds the time blocks its fault twins leave to it: it counts as used when
+        # they are, and goes with them (a twin without its NF entry is removed too)
+        twins: dict[str, list[dict[str, Any]]] = {}
         for e in entries:
-            if e["key"] in keep:
+            if e["nf_entry"]:
+                twins.setdefault(e["nf_entry"], []).append(e)
+        used = {e["key"]: e["last_use"] or 0.0 for e in entries}
+        for e in entries:
+            for t in twins.get(e["key"], ()):
+                used[e["key"]] = max(used[e["key"]], t["last_use"] or 0.0)
+        entries.sort(key=lambda e: (used[e["key"]], e["nf_entry"] is None, e["key"]))
+        total = sum(e["bytes"] for e in entries)
+        removed, freed, gone = [], 0, set()
+        keep = set(keep) | {e["nf_entry"] for e in entries if e["key"] in keep and e["nf_entry"]}
+        for e in entries:
+            if e["key"] in keep or e["key"] in gone:
                 continue
-            old = older_than_s is not None and (now - (e["last_use"] or 0.0)) > older_than_s
+            old = older_than_s is not None and (now - used[e["key"]]) > older_than_s
             big = max_bytes is not None and total - freed > max_bytes
             if old or big:
-                freed += self.remove(e["key"])
-                removed.append(e)
+                for x in [e, *twins.get(e["key"], ())]:
+                    if x["key"] not in gone:
+                        freed += self.remove(x["key"])
+                        removed.append(x)
+                        gone.add(x["key"])
         legacy_removed = []
         if format_v1:
             for leg in self.legacy():
@@ -575,6 +607,14 @@ class ZarrStore:
             with contextlib.suppress(FileNotFoundError, OSError):
                 self.fs.rm_file(path)
         return False
+
+    def built(self, key: str, chunk: int) -> bool:
+        """Whether chunk ``chunk`` of ``key`` has its marker (another builder finished it since
+        this one planned: it is read, and validated, at assembly)."""
+        try:
+            return bool(self.fs.exists(self._p(key, "run", "c", str(chunk))))
+        except Exception:
+            return False
 
     def release(self, key: str, chunk: int) -> None:
         """Drop this process's claim on a chunk (nothing if it holds none)."""
@@ -666,7 +706,9 @@ class ZarrStore:
             return entry
         proto = default_buffer_prototype()
         with self._grow_lock(entry.key):
-            for name in ("residuals", "run"):
+            for name in (
+                ("residuals", "run", "nf_blocks") if entry.layout.twin else ("residuals", "run")
+            ):
                 path = self._p(entry.key, name, "zarr.json")
                 raw = self._cat(path)
                 doc = json.loads(raw) if raw else None
@@ -682,11 +724,20 @@ class ZarrStore:
 
 
 class Entry:
-    """One validated entry: read present chunks, write chunks. Made by :class:`ZarrStore`."""
+    """One validated entry: read present chunks, write chunks. Made by :class:`ZarrStore`.
+
+    A twin entry (``layout.twin``) reads the time blocks it shares with NF from :attr:`nf`
+    (the NF entry, set by the bank; ``None``: its shared blocks are unreadable, and the chunks
+    that have any count as missing).
+    """
 
     def __init__(self, store: ZarrStore, key: str, layout: Layout, n_runs: int) -> None:
         self.store, self.key, self.layout, self.n_runs = store, key, layout, n_runs
         self._arrays: dict[str, Any] = {}
+        self.nf: Entry | None = None
+        self.nf_present: set[int] = set()
+        self.shared: dict[int, frozenset[int]] = {}  # chunk → time blocks stored in the NF entry
+        self.last_shared: tuple[int, ...] = ()  # the blocks the last write left to the NF entry
 
     def array(self, name: str) -> Any:
         """The Zarr array ``name`` of this entry (opened from its validated metadata)."""
@@ -698,8 +749,25 @@ class Entry:
             self._arrays[name] = arr
         return arr
 
+    def _small(self, name: str, chunks: set[int]) -> dict[int, np.ndarray]:
+        """Chunk → rows of the small per-chunk array ``name`` (run markers, block flags); read
+        in one call, or chunk by chunk when one is corrupt (rejected)."""
+        cr = self.layout.chunk_runs
+        try:
+            whole = self.array(name)[: self.n_runs]
+            return {c: whole[c * cr : (c + 1) * cr] for c in chunks}
+        except Exception:
+            pass
+        out = {}
+        for c in chunks:
+            try:
+                out[c] = self.array(name)[c * cr : (c + 1) * cr]
+            except Exception as exc:
+                self.reject_chunk(c, f"{name}: {type(exc).__name__}: {str(exc)[:100]}")
+        return out
+
     def present(self) -> set[int]:
-        """The chunks whose run marker and every residual chunk are on disk."""
+        """The chunks whose run marker, block flags and every own residual chunk are on disk."""
         lay, st = self.layout, self.store
         n_chunks = self.n_runs // lay.chunk_runs
         if n_chunks == 0:
@@ -712,46 +780,49 @@ class Entry:
                     marked.add(int(tail))
         if not marked:
             return set()
-        data: dict[int, int] = {}
+        files: dict[int, set[tuple[int, int]]] = {}
         with contextlib.suppress(FileNotFoundError, NotADirectoryError):
             base = st._p(self.key, "residuals", "c") + "/"
             for p in st.fs.find(base):
                 parts = p[len(base) :].split("/") if p.startswith(base) else []
-                if len(parts) == 3 and parts[0].isdigit():
-                    data[int(parts[0])] = data.get(int(parts[0]), 0) + 1
-        need = len(lay.names) * lay.sample_blocks
-        ok = {c for c in marked if data.get(c, 0) == need}
-        if not ok:
-            return set()
-        # the markers themselves: each must hold its block's run indices (read in one call;
-        # a corrupt one is found chunk by chunk)
+                if len(parts) == 3 and all(x.isdigit() for x in parts):
+                    files.setdefault(int(parts[0]), set()).add((int(parts[1]), int(parts[2])))
+        # the markers (written last) must hold their block's run indices
+        runs = self._small("run", marked)
         good = set()
-        try:
-            runs = self.array("run")[: self.n_runs]
-            for c in ok:
-                lo = c * lay.chunk_runs
-                if np.array_equal(
-                    runs[lo : lo + lay.chunk_runs], np.arange(lo, lo + lay.chunk_runs)
-                ):
-                    good.add(c)
-        except Exception:
-            for c in ok:
-                lo = c * lay.chunk_runs
-                try:
-                    got = self.array("run")[lo : lo + lay.chunk_runs]
-                except Exception as exc:
-                    self.reject_chunk(c, f"run marker: {type(exc).__name__}: {exc}")
-                    continue
-                if np.array_equal(got, np.arange(lo, lo + lay.chunk_runs)):
-                    good.add(c)
-        for c in ok - good:
-            if (
-                c in marked
-                and c in ok
-                and self.store.fs.exists(self.store._p(self.key, "run", "c", str(c)))
-            ):
+        for c, got in runs.items():
+            lo = c * lay.chunk_runs
+            if np.array_equal(got, np.arange(lo, lo + lay.chunk_runs)):
+                good.add(c)
+            else:
                 self.reject_chunk(c, "run marker does not hold the chunk's runs")
-        return good
+        shared: dict[int, frozenset[int]] = dict.fromkeys(good, frozenset())
+        if lay.twin:
+            flags = self._small("nf_blocks", good)
+            for c in list(good):
+                row = flags.get(c)
+                if row is None or not (np.all(row == row[:1]) and np.isin(row[0], (0, 1)).all()):
+                    if row is not None:
+                        self.reject_chunk(c, "nf_blocks are not one row of 0/1 flags")
+                    good.discard(c)
+                    continue
+                shared[c] = frozenset(int(s) for s in np.nonzero(row[0] == 1)[0])
+        ok = set()
+        for c in good:
+            own = {
+                (r, s)
+                for r in range(len(lay.names))
+                for s in range(lay.sample_blocks)
+                if s not in shared[c]
+            }
+            if own <= files.get(c, set()):
+                ok.add(c)
+            else:  # the marker is written last: a chunk with one is finished, and was damaged
+                self.reject_chunk(
+                    c, f"{len(own - files.get(c, set()))} residual chunk files missing"
+                )
+        self.shared = {c: shared[c] for c in ok}
+        return ok
 
     def reject_chunk(self, c: int, why: str) -> None:
         """Record, log and delete chunk ``c`` (marker first, then its residual chunks)."""
@@ -771,13 +842,17 @@ class Entry:
         """Chunks ``chunks`` (present ones) of the wanted residual rows and samples.
 
         Returns chunk → array ``(chunk_runs, len(residuals), len(samples))`` in the stored
-        dtype. A chunk that fails to decode (CRC-32C, Blosc, length) is rejected and left out.
+        dtype. A chunk that fails to decode (CRC-32C, Blosc, length) is rejected and left out;
+        a twin's chunk whose shared blocks the NF entry cannot give is left out (not rejected).
         """
         lay = self.layout
         arr = self.array("residuals")
         sel = list(residuals)
         full = sel == list(range(len(lay.names)))
         out: dict[int, np.ndarray] = {}
+        # only chunks inside the runs this entry object knows (never a bounds error taken for
+        # corruption)
+        chunks = [c for c in chunks if (c + 1) * lay.chunk_runs <= self.n_runs]
         for lo_c, hi_c in _runs_of(sorted(chunks)):
             lo, hi = lo_c * lay.chunk_runs, hi_c * lay.chunk_runs
             try:
@@ -801,10 +876,36 @@ class Entry:
                     )
                 except Exception as exc:
                     self.reject_chunk(c, f"{type(exc).__name__}: {str(exc)[:120]}")
+        # a twin's shared blocks: the NF entry's, bit for bit (checked when they were written)
+        need = {c: self.shared.get(c, frozenset()) for c in out}
+        need = {c: b for c, b in need.items() if b}
+        if need:
+            nf = self.nf
+            ok = nf is not None and all(c in self.nf_present for c in need)
+            got = nf.read(list(need), sel, samples) if ok and nf is not None else {}
+            s0 = samples.start or 0
+            for c, blocks in need.items():
+                if c not in got:
+                    # NF's chunk is gone (damaged, pruned): this chunk cannot be completed
+                    self.nf_present.discard(c)
+                    self.reject_chunk(c, "its time blocks before the onset were NF's, now gone")
+                    out.pop(c, None)
+                    continue
+                for b in blocks:
+                    a = max(b * lay.sample_chunk, s0) - s0
+                    z = min((b + 1) * lay.sample_chunk, samples.stop) - s0
+                    if z > a:
+                        out[c][:, :, a:z] = got[c][:, :, a:z]
         return out
 
-    def write(self, c: int, values: np.ndarray, runs: Sequence[int]) -> Entry:
-        """Write chunk ``c`` (``values`` (chunk_runs, residuals, samples)), marker last."""
+    def write(
+        self, c: int, values: np.ndarray, runs: Sequence[int], nf: np.ndarray | None = None
+    ) -> Entry:
+        """Write chunk ``c`` (``values`` (chunk_runs, residuals, samples)), marker last.
+
+        For a twin, ``nf`` (NF's values of the same chunk, at the stored dtype) lets every time
+        block bit-identical to NF's be stored once, in the NF entry.
+        """
         lay = self.layout
         lo = c * lay.chunk_runs
         if tuple(runs) != tuple(range(lo, lo + lay.chunk_runs)):
@@ -812,13 +913,31 @@ class Entry:
         want = (lay.chunk_runs, len(lay.names), lay.n_samples)
         if values.shape != want:
             raise BankError(
-                f"chunk {c} of entry {self.key[:12]}: values of shape {values.shape}, expected {want}"
+                f"chunk {c} of entry {self.key[:12]}: values of shape {values.shape}, "
+                f"expected {want}"
             )
+        values = np.ascontiguousarray(values, dtype=lay.dtype)
+        flags = np.zeros(lay.sample_blocks, dtype=np.int8)
+        if lay.twin and nf is not None and nf.shape == values.shape:
+            for b in range(lay.sample_blocks):
+                blk = slice(b * lay.sample_chunk, (b + 1) * lay.sample_chunk)
+                # bit for bit (array_equal on floats would also equate -0.0 and 0.0)
+                if (
+                    values[..., blk].tobytes()
+                    == np.ascontiguousarray(nf[..., blk], lay.dtype).tobytes()
+                ):
+                    flags[b] = 1
         entry = self.store.grow(self, lo + lay.chunk_runs)
+        entry.last_shared = tuple(int(b) for b in np.nonzero(flags == 1)[0])
         try:
-            entry.array("residuals")[lo : lo + lay.chunk_runs] = np.ascontiguousarray(
-                values, dtype=lay.dtype
-            )
+            res = entry.array("residuals")
+            for b0, b1 in _runs_of([int(b) for b in np.nonzero(flags == 0)[0]]):
+                s0, s1 = b0 * lay.sample_chunk, min(b1 * lay.sample_chunk, lay.n_samples)
+                res[lo : lo + lay.chunk_runs, :, s0:s1] = values[..., s0:s1]
+            if lay.twin:
+                entry.array("nf_blocks")[lo : lo + lay.chunk_runs] = np.broadcast_to(
+                    flags, (lay.chunk_runs, lay.sample_blocks)
+                )
             entry.array("run")[lo : lo + lay.chunk_runs] = np.arange(lo, lo + lay.chunk_runs)
         except OSError as exc:
             raise BankError(

@@ -22,7 +22,9 @@ from ehafdi.scenario import FaultCase, Scenario
 
 __all__ = ["build_chunks"]
 
-Part = tuple[FaultCase, tuple[tuple[Estimator, str, tuple[Layout | None, dict[str, Any]]], ...]]
+LayoutAttrs = tuple[Layout | None, dict[str, Any]]
+Twin = tuple[str, Layout | None, dict[str, Any]] | None
+Part = tuple[FaultCase, tuple[tuple[Estimator, str, LayoutAttrs, Twin], ...]]
 
 
 def build_chunks(
@@ -37,7 +39,9 @@ def build_chunks(
     scenario, runs
         What to simulate (one plant simulation for all parts: they share its plant case).
     parts
-        Per case, ``(estimator, entry key, (layout, group attributes))``.
+        Per case, ``(estimator, entry key, (layout, group attributes), twin)``; ``twin`` is a
+        fault entry's NF twin ``(key, layout, attributes)`` (``None`` for NF): a time block
+        equal to NF's is stored once, in NF's entry (NF's part comes first in ``parts``).
 
     Returns
     -------
@@ -45,34 +49,57 @@ def build_chunks(
         The chunks another live builder had claimed (left to it).
     """
     store = ZarrStore(root)
-    mine: list[tuple[FaultCase, list[tuple[Estimator, str, Any]]]] = []
+    mine: list[tuple[FaultCase, list[tuple[Estimator, str, Any, Twin]]]] = []
     others: list[tuple[str, int]] = []
     claimed: list[str] = []
     try:
         for case, ests in parts:
             keep = []
-            for est, key, lay in ests:
-                if store.claim(key, chunk):
+            for est, key, lay, twin in ests:
+                if store.claim(key, chunk) and not store.built(key, chunk):
                     claimed.append(key)
-                    keep.append((est, key, lay))
+                    keep.append((est, key, lay, twin))
                 else:
+                    store.release(key, chunk)
                     others.append((key, chunk))
             if keep:
                 mine.append((case, keep))
         if not mine:
             return others
         result = compute_chunks(
-            scenario, runs, tuple((case, tuple(e for e, _, _ in ests)) for case, ests in mine)
+            scenario, runs, tuple((case, tuple(e[0] for e in ests)) for case, ests in mine)
         )
+        done: dict[str, np.ndarray] = {}  # key → this chunk's values as stored
         for (_case, ests), res in zip(mine, result, strict=True):
-            for (est, key, (layout, attrs)), (names, values, dt, t0) in zip(ests, res, strict=True):
+            for (est, key, (layout, attrs), twin), (names, values, dt, t0) in zip(
+                ests, res, strict=True
+            ):
                 check_residuals(est, names, values, dt, t0, runs, scenario)
                 if layout is None:
                     raise PluginError(f"estimator {est.name}: no valid time base for the bank")
+                stored = np.ascontiguousarray(values, dtype=layout.dtype)
                 entry = store.create_entry(key, layout, attrs)
-                entry.write(chunk, np.ascontiguousarray(values, dtype=layout.dtype), runs)
+                entry.write(chunk, stored, runs, nf=_nf_values(store, twin, chunk, done))
+                done[key] = stored
                 store.release(key, chunk)
         return others
     finally:
         for key in claimed:
             store.release(key, chunk)
+
+
+def _nf_values(
+    store: ZarrStore, twin: Twin, chunk: int, done: dict[str, np.ndarray]
+) -> np.ndarray | None:
+    """NF's values of ``chunk`` for a fault entry's write: computed here, or on the store."""
+    if twin is None:
+        return None
+    key, layout, attrs = twin
+    if key in done:
+        return done[key]
+    if layout is None:
+        return None
+    entry = store.open_entry(key, layout, attrs)
+    if entry is None or chunk not in entry.present():
+        return None
+    return entry.read([chunk], range(len(layout.names)), slice(0, layout.n_samples)).get(chunk)

@@ -329,3 +329,47 @@ def test_repeated_and_unordered_runs_read_straight_into_the_output(tmp_path, sc)
     np.testing.assert_array_equal(a.values, direct(sc, NF, runs, ests))
     np.testing.assert_array_equal(b.values, direct(sc, NF, range(6), ests[:1]))
     assert a.values.flags.c_contiguous and not a.values.flags.writeable
+
+
+def test_a_fault_entry_stores_the_blocks_equal_to_nf_once(tmp_path, sc):
+    # the short scenario's fault starts at 0.4 s (sample 400): with time blocks of 200 samples,
+    # blocks 0 and 1 of every fault entry are NF's bit for bit (the estimators and, for F4, the
+    # plant agree up to the onset) and are stored only in NF's entry
+    import zarr
+
+    from ehafdi.bank import Request
+
+    xr = pytest.importorskip("xarray")
+    ests = [PosResidual(sc), CurrentResidual(sc)]
+    cases = [FaultCase("F4", 100.0), NF, FaultCase("F1", 0.05)]
+    bank = ResidualBank(tmp_path, chunk_runs=2, sample_chunk=200)
+    got = bank.residuals_many([Request(sc, c, 4, ests) for c in cases])
+    for c, g in zip(cases, got, strict=True):
+        np.testing.assert_array_equal(g.values, direct(sc, c, range(4), ests))
+    entries = {(e["case"], e["estimator"]): e for e in bank.info()["entries"]}
+    nf_pos = entries["NF", "FAKEPOS"]
+    for which in [("F4=+100", "FAKEPOS"), ("F4=+100", "FAKECUR"), ("F1=+0.05", "FAKEPOS")]:
+        e = entries[which]
+        flags = zarr.open_array(e["url"] + "/nf_blocks", mode="r")[:]
+        assert (flags[:, :2] == 1).all() and (flags[:, 2:] == 0).all(), which
+        blocks = {int(p.name) for p in data_chunks(tmp_path) if p.parents[4].name == e["key"]}
+        assert blocks == {2, 3, 4, 5}, which  # no file for the blocks NF holds
+    assert entries["F4=+100", "FAKEPOS"]["nf_entry"] == nf_pos["key"]
+    # a warm read, and xarray through bank.dataset, give the same bits
+    again = ResidualBank(tmp_path, chunk_runs=2, sample_chunk=200)
+    got2 = again.residuals_many([Request(sc, c, 4, ests) for c in cases])
+    assert again.computed_chunks == 0
+    for a, b in zip(got, got2, strict=True):
+        np.testing.assert_array_equal(a.values, b.values)
+    ds = again.dataset(sc, cases[0], ests[0])
+    np.testing.assert_array_equal(ds["residuals"].values, got[0].values[:, :2])
+    raw = xr.open_zarr(again.entry_url(sc, cases[0], ests[0]), consolidated=False)
+    assert np.isnan(raw["residuals"].values[..., :400]).all()  # what open_zarr alone shows
+    # NF's block 0 damaged: the F4 request alone cannot complete its chunk 0 from NF, so it is
+    # rebuilt (whole, NF being unreadable), with the same bits
+    f = next(p for p in data_chunks(tmp_path) if p.parents[4].name == nf_pos["key"])
+    f.write_bytes(b"junk")
+    b3 = ResidualBank(tmp_path, chunk_runs=2, sample_chunk=200)
+    (f4,) = b3.residuals_many([Request(sc, cases[0], 4, ests[:1])])
+    np.testing.assert_array_equal(f4.values, got[0].values[:, :2])
+    assert b3.computed_chunks == 1

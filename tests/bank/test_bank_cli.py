@@ -54,7 +54,7 @@ def test_info_lists_entries_with_size_runs_and_last_use(tmp_path, sc, cli):
     assert set(by) == {("NF", "FAKEPOS"), ("NF", "FAKECUR"), ("F4=+100", "FAKEPOS")}
     assert by["F4=+100", "FAKEPOS"]["runs"] == 4 and by["NF", "FAKECUR"]["runs"] == 2
     assert by["NF", "FAKEPOS"]["residuals"] == ["Ra", "Rb"]
-    assert by["F4=+100", "FAKEPOS"]["last_use"] > by["NF", "FAKEPOS"]["last_use"]
+    assert by["F4=+100", "FAKEPOS"]["last_use"] > by["NF", "FAKECUR"]["last_use"]
     assert doc["bytes"] == sum(e["bytes"] for e in doc["entries"]) > 0
     code, out, _ = cli("bank", "info", "--cache-dir", str(tmp_path))
     assert code == 0 and "3 entries" in out and "F4=+100" in out and "ago" in out
@@ -64,12 +64,14 @@ def test_info_lists_entries_with_size_runs_and_last_use(tmp_path, sc, cli):
 def test_prune_by_size_removes_the_least_recently_used(tmp_path, sc, cli):
     bank = _three_entries(tmp_path, sc)
     entries = {(e["case"], e["estimator"]): e for e in bank.info()["entries"]}
-    newest = entries["F4=+100", "FAKEPOS"]["bytes"]
-    # a budget that holds the newest entry only: both NF entries (used earlier) go
-    code, out, err = cli("bank", "prune", "--cache-dir", str(tmp_path), "--max-size", f"{newest}B")
-    assert code == 0, err and "2 entries removed" in out
-    left = bank.info()["entries"]
-    assert [(e["case"], e["estimator"]) for e in left] == [("F4=+100", "FAKEPOS")]
+    # F4's FAKEPOS entry leaves its time blocks before the onset to NF's FAKEPOS entry, which
+    # therefore counts as used with it: a budget of those two removes NF's FAKECUR (used first)
+    budget = entries["F4=+100", "FAKEPOS"]["bytes"] + entries["NF", "FAKEPOS"]["bytes"]
+    assert entries["F4=+100", "FAKEPOS"]["nf_entry"] == entries["NF", "FAKEPOS"]["key"]
+    code, out, err = cli("bank", "prune", "--cache-dir", str(tmp_path), "--max-size", f"{budget}B")
+    assert code == 0 and "1 entries removed" in out, (out, err)
+    left = sorted((e["case"], e["estimator"]) for e in bank.info()["entries"])
+    assert left == [("F4=+100", "FAKEPOS"), ("NF", "FAKEPOS")]
     # what was removed is rebuilt on demand, what is left is read
     b = ResidualBank(tmp_path, chunk_runs=2)
     b.residuals(sc, FaultCase("F4", 100.0), 4, [PosResidual(sc)])
@@ -80,11 +82,15 @@ def test_prune_by_age(tmp_path, sc, cli):
     bank = _three_entries(tmp_path, sc)
     code, out, _ = cli("bank", "prune", "--cache-dir", str(tmp_path), "--older-than", "30d")
     assert code == 0 and "0 entries removed" in out and len(bank.info()["entries"]) == 3
-    # "older than 1 s", 0.5 s after F4's use: the NF entries (used ≥ 1.05 s before F4) only
+    # "older than 1 s", 0.5 s after F4's use: NF's FAKECUR (used ≥ 1.05 s before); NF's FAKEPOS
+    # holds F4's blocks before the onset and was used with it
     f4 = next(e for e in bank.info()["entries"] if e["case"] == "F4=+100")
     got = bank.prune(older_than_s=1.0, now=f4["last_use"] + 0.5)
-    assert sorted(e["case"] for e in got["removed"]) == ["NF", "NF"]
-    assert [e["case"] for e in bank.info()["entries"]] == ["F4=+100"]
+    assert [(e["case"], e["estimator"]) for e in got["removed"]] == [("NF", "FAKECUR")]
+    assert len(bank.info()["entries"]) == 2
+    # and removing an NF entry removes the fault entries that lean on it
+    got = bank.prune(max_bytes=0, keep=())
+    assert len(got["removed"]) == 2 and bank.info()["entries"] == []
 
 
 @pytest.mark.parametrize(
@@ -122,7 +128,7 @@ def test_an_older_format_is_reported_and_pruned_only_on_request(tmp_path, sc, cl
 
 def test_a_size_budget_prunes_after_a_build(tmp_path, sc, monkeypatch):
     first = ResidualBank(tmp_path, chunk_runs=2)
-    first.residuals(sc, NF, 2, [PosResidual(sc)])
+    first.residuals(sc, NF, 2, [CurrentResidual(sc)])
     one = first.info()["bytes"]
     time.sleep(1.05)
     # a budget of 1.5 entries: the next build (another entry) keeps its own, drops the older
