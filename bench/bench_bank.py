@@ -36,14 +36,15 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 ENTRY = "from ehafdi.cli.app import main; main()"
-DH1 = ["roc", "--hyp", "hypotheses/dh1.hyp", "--json"]
+HYP = ROOT / "hypotheses"
+DH1 = ["roc", "--hyp", str(HYP / "dh1.hyp"), "--json"]
 PAPER = [
     ["dmatrix", "--json"],
     DH1,
-    ["roc", "--hyp", "hypotheses/dh1.hyp", "--fault", "F1=0.09", "--fas", "NF", "--fas",
+    ["roc", "--hyp", str(HYP / "dh1.hyp"), "--fault", "F1=0.09", "--fas", "NF", "--fas",
      "F2=5", "--json"],
-    ["roc", "--hyp", "hypotheses/dh2.hyp", "--json"],
-    ["roc", "--hyp", "hypotheses/dh2_abs.hyp", "--json"],
+    ["roc", "--hyp", str(HYP / "dh2.hyp"), "--json"],
+    ["roc", "--hyp", str(HYP / "dh2_abs.hyp"), "--json"],
     ["roc", "--residual", "Rx3", "--fault", "F1=0.03,0.05,0.07,0.09,0.11", "--json"],
     ["roc", "--residual", "Rx1", "--fault", "F1=0.03,0.05,0.07,0.09,0.11", "--json"],
 ]  # fmt: skip
@@ -61,12 +62,13 @@ def snapshot(repo: Path, ref: str | None, dest: Path) -> Path:
 
 
 def run(version: Path, args: list[str], cache: Path, env: dict[str, str]) -> dict:
-    """One CLI command of ``version``: wall, CPU, exit code, stdout."""
+    """One CLI command of ``version``: wall, CPU, stdout (a failure ends the benchmark)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     r = subprocess.run(
         [sys.executable, "-c", ENTRY, *args, "--cache-dir", str(cache)],
-        capture_output=True, text=True, cwd=ROOT,
+        # run outside this tree: with -c, the current folder is first on sys.path
+        capture_output=True, text=True, cwd=version,
         env={**env, "PYTHONPATH": str(version)},
     )  # fmt: skip
     wall = time.perf_counter() - t
