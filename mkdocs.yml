@@ -13,5 +13,6 @@ nav:
   - ROC and thresholds: roc.md
   - The assembled system: system.md
   - The paper, reproduced: paper.md
+  - The residual bank: bank.md
   - CLI reference: cli.md
   - Performance: performance.md

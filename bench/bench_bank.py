@@ -11,7 +11,7 @@ shared machine inflates less than wall time.
 Parts:
 
 - ``study`` (default): ``dmatrix --json`` then ``roc --hyp hypotheses/dh1.hyp --json`` on an
-  empty cache (numba compiled beforehand by a 1-run D-matrix in another cache): wall, CPU and
+  empty cache (numba compiled beforehand by a 2-run D-matrix in another cache): wall, CPU and
   the cache's size on disk; then warm ``roc --hyp hypotheses/dh1.hyp --json`` ``--warm N``
   times, the two versions alternated. The ``--json`` outputs of the two versions are compared
   (less timings): identical, or only continuous statistics moved (float32 storage).
@@ -138,7 +138,7 @@ def main() -> None:
     env = {k: v for k, v in os.environ.items() if not k.startswith("EHAFDI_")}
     print(f"load average {os.getloadavg()[0]:.1f} at the start; work {work}", flush=True)
     for v in names:  # numba compiled for both, outside the timed builds
-        run(versions[v], ["dmatrix", "--runs", "1", "--json"], work / f"compile-{v}", env)
+        run(versions[v], ["dmatrix", "--runs", "2", "--json"], work / f"compile-{v}", env)
     if not a.paper:
         outs: dict[str, dict[str, str]] = {}
         for v in names:
