@@ -35,6 +35,8 @@ def test_residuals_are_read_through_the_bank_and_equal_running_the_estimators(se
     for case, got in ((FaultCase("F2", 5.0), study.fault), (NF, study.nominal)):
         meas = simulate(SC, case, [3, 1]).measurements
         want = np.concatenate([e.run(meas).values for e in ests], axis=1)
+        # as the bank stores them (float32 by default: each value rounded once, widened back)
+        want = want.astype(session.bank.storage).astype(np.float64)
         np.testing.assert_array_equal(got.values, want)
     again = session.residuals("F2=5", runs=[3, 1])
     assert session.bank.last_runs_computed == 0  # cached, like every other study

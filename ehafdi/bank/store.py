@@ -750,21 +750,45 @@ class Entry:
         return arr
 
     def _small(self, name: str, chunks: set[int]) -> dict[int, np.ndarray]:
-        """Chunk → rows of the small per-chunk array ``name`` (run markers, block flags); read
-        in one call, or chunk by chunk when one is corrupt (rejected)."""
-        cr = self.layout.chunk_runs
-        try:
-            whole = self.array(name)[: self.n_runs]
-            return {c: whole[c * cr : (c + 1) * cr] for c in chunks}
-        except Exception:
-            pass
+        """Chunk → rows of the small per-chunk array ``name`` (run markers, block flags: codecs
+        bytes + CRC-32C, no compression), read as raw files; a corrupt one is rejected."""
+        import crc32c
+
+        lay = self.layout
+        dtype, width = {"run": ("<i8", 1), "nf_blocks": ("<i1", lay.sample_blocks)}[name]
         out = {}
-        for c in chunks:
+        for c in sorted(chunks):
             try:
-                out[c] = self.array(name)[c * cr : (c + 1) * cr]
-            except Exception as exc:
-                self.reject_chunk(c, f"{name}: {type(exc).__name__}: {str(exc)[:100]}")
+                (raw,) = self._raw([f"{name}/c/{c}" if name == "run" else f"{name}/c/{c}/0"])
+            except FileNotFoundError:
+                continue
+            n = lay.chunk_runs * width * np.dtype(dtype).itemsize
+            if len(raw) != n + 4 or crc32c.crc32c(raw[:-4]) != int.from_bytes(raw[-4:], "little"):
+                self.reject_chunk(c, f"{name}: CRC-32C or length of its chunk")
+                continue
+            vals = np.frombuffer(raw[:-4], dtype=dtype)
+            out[c] = vals if name == "run" else vals.reshape(lay.chunk_runs, width)
         return out
+
+    def _raw(self, keys: list[str]) -> list[bytes]:
+        """The bytes of chunk files ``keys`` (relative to the entry); FileNotFoundError if one
+        is missing."""
+        st = self.store
+        paths = [st._p(self.key, k) for k in keys]
+        if st.local:
+            out = []
+            for p in paths:
+                with open(p, "rb") as f:
+                    out.append(f.read())
+            return out
+        got = st.fs.cat(paths, on_error="return") if paths else {}
+        res = []
+        for p in paths:
+            v = got.get(p) if isinstance(got, dict) else got
+            if not isinstance(v, bytes | bytearray):
+                raise FileNotFoundError(p)
+            res.append(bytes(v))
+        return res
 
     def present(self) -> set[int]:
         """The chunks whose run marker, block flags and every own residual chunk are on disk."""
@@ -781,12 +805,17 @@ class Entry:
         if not marked:
             return set()
         files: dict[int, set[tuple[int, int]]] = {}
-        with contextlib.suppress(FileNotFoundError, NotADirectoryError):
-            base = st._p(self.key, "residuals", "c") + "/"
-            for p in st.fs.find(base):
-                parts = p[len(base) :].split("/") if p.startswith(base) else []
-                if len(parts) == 3 and all(x.isdigit() for x in parts):
-                    files.setdefault(int(parts[0]), set()).add((int(parts[1]), int(parts[2])))
+        base = st._p(self.key, "residuals", "c") + "/"
+        if st.local:  # os.walk: fsspec's find stats every file
+            found = [os.path.join(d, f)[len(base) :] for d, _, fs in os.walk(base) for f in fs]
+        else:
+            found = []
+            with contextlib.suppress(FileNotFoundError, NotADirectoryError):
+                found = [p[len(base) :] for p in st.fs.find(base) if p.startswith(base)]
+        for rel in found:
+            parts = rel.split("/")
+            if len(parts) == 3 and all(x.isdigit() for x in parts):
+                files.setdefault(int(parts[0]), set()).add((int(parts[1]), int(parts[2])))
         # the markers (written last) must hold their block's run indices
         runs = self._small("run", marked)
         good = set()
@@ -846,36 +875,28 @@ class Entry:
         a twin's chunk whose shared blocks the NF entry cannot give is left out (not rejected).
         """
         lay = self.layout
-        arr = self.array("residuals")
         sel = list(residuals)
-        full = sel == list(range(len(lay.names)))
         out: dict[int, np.ndarray] = {}
-        # only chunks inside the runs this entry object knows (never a bounds error taken for
-        # corruption)
+        # only chunks inside the runs this entry object knows
         chunks = [c for c in chunks if (c + 1) * lay.chunk_runs <= self.n_runs]
-        for lo_c, hi_c in _runs_of(sorted(chunks)):
-            lo, hi = lo_c * lay.chunk_runs, hi_c * lay.chunk_runs
+        lo_s, hi_s = samples.start or 0, samples.stop
+        sc = lay.sample_chunk
+        blocks = range(lo_s // sc, -(-hi_s // sc)) if hi_s > lo_s else range(0)
+        dtype = np.dtype(lay.dtype).newbyteorder("<")
+        for c in chunks:
+            shared = self.shared.get(c, frozenset())
+            keys = [(j, r, b) for j, r in enumerate(sel) for b in blocks if b not in shared]
             try:
-                block = (
-                    arr[lo:hi, :, samples]
-                    if full
-                    else arr.get_orthogonal_selection((slice(lo, hi), sel, samples))
-                )
-            except Exception:
-                block = None
-            if block is not None:
-                for c in range(lo_c, hi_c):
-                    a = (c - lo_c) * lay.chunk_runs
-                    out[c] = block[a : a + lay.chunk_runs]
+                raws = self._raw([f"residuals/c/{c}/{r}/{b}" for _, r, b in keys])
+                block = np.empty((lay.chunk_runs, len(sel), hi_s - lo_s), dtype=lay.dtype)
+                for (j, _r, b), raw in zip(keys, raws, strict=True):
+                    vals = _decode_chunk(raw, dtype, lay.chunk_runs * sc).reshape(-1, sc)
+                    a0, a1 = max(b * sc, lo_s), min((b + 1) * sc, hi_s)
+                    block[:, j, a0 - lo_s : a1 - lo_s] = vals[:, a0 - b * sc : a1 - b * sc]
+            except (ValueError, FileNotFoundError, OSError) as exc:
+                self.reject_chunk(c, f"{type(exc).__name__}: {str(exc)[:120]}")
                 continue
-            for c in range(lo_c, hi_c):  # one of them is bad: find it
-                a = c * lay.chunk_runs
-                try:
-                    out[c] = arr.get_orthogonal_selection(
-                        (slice(a, a + lay.chunk_runs), sel, samples)
-                    )
-                except Exception as exc:
-                    self.reject_chunk(c, f"{type(exc).__name__}: {str(exc)[:120]}")
+            out[c] = block
         # a twin's shared blocks: the NF entry's, bit for bit (checked when they were written)
         need = {c: self.shared.get(c, frozenset()) for c in out}
         need = {c: b for c, b in need.items() if b}
@@ -944,6 +965,27 @@ class Entry:
                 f"cannot write cache entry {self.store.entry_url(self.key)}: {exc}"
             ) from None
         return entry
+
+
+def _decode_chunk(raw: bytes, dtype: np.dtype, n: int) -> np.ndarray:
+    """One ``residuals`` chunk file decoded by this entry's codec chain (validated metadata:
+    bytes little-endian, Blosc, CRC-32C), without Zarr's per-chunk machinery: the CRC-32C of
+    the encoded bytes first, then Blosc, then the length. ValueError when any fails."""
+    import crc32c
+    from numcodecs import Blosc
+
+    if len(raw) < 5:
+        raise ValueError(f"chunk of {len(raw)} bytes")
+    if crc32c.crc32c(raw[:-4]) != int.from_bytes(raw[-4:], "little"):
+        raise ValueError("CRC-32C of the chunk")
+    try:
+        data = Blosc().decode(raw[:-4])
+    except Exception as exc:  # a Blosc frame that does not decode (RuntimeError, ValueError)
+        raise ValueError(f"Blosc: {exc}") from None
+    arr = np.frombuffer(data, dtype=dtype)
+    if arr.size != n:
+        raise ValueError(f"chunk of {arr.size} values, expected {n}")
+    return arr
 
 
 def _runs_of(sorted_chunks: Sequence[int]) -> list[tuple[int, int]]:
