@@ -172,8 +172,70 @@ def _compressors(dtype: str) -> list[Any]:
     ]
 
 
+def _doc(shape, dtype, chunks, fill, codecs, attrs, dims) -> dict[str, Any]:
+    return {
+        "shape": list(shape),
+        "data_type": dtype,
+        "chunk_grid": {"name": "regular", "configuration": {"chunk_shape": list(chunks)}},
+        "chunk_key_encoding": {"name": "default", "configuration": {"separator": "/"}},
+        "fill_value": fill,
+        "codecs": codecs,
+        "attributes": attrs,
+        "dimension_names": list(dims),
+        "zarr_format": 3,
+        "node_type": "array",
+        "storage_transformers": [],
+    }
+
+
 @lru_cache(maxsize=32)
 def _expected_arrays(layout: Layout) -> dict[str, dict[str, Any]]:
+    """The ``zarr.json`` documents of the entry's arrays, written out here so that a warm read
+    never imports Zarr (about 0.4 s); ``tests/bank/test_hostile_chunks.py`` checks that they
+    are exactly the documents Zarr writes for the same arrays (:func:`_zarr_expected_arrays`)."""
+    n_res, cr, sc = len(layout.names), layout.chunk_runs, layout.sample_chunk
+    crc = {"name": "crc32c"}
+    little = {"name": "bytes", "configuration": {"endian": "little"}}
+    size = np.dtype(layout.dtype).itemsize
+    blosc = {
+        "name": "blosc",
+        "configuration": {
+            "typesize": size, "cname": "zstd", "clevel": ZSTD_LEVEL, "shuffle": "bitshuffle",
+            "blocksize": 0,
+        },
+    }  # fmt: skip
+    units = dict(zip(layout.names, layout.units, strict=True))
+    out = {
+        "residuals": _doc(
+            (0, n_res, layout.n_samples), layout.dtype, (cr, 1, sc), "NaN", [little, blosc, crc],
+            {"long_name": "residual", "units": units}, ("run", "residual", "time"),
+        ),
+        "run": _doc(
+            (0,), "int64", (cr,), -1, [little, crc],
+            {"long_name": "Monte Carlo run index (-1: not built)"}, ("run",),
+        ),
+        "residual": _doc(
+            (n_res,), "string", (n_res,), "",
+            [{"name": "vlen-utf8", "configuration": {}},
+             {"name": "zstd", "configuration": {"level": 0, "checksum": False}}],
+            {"long_name": "residual name"}, ("residual",),
+        ),
+        "time": _doc(
+            (layout.n_samples,), "float64", (sc,), "NaN", [little, crc],
+            {"units": "s", "long_name": "time", "dt": layout.dt, "t0": layout.t0}, ("time",),
+        ),
+    }  # fmt: skip
+    if layout.twin:
+        out["nf_blocks"] = _doc(
+            (0, layout.sample_blocks), "int8", (cr, layout.sample_blocks), -1,
+            [{"name": "bytes"}, crc],
+            {"long_name": "1: this time block is stored in the NF entry (nf_entry)"},
+            ("run", "time_block"),
+        )  # fmt: skip
+    return out
+
+
+def _zarr_expected_arrays(layout: Layout) -> dict[str, dict[str, Any]]:
     """The ``zarr.json`` documents of the entry's arrays, as Zarr itself writes them."""
     import zarr
     from zarr.storage import MemoryStore

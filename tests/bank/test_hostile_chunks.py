@@ -193,3 +193,14 @@ def test_hostile_metadata_does_not_crash_a_process(tmp_path):
     assert r.returncode == 0, (r.returncode, r.stdout[-2000:], r.stderr[-4000:])
     assert r.stdout.split().count("ok") == len(CASES)
     assert "Traceback" not in r.stderr and "Fatal Python error" not in r.stderr
+
+
+@pytest.mark.parametrize("twin", [False, True])
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_the_metadata_the_store_expects_is_what_zarr_writes(twin, dtype):
+    # the store compares every zarr.json with documents it writes out itself (no Zarr import on
+    # a warm read); they must be exactly Zarr's own for the same arrays
+    from ehafdi.bank.store import Layout, _expected_arrays, _zarr_expected_arrays
+
+    lay = Layout(("Rx1", "Rp1", "K1"), ("V", "-", "-"), 12000, 1e-3, 0.0, dtype, 8, 3000, twin)
+    assert _expected_arrays(lay) == _zarr_expected_arrays(lay)
