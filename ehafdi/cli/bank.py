@@ -30,10 +30,10 @@ def _ago(t: float | None, now: float) -> str:
     if t is None:
         return "?"
     s = max(0.0, now - t)
-    for unit, size in (("d", 86400), ("h", 3600), ("min", 60)):
+    for unit, size in (("d", 86400), ("h", 3600), ("m", 60)):
         if s >= size:
-            return f"{s / size:.0f} {unit} ago"
-    return f"{s:.0f} s ago"
+            return f"{s / size:.0f}{unit} ago"
+    return f"{s:.0f}s ago"
 
 
 def _bank(cache_dir: str | None) -> Any:
