@@ -339,6 +339,7 @@ class ResidualBank:
         self._twins: dict[str, str] = {}  # a fault entry's key → its NF twin's
         self._workers_write = False
         self._waiting: set[tuple[str, int]] = set()  # (key, chunk) another builder holds
+        self._blocks: dict[tuple[str, int, int, int], np.ndarray] = {}  # decoded, this call
 
     # public API ---------------------------------------------------------------------------------
     def residuals(
@@ -393,7 +394,7 @@ class ResidualBank:
         computed.
         """
         # chunks computed during this call, and each entry opened at most once
-        self._memo, self._entries, self._waiting = {}, {}, set()
+        self._memo, self._entries, self._waiting, self._blocks = {}, {}, set(), {}
         try:
             plans = [self._plan(req) for req in requests]
             tasks = self._missing(plans, fill=True)
@@ -423,7 +424,7 @@ class ResidualBank:
                     self.last_prune = self.store.prune(max_bytes=self.max_bytes, keep=used)
             return out
         finally:
-            self._memo, self._entries = None, {}
+            self._memo, self._entries, self._blocks = None, {}, {}
 
     def missing_runs(self, requests: Sequence[Request]) -> int:
         """How many case-runs (whole chunks) the requests would compute; 0 when all cached."""
@@ -600,6 +601,9 @@ class ResidualBank:
         entry = got[0]
         if entry is not None and key in self._twins:
             entry.nf, entry.nf_present = self._entry(self._twins[key])
+            if entry.nf is not None:  # keep NF's decoded blocks this twin shares, for the next
+                entry.nf.block_cache = self._blocks
+                entry.nf.cache_blocks.update(b for bs in entry.shared.values() for b in bs)
         self._entries[key] = got
         return got
 
@@ -678,6 +682,12 @@ class ResidualBank:
         for c, block in blocks.items():
             width = block.shape[1]
             base = c * self.chunk_runs
+            first = rows.get(base, ())
+            n = block.shape[0]
+            if first and all(rows.get(base + i, ()) == [first[0] + i] for i in range(n)):
+                # the chunk's runs are consecutive rows of the output: one copy
+                out[first[0] : first[0] + n, col : col + width] = block
+                continue
             for i in range(block.shape[0]):
                 for row in rows.get(base + i, ()):
                     out[row, col : col + width] = block[i]  # float32 widened exactly

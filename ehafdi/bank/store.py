@@ -314,6 +314,82 @@ def expected_metadata(layout: Layout, attrs: dict[str, Any]) -> dict[str, dict[s
     return docs
 
 
+class _LocalFS:
+    """The subset of fsspec's filesystem interface the store uses, on a local disk (importing
+    fsspec costs a warm read about 0.1-0.25 s)."""
+
+    @staticmethod
+    def size(path: str) -> int:
+        return os.stat(path).st_size
+
+    @staticmethod
+    def cat_file(path: str) -> bytes:
+        with open(path, "rb") as f:
+            return f.read()
+
+    @staticmethod
+    def ls(path: str, detail: bool = True) -> list[Any]:
+        with os.scandir(path) as it:
+            items = [
+                (e.path, "directory" if e.is_dir(follow_symlinks=False) else "file") for e in it
+            ]
+        return [{"name": p, "type": t} for p, t in items] if detail else [p for p, _ in items]
+
+    @staticmethod
+    def exists(path: str) -> bool:
+        return os.path.exists(path)
+
+    @staticmethod
+    def isdir(path: str) -> bool:
+        return os.path.isdir(path)
+
+    @staticmethod
+    def makedirs(path: str, exist_ok: bool = False) -> None:
+        os.makedirs(path, exist_ok=exist_ok)
+
+    @staticmethod
+    def pipe_file(path: str, data: bytes) -> None:
+        with open(path, "wb") as f:
+            f.write(data)
+
+    @staticmethod
+    def rm_file(path: str) -> None:
+        os.unlink(path)
+
+    @staticmethod
+    def rm(path: str, recursive: bool = False) -> None:
+        import shutil
+
+        if os.path.isdir(path) and not os.path.islink(path):
+            if not recursive:
+                raise IsADirectoryError(path)
+            shutil.rmtree(path)
+        else:
+            os.unlink(path)
+
+    @staticmethod
+    def du(path: str, total: bool = True) -> int:
+        if os.path.isfile(path):
+            return os.stat(path).st_size
+        if not os.path.isdir(path):
+            raise FileNotFoundError(path)
+        return sum(os.stat(os.path.join(d, f)).st_size for d, _, fs in os.walk(path) for f in fs)
+
+    @staticmethod
+    def find(path: str) -> list[str]:
+        return sorted(os.path.join(d, f) for d, _, fs in os.walk(path) for f in fs)
+
+    @staticmethod
+    def modified(path: str) -> Any:
+        import datetime
+
+        return datetime.datetime.fromtimestamp(os.stat(path).st_mtime, tz=datetime.UTC)
+
+    @staticmethod
+    def open(path: str, mode: str = "rb") -> Any:
+        return open(path, mode)
+
+
 class RejectedEntry(Exception):
     """An entry's metadata that must not be used; the message says why."""
 
@@ -359,14 +435,14 @@ class ZarrStore:
     """
 
     def __init__(self, root: str | os.PathLike[str]) -> None:
-        import fsspec
-
         self.root: Path | str = resolve_cache_dir(root)
         self.local = isinstance(self.root, Path)
-        if self.local:
-            self.fs = fsspec.filesystem("file")
+        if self.local:  # the few filesystem calls the store makes, without importing fsspec
+            self.fs: Any = _LocalFS()
             self.base = str(Path(self.root).absolute() / FORMAT_DIR)
         else:
+            import fsspec
+
             self.fs, path = fsspec.core.url_to_fs(str(self.root))
             self.base = path.rstrip("/") + "/" + FORMAT_DIR
         self.rejected: list[tuple[str, str]] = []  # (what, why), in the order seen
@@ -800,6 +876,10 @@ class Entry:
         self.nf_present: set[int] = set()
         self.shared: dict[int, frozenset[int]] = {}  # chunk → time blocks stored in the NF entry
         self.last_shared: tuple[int, ...] = ()  # the blocks the last write left to the NF entry
+        # decoded time blocks kept for the twins that share them (set by the bank, per call):
+        # (key, chunk, residual, block) → values; only blocks in cache_blocks are kept
+        self.block_cache: dict[tuple[str, int, int, int], np.ndarray] | None = None
+        self.cache_blocks: set[int] = set()
 
     def array(self, name: str) -> Any:
         """The Zarr array ``name`` of this entry (opened from its validated metadata)."""
@@ -948,11 +1028,21 @@ class Entry:
         for c in chunks:
             shared = self.shared.get(c, frozenset())
             keys = [(j, r, b) for j, r in enumerate(sel) for b in blocks if b not in shared]
+            cache = self.block_cache if self.block_cache is not None else {}
+            todo = [k for k in keys if (self.key, c, k[1], k[2]) not in cache]
             try:
-                raws = self._raw([f"residuals/c/{c}/{r}/{b}" for _, r, b in keys])
+                got = dict(zip(todo, self._raw([f"residuals/c/{c}/{r}/{b}" for _, r, b in todo]),
+                               strict=True))  # fmt: skip
+                raws = [got.get(k) for k in keys]
                 block = np.empty((lay.chunk_runs, len(sel), hi_s - lo_s), dtype=lay.dtype)
-                for (j, _r, b), raw in zip(keys, raws, strict=True):
-                    vals = _decode_chunk(raw, dtype, lay.chunk_runs * sc).reshape(-1, sc)
+                for (j, r, b), raw in zip(keys, raws, strict=True):
+                    ck = (self.key, c, r, b)
+                    if raw is None:  # decoded earlier in this call (a block twins share)
+                        vals = cache[ck]
+                    else:
+                        vals = _decode_chunk(raw, dtype, lay.chunk_runs * sc).reshape(-1, sc)
+                        if self.block_cache is not None and b in self.cache_blocks:
+                            self.block_cache[ck] = vals
                     a0, a1 = max(b * sc, lo_s), min((b + 1) * sc, hi_s)
                     block[:, j, a0 - lo_s : a1 - lo_s] = vals[:, a0 - b * sc : a1 - b * sc]
             except (ValueError, FileNotFoundError, OSError) as exc:

@@ -16,7 +16,9 @@ def plugins(tmp_path, monkeypatch):
     return plugin_dir(tmp_path / "plugins", diff=DIFF)
 
 
-def test_sensor_bias_shift_is_exact_and_files_are_written(plugins, tmp_path, cli):
+def test_sensor_bias_shift_is_exact_and_files_are_written(plugins, tmp_path, cli, monkeypatch):
+    # exact residuals (the bank's default float32 storage rounds each value by ≤ 2⁻²⁴ relative)
+    monkeypatch.setenv("EHAFDI_BANK_STORAGE", "float64")
     npz, png = tmp_path / "r.npz", tmp_path / "r.png"
     args = ["residuals", "--fault", "F1=0.09", "--estimators", "Dx", "--plugins", str(plugins)]
     args += ["--runs", "2", "--seed", "7", "--json", "--out", str(npz), "--plot", str(png)]
