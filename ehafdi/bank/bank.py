@@ -471,6 +471,18 @@ class ResidualBank:
         """Remove entries by age and size (see :meth:`ZarrStore.prune`)."""
         return self.store.prune(**kw)
 
+    def prune_by(
+        self, *, max_size: str | None = None, older_than: str | None = None, format_v1: bool = False
+    ) -> dict[str, Any]:
+        """:meth:`prune` with a size (``"5GB"``) and an age (``"30d"``) as text, both validated
+        before anything is removed (:class:`~ehafdi.errors.ConfigError` naming ``--max-size`` or
+        ``--older-than``)."""
+        from ehafdi.bank.store import parse_age, parse_size
+
+        max_bytes = parse_size(max_size, "--max-size") if max_size is not None else None
+        age = parse_age(older_than, "--older-than") if older_than is not None else None
+        return self.store.prune(max_bytes=max_bytes, older_than_s=age, format_v1=format_v1)
+
     def _shared_with(self, executor: Executor | None) -> bool:
         if executor is None or isinstance(executor, InlineExecutor):
             return False

@@ -37,18 +37,13 @@ def _ago(t: float | None, now: float) -> str:
 
 
 def _bank(cache_dir: str | None) -> Any:
-    """The bank of ``--cache-dir`` (a file there is never the bank: one error line)."""
+    """The bank of ``--cache-dir`` (a folder or an fsspec URL), through the session."""
     from pathlib import Path
 
-    from ehafdi.bank import ResidualBank
-    from ehafdi.bank.store import is_url
-    from ehafdi.errors import ConfigError
+    from ehafdi.cli._common import make_session
 
-    if cache_dir is not None and not is_url(cache_dir):
-        p = Path(cache_dir).expanduser()
-        if p.exists() and not p.is_dir():
-            raise ConfigError(f"--cache-dir {cache_dir}: is a file; expected a folder (the cache)")
-    return ResidualBank(cache_dir)
+    where = None if cache_dir is None else (cache_dir if "://" in cache_dir else Path(cache_dir))
+    return make_session(cache_dir=where).bank
 
 
 def _legacy_lines(info: dict[str, Any]) -> list[str]:
@@ -117,16 +112,13 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print as JSON."),
     ) -> None:
         """Remove entries by age and by size (least recently used first), or an older format."""
-        from ehafdi.bank import parse_age, parse_size
         from ehafdi.errors import ConfigError
 
-        # validated before anything is removed
-        max_bytes = parse_size(max_size, "--max-size") if max_size is not None else None
-        age = parse_age(older_than, "--older-than") if older_than is not None else None
-        if max_bytes is None and age is None and not format_v1:
+        if max_size is None and older_than is None and not format_v1:
             raise ConfigError("bank prune: give --max-size, --older-than or --format-v1")
         bank = _bank(cache_dir)
-        got = bank.prune(max_bytes=max_bytes, older_than_s=age, format_v1=format_v1)
+        # the bank validates both before anything is removed
+        got = bank.prune_by(max_size=max_size, older_than=older_than, format_v1=format_v1)
         if as_json:
             echo_json(got, indent=1)
             return

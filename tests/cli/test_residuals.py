@@ -126,7 +126,8 @@ def test_bad_options(args, match, plugins, tmp_path, monkeypatch, cli, one_error
     assert match in one_error_line(err)
 
 
-def test_set_changes_a_config_field(plugins, cli):
+def test_set_changes_a_config_field(plugins, cli, monkeypatch):
+    monkeypatch.setenv("EHAFDI_BANK_STORAGE", "float64")  # exact residuals
     args = ["residuals", "--estimators", "Dx", "--plugins", str(plugins), "--json"]
     code, out, err = cli(*args, "--set", "Dx.rate=500")
     assert code == 0, err
@@ -166,7 +167,8 @@ def test_bad_config_options(args, match, plugins, cli, one_error_line):
     assert match in one_error_line(err)
 
 
-def test_scenario_file_sets_the_window_and_length(plugins, tmp_path, cli):
+def test_scenario_file_sets_the_window_and_length(plugins, tmp_path, cli, monkeypatch):
+    monkeypatch.setenv("EHAFDI_BANK_STORAGE", "float64")  # exact residuals
     toml = tmp_path / "short.toml"
     toml.write_text(
         "[timing]\nt_end = 4.0\nsteady_start = 3.0\n\n[faults]\nonset = 1.0\nfull = 2.0\n"
