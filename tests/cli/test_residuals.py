@@ -16,7 +16,9 @@ def plugins(tmp_path, monkeypatch):
     return plugin_dir(tmp_path / "plugins", diff=DIFF)
 
 
-def test_sensor_bias_shift_is_exact_and_files_are_written(plugins, tmp_path, cli):
+def test_sensor_bias_shift_is_exact_and_files_are_written(plugins, tmp_path, cli, monkeypatch):
+    # exact residuals (the bank's default float32 storage rounds each value by ≤ 2⁻²⁴ relative)
+    monkeypatch.setenv("EHAFDI_BANK_STORAGE", "float64")
     npz, png = tmp_path / "r.npz", tmp_path / "r.png"
     args = ["residuals", "--fault", "F1=0.09", "--estimators", "Dx", "--plugins", str(plugins)]
     args += ["--runs", "2", "--seed", "7", "--json", "--out", str(npz), "--plot", str(png)]
@@ -124,7 +126,8 @@ def test_bad_options(args, match, plugins, tmp_path, monkeypatch, cli, one_error
     assert match in one_error_line(err)
 
 
-def test_set_changes_a_config_field(plugins, cli):
+def test_set_changes_a_config_field(plugins, cli, monkeypatch):
+    monkeypatch.setenv("EHAFDI_BANK_STORAGE", "float64")  # exact residuals
     args = ["residuals", "--estimators", "Dx", "--plugins", str(plugins), "--json"]
     code, out, err = cli(*args, "--set", "Dx.rate=500")
     assert code == 0, err
@@ -164,7 +167,8 @@ def test_bad_config_options(args, match, plugins, cli, one_error_line):
     assert match in one_error_line(err)
 
 
-def test_scenario_file_sets_the_window_and_length(plugins, tmp_path, cli):
+def test_scenario_file_sets_the_window_and_length(plugins, tmp_path, cli, monkeypatch):
+    monkeypatch.setenv("EHAFDI_BANK_STORAGE", "float64")  # exact residuals
     toml = tmp_path / "short.toml"
     toml.write_text(
         "[timing]\nt_end = 4.0\nsteady_start = 3.0\n\n[faults]\nonset = 1.0\nfull = 2.0\n"
@@ -183,12 +187,12 @@ def test_a_repeated_command_is_read_from_the_bank(plugins, tmp_path, cli):
     args += ["--runs", "3", "--json", "--cache-dir", str(bank)]
     code, out1, _ = cli(*args)
     assert code == 0
-    chunks = sorted(bank.rglob("*.chunk"))
+    chunks = sorted(bank.rglob("run/c/*"))
     assert len(chunks) == 2  # F4 and NF, one chunk of 8 runs each
     stamps = [p.stat().st_mtime_ns for p in chunks]
     code, out2, _ = cli(*args)
     assert code == 0 and out2 == out1
-    assert sorted(bank.rglob("*.chunk")) == chunks
+    assert sorted(bank.rglob("run/c/*")) == chunks
     assert [p.stat().st_mtime_ns for p in chunks] == stamps  # read, not written again
     code, info, _ = cli("bank", "info", "--cache-dir", str(bank), "--json")
     cases = sorted(e["case"] for e in json.loads(info)["entries"])
