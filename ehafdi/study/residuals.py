@@ -306,20 +306,20 @@ def estimator_configs(
             est, _, preset = (v.strip() for v in item.partition("="))
             if est not in classes:
                 raise ConfigError(
-                    f"presets {item}: estimator {est!r} is not run; running {list(classes)}",
+                    f"presets {item!r}: estimator {est!r} is not run; running {list(classes)}",
                     param="presets",
                 )
             try:
                 classes[est].Config.preset(preset)
             except ConfigError as exc:
-                raise ConfigError(f"presets {item}: {exc}", param="presets") from None
+                raise ConfigError(f"presets {item!r}: {exc}", param="presets") from None
             chosen[est] = preset
         else:
             preset = item.strip()
             having = [n for n, c in classes.items() if preset in getattr(c.Config, "PRESETS", {})]
             if not having:
                 raise ConfigError(
-                    f"presets {item}: no estimator among {list(classes)} has a preset {preset!r}",
+                    f"presets {item!r}: no estimator among {list(classes)} has a preset {preset!r}",
                     param="presets",
                 )
             chosen.update(dict.fromkeys(having, preset))
@@ -329,16 +329,17 @@ def estimator_configs(
         est, dot, field = key.strip().partition(".")
         if not (eq and dot and est and field):
             raise ConfigError(
-                f"sets {item}: expected NAME.FIELD=VALUE such as E1.tau_K=10", param="sets"
+                f"sets {item!r}: expected NAME.FIELD=VALUE such as E1.tau_K=10", param="sets"
             )
         if est not in classes:
             raise ConfigError(
-                f"sets {item}: estimator {est!r} is not run; running {list(classes)}", param="sets"
+                f"sets {item!r}: estimator {est!r} is not run; running {list(classes)}",
+                param="sets",
             )
         fields = {f.name: f for f in dataclasses.fields(classes[est].Config)}
         if field not in fields:
             raise ConfigError(
-                f"sets {item}: {est} has no setting {field!r}; settings: {', '.join(fields)}",
+                f"sets {item!r}: {est} has no setting {field!r}; settings: {', '.join(fields)}",
                 param="sets",
             )
         default = getattr(classes[est].Config(), field)
