@@ -1,9 +1,10 @@
-"""The bank's worker side: one plant simulation of a chunk of runs and the residuals on it.
+"""The bank's worker side: the plant simulations of a chunk of runs and the residuals on them.
 
 :func:`compute_chunks` is what an executor runs for one bank task; :func:`plant_group` decides
-which fault cases of a chunk share one task (today: the cases with the same
-:func:`~ehafdi.plant.sensors.plant_case`, i.e. NF and the sensor biases); :func:`warm_up`
-compiles a part in one worker before the chunks start.
+which fault cases of a chunk share one task (every case: the plant is simulated once up to the
+faults' onset and branches there, :func:`~ehafdi.plant.simulate_branches`, and NF's
+measurements serve every sensor bias, :func:`~ehafdi.plant.sensors.sensor_biased`);
+:func:`warm_up` compiles a part in one worker before the chunks start.
 """
 
 from __future__ import annotations
@@ -25,9 +26,16 @@ __all__ = ["compute_chunks", "plant_group", "warm_up"]
 
 
 def plant_group(case: FaultCase) -> str:
-    """The label of the plant simulation ``case`` is computed on; cases with the same label
-    share one bank task (and one :func:`compute_chunks` call) per chunk."""
-    return plant_case(case).label
+    """The label of the bank task ``case`` is computed in; cases with the same label share one
+    task (and one :func:`compute_chunks` call) per chunk.
+
+    One label for every case: all of them share NF's plant up to the onset
+    (:func:`~ehafdi.plant.simulate_branches` simulates that prefix once) and the estimators'
+    filters up to there (:meth:`~ehafdi.estimators.base.Estimator.run_many`), so a chunk's cases
+    cost least together. (Fewer, larger tasks: a request of a single chunk runs on one worker.)
+    """
+    del case  # every case branches from NF's prefix
+    return NF.label
 
 
 _WORKER_LOCK = (
@@ -40,29 +48,30 @@ def compute_chunks(
     runs: tuple[int, ...],
     parts: tuple[tuple[FaultCase, tuple[Estimator, ...]], ...],
 ) -> list[list[tuple[tuple[str, ...], np.ndarray, float, float]]]:
-    """Simulate ``runs`` once and compute the residuals of several cases that share that plant.
+    """Simulate ``runs`` for every case of ``parts`` and compute their residuals.
 
-    Every case in ``parts`` must have the same :func:`plant_case`: the plant is simulated once
-    and a sensor-bias case gets NF's measurements with its bias added (:func:`sensor_biased`).
-    A pure function of its arguments (the plant's random streams are keyed by scenario seed and
-    run index), so any executor, any worker and any order give the same bits.
+    The plant runs once per distinct :func:`plant_case` (NF for the sensor biases, each F4/F5
+    case on its own), all of them from one simulation of the pre-onset prefix
+    (:func:`~ehafdi.plant.simulate_branches`, bit for bit each case's own :func:`simulate`); a
+    sensor-bias case gets NF's measurements with its bias added (:func:`sensor_biased`). A pure
+    function of its arguments (the plant's random streams are keyed by scenario seed and run
+    index), so any executor, any worker, any order and any grouping of cases give the same bits.
 
     Returns
     -------
     list (one per part) of lists (one per estimator) of (names, values, dt, t0)
     """
-    from ehafdi.plant import simulate
+    from ehafdi.plant import simulate_branches
 
-    base = {plant_case(case) for case, _ in parts}
-    if len(base) != 1:
-        raise ValueError(f"cases {[c.label for c, _ in parts]} do not share one plant simulation")
+    plants = list(dict.fromkeys(plant_case(case) for case, _ in parts))
     with _WORKER_LOCK:
-        sim = simulate(scenario, fault=base.pop(), runs=list(runs))
+        sims = dict(zip(plants, simulate_branches(scenario, plants, runs=list(runs)), strict=True))
         meas = [
-            sim.measurements if plant_case(case) == case  # else a sensor bias on the NF plant
-            else sensor_biased(scenario, case, sim.measurements)
+            sims[case].measurements if plant_case(case) == case  # else a sensor bias on NF's
+            else sensor_biased(scenario, case, sims[NF].measurements)
             for case, _ in parts
         ]  # fmt: skip
+        del sims  # the states and the F4/F5 measurements live on in meas only
         # each estimator once over all the cases that need it (Estimator.run_many: the cases
         # agree up to the fault's onset, and an estimator may filter that prefix only once)
         res: dict[tuple[int, int], SignalSet] = {}

@@ -10,9 +10,11 @@ from ehafdi.plant.simulate import (
     STATES,
     Equilibrium,
     Simulation,
+    branch_sample,
     equilibrium,
     noise_streams,
     simulate,
+    simulate_branches,
     timing_grid,
 )
 
@@ -21,6 +23,7 @@ __all__ = [
     "STATES",
     "Equilibrium",
     "Simulation",
+    "branch_sample",
     "equilibrium",
     "fault_profile",
     "noise_streams",
@@ -28,5 +31,6 @@ __all__ = [
     "reference_draws",
     "reference_signal",
     "simulate",
+    "simulate_branches",
     "timing_grid",
 ]

@@ -226,11 +226,15 @@ def _vector_block(
     fault_mag,
     onset,
     full,
+    k0,
+    k1,
+    init,
     r0,
     nl,
     meas,
     states,
     counts,
+    final,
 ):  # pragma: no cover - compiled
     """Runs r0 .. r0 + nl - 1 (nl <= 16) in the SIMD lanes of one block, stepped as G = 1 or 2
     groups of 8 lanes. Lanes nl .. 8 G - 1 repeat run r0 + nl - 1's inputs and their outputs
@@ -266,17 +270,23 @@ def _vector_block(
     s1 = sens_sig[1]
     s2 = sens_sig[2]
     G = (nl + 7) // 8  # 8-lane groups to step: 1 or 2
+    # the run's state at output sample k0 (y0 and zero counts at k0 = 0; else a saved state)
+    seg, hold_left = _hold_at(k0 * decim, steps_per_hold)
     for j in range(16):
-        S[_X * 16 + j] = y0[0]
-        S[_V * 16 + j] = y0[1]
-        S[_P * 16 + j] = y0[2]
-        S[_DA * 16 + j] = y0[3]
-        S[_DB * 16 + j] = y0[4]
-        S[_XN * 16 + j] = y0[5]
-        S[_Z * 16 + j] = y0[6]
-    hold_left = 0  # plant steps until the next reference hold starts
-    seg = 0
-    for k in range(n_out):
+        rj = r0 + min(j, nl - 1)
+        S[_X * 16 + j] = init[rj, 0]
+        S[_V * 16 + j] = init[rj, 1]
+        S[_P * 16 + j] = init[rj, 2]
+        S[_DA * 16 + j] = init[rj, 3]
+        S[_DB * 16 + j] = init[rj, 4]
+        S[_XN * 16 + j] = init[rj, 5]
+        S[_Z * 16 + j] = init[rj, 6]
+        S[_CI * 16 + j] = init[rj, 7]
+        S[_CQ * 16 + j] = init[rj, 8]
+        S[_CD * 16 + j] = init[rj, 9]
+        if seg > 0:
+            S[_U * 16 + j] = ref_u[rj, seg - 1]
+    for k in range(k0, k1):
         t_k = k * decim * h
         fr = ramp(t_k, onset, full)
         b1 = fault_mag * fr if fault_code == 1 else 0.0
@@ -374,6 +384,20 @@ def _vector_block(
         counts[r0 + j, 0] = np.int64(S[_CI * 16 + j])
         counts[r0 + j, 1] = np.int64(S[_CQ * 16 + j])
         counts[r0 + j, 2] = np.int64(S[_CD * 16 + j])
+        for i in range(7):
+            final[r0 + j, i] = S[i * 16 + j]  # rows _X .. _Z are 0 .. 6
+        final[r0 + j, 7] = S[_CI * 16 + j]
+        final[r0 + j, 8] = S[_CQ * 16 + j]
+        final[r0 + j, 9] = S[_CD * 16 + j]
+
+
+@njit(cache=True)
+def _hold_at(s0, steps_per_hold):  # pragma: no cover
+    """(holds started, steps left in the current hold) before plant step ``s0``: the kernels'
+    ``seg`` and ``hold_left`` after steps 0 .. s0 - 1 (a hold starts at every multiple of
+    ``steps_per_hold``)."""
+    seg = (s0 + steps_per_hold - 1) // steps_per_hold
+    return seg, seg * steps_per_hold - s0
 
 
 @njit(cache=True)
@@ -496,10 +520,14 @@ def _scalar_run(
     fault_mag,
     onset,
     full,
+    k0,
+    k1,
+    init,
     r,
     meas,
     states,
     counts,
+    final,
 ):  # pragma: no cover - compiled
     """Run r alone, its state in scalars (registers): the same operations as a vector lane, so
     the same bits, for runs too few to fill a block."""
@@ -523,13 +551,16 @@ def _scalar_run(
     cb0 = cbm = cb1 = c_beta0
     has_proc = proc_noise.shape[1] == n_out
     quiet = _quiet(has_proc, y0)
-    x, v, P, da, db, xn, z = y0[0], y0[1], y0[2], y0[3], y0[4], y0[5], y0[6]
-    u = 0.0
+    x, v, P, da, db, xn, z = (
+        init[r, 0], init[r, 1], init[r, 2], init[r, 3], init[r, 4], init[r, 5], init[r, 6]
+    )  # fmt: skip
+    seg, hold_left = _hold_at(k0 * decim, steps_per_hold)
+    u = ref_u[r, seg - 1] if seg > 0 else 0.0
     w1 = w2 = w3 = w4 = w5 = w6 = 0.0
-    c_isat = c_qsat = c_dz = 0
-    hold_left = 0
-    seg = 0
-    for k in range(n_out):
+    c_isat = np.int64(init[r, 7])
+    c_qsat = np.int64(init[r, 8])
+    c_dz = np.int64(init[r, 9])
+    for k in range(k0, k1):
         t_k = k * decim * h
         fr = ramp(t_k, onset, full)
         b1 = fault_mag * fr if fault_code == 1 else 0.0
@@ -595,6 +626,16 @@ def _scalar_run(
     counts[r, 0] = c_isat
     counts[r, 1] = c_qsat
     counts[r, 2] = c_dz
+    final[r, 0] = x
+    final[r, 1] = v
+    final[r, 2] = P
+    final[r, 3] = da
+    final[r, 4] = db
+    final[r, 5] = xn
+    final[r, 6] = z
+    final[r, 7] = c_isat
+    final[r, 8] = c_qsat
+    final[r, 9] = c_dz
 
 
 @njit(cache=True, parallel=True)
@@ -614,12 +655,16 @@ def simulate_batch(
     fault_mag,
     onset,
     full,
+    k0,
+    k1,
+    init,
     item_start,
     item_len,
     item_vector,
     meas,
     states,
     counts,
+    final,
 ):  # pragma: no cover - compiled
     """Simulate ``R`` runs of the EHA as work items (vector blocks of up to 16 runs, or runs
     one by one in scalars) in parallel.
@@ -646,6 +691,12 @@ def simulate_batch(
         Forward Euler instead of classical RK4.
     fault_code, fault_mag, onset, full
         Fault (0 none, 1..5 = F1..F5), its full magnitude, ramp start and end [s].
+    k0, k1 : int
+        Output samples k0 .. k1 - 1 are simulated (0 and n_out for a whole run): the run starts
+        at output sample k0 from ``init`` and ``meas`` / ``states`` are written for those samples.
+    init : (R, 10) float64
+        Each run's state at output sample k0: (x, v, P_m, d_a, d_b, x_n, z) and the three step
+        counters (y0 and zeros at k0 = 0; else a ``final`` of a run stopped at k1 = k0).
     item_start, item_len : (n_items,) int64
         Work item b covers runs item_start[b] .. item_start[b] + item_len[b] - 1.
     item_vector : (n_items,) bool
@@ -657,6 +708,9 @@ def simulate_batch(
         x, v, P_m, d_a, d_b, x_n, i_c at the same instants.
     counts : (R, 3) int64, out
         Plant steps with i_c saturated, Q_d saturated, spool inside the dead zone.
+    final : (R, 10) float64, out
+        Each run's state after output sample k1 - 1 (layout of ``init``): a later call with
+        k0 = k1 continues the run, with the bits of one call over both ranges.
     """
     for b in prange(item_start.shape[0]):
         r0 = item_start[b]
@@ -678,11 +732,15 @@ def simulate_batch(
                 fault_mag,
                 onset,
                 full,
+                k0,
+                k1,
+                init,
                 r0,
                 nl,
                 meas,
                 states,
                 counts,
+                final,
             )
         else:
             for r in range(r0, r0 + nl):
@@ -702,8 +760,12 @@ def simulate_batch(
                     fault_mag,
                     onset,
                     full,
+                    k0,
+                    k1,
+                    init,
                     r,
                     meas,
                     states,
                     counts,
+                    final,
                 )

@@ -19,7 +19,7 @@ from ehafdi.errors import ConfigError
 from ehafdi.plant.faults import fault_code
 from ehafdi.plant.reference import STREAM_REFERENCE, reference_draws
 from ehafdi.scenario.equilibrium import Equilibrium, equilibrium
-from ehafdi.scenario.spec import NF, FaultCase, Scenario
+from ehafdi.scenario.spec import FAULTS, NF, FaultCase, Scenario
 from ehafdi.scenario.validate import validate_fault, validate_scenario
 from ehafdi.signals import SignalSet
 
@@ -28,9 +28,11 @@ __all__ = [
     "STATES",
     "Equilibrium",
     "Simulation",
+    "branch_sample",
     "equilibrium",
     "noise_streams",
     "simulate",
+    "simulate_branches",
     "timing_grid",
 ]
 
@@ -267,61 +269,206 @@ def _simulate(
     decim: int,
     steps_per_hold: int,
 ) -> Simulation:
-    R = len(idx)
-    eq = equilibrium(scenario)
-    y0 = np.append(eq.vector(), scenario.reference.x0)  # filter state starts at x0 too
-    n_hold = -(-(n_out * decim) // steps_per_hold)
-    T_out = 1.0 / scenario.timing.output_rate
-    q = np.asarray(scenario.process_noise.q, dtype=np.float64)
-    has_proc = bool(np.any(q > 0.0))
-    # the kernel reads the draws in the layout they are drawn in (no transposes, no stacking)
-    ref_u = np.empty((R, n_hold))
-    sens_z = np.empty((R, n_out, 3))
-    proc = np.empty((R, n_out, 6)) if has_proc else np.zeros((R, 1, 6))
-    for j, r in enumerate(idx):
-        _draw_streams(scenario, r, ref_u[j], sens_z[j], proc[j] if has_proc else None)
-    # white noise of spectral density q held over T_out has variance q / T_out
-    proc_amp = np.sqrt(q / T_out) if has_proc else np.zeros(6)
+    run = _Runs(scenario, idx, threads, block, n_out, decim, steps_per_hold)
+    return run.simulation(fault, *run.step(fault, 0, n_out, run.start())[:3])
 
-    meas = np.empty((R, len(MEASUREMENTS), n_out))
-    states = np.empty((R, len(STATES), n_out))
-    counts = np.zeros((R, 3), dtype=np.int64)
-    code = fault_code(fault)
-    ft = scenario.faults
 
-    from ehafdi.plant import _kernels  # lazy: numba is imported only when a run is simulated
+class _Runs:
+    """The inputs of a batch of runs (draws, packed parameters, work items), drawn once, and
+    kernel calls over output samples k0 .. k1 - 1 of one fault case on them."""
 
-    _call_kernel(
-        _kernels,
-        threads,
-        _pack_params(scenario),
-        y0,
-        ref_u,
-        sens_z,
-        _sensor_sigma(scenario),
-        proc_amp,
-        proc,
-        n_out,
-        decim,
-        steps_per_hold,
-        scenario.timing.integrator == "euler",
-        code,
-        float(fault.magnitude),
-        float(ft.onset),
-        float(ft.full),
-        *work_items(R, block, _threads(threads)),
-        meas,
-        states,
-        counts,
-    )
-    return Simulation(
-        measurements=SignalSet(MEASUREMENTS, meas, T_out, 0.0),
-        states=SignalSet(STATES, states, T_out, 0.0),
-        counts=counts,
-        runs=idx,
-        scenario=scenario,
-        fault=fault,
-    )
+    def __init__(
+        self,
+        scenario: Scenario,
+        idx: tuple[int, ...],
+        threads: int | None,
+        block: int,
+        n_out: int,
+        decim: int,
+        steps_per_hold: int,
+    ) -> None:
+        R = len(idx)
+        self.scenario, self.idx, self.threads = scenario, idx, threads
+        self.n_out, self.decim, self.steps_per_hold = n_out, decim, steps_per_hold
+        eq = equilibrium(scenario)
+        self.y0 = np.append(eq.vector(), scenario.reference.x0)  # filter state starts at x0 too
+        n_hold = -(-(n_out * decim) // steps_per_hold)
+        self.T_out = 1.0 / scenario.timing.output_rate
+        q = np.asarray(scenario.process_noise.q, dtype=np.float64)
+        has_proc = bool(np.any(q > 0.0))
+        # the kernel reads the draws in the layout they are drawn in (no transposes, no stacking)
+        self.ref_u = np.empty((R, n_hold))
+        self.sens_z = np.empty((R, n_out, 3))
+        self.proc = np.empty((R, n_out, 6)) if has_proc else np.zeros((R, 1, 6))
+        for j, r in enumerate(idx):
+            _draw_streams(
+                scenario, r, self.ref_u[j], self.sens_z[j], self.proc[j] if has_proc else None
+            )
+        # white noise of spectral density q held over T_out has variance q / T_out
+        self.proc_amp = np.sqrt(q / self.T_out) if has_proc else np.zeros(6)
+        self.params = _pack_params(scenario)
+        self.sigma = _sensor_sigma(scenario)
+        self.items = work_items(R, block, _threads(threads))
+
+    def start(self) -> np.ndarray:
+        """(R, 10) every run's state at output sample 0: y0 and zero step counters."""
+        init = np.zeros((len(self.idx), 10))
+        init[:, :7] = self.y0
+        return init
+
+    def step(
+        self,
+        fault: FaultCase,
+        k0: int,
+        k1: int,
+        init: np.ndarray,
+        out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Output samples k0 .. k1 - 1 of ``fault`` from the states ``init`` (R, 10), written
+        into ``out`` (meas, states, counts; new arrays if ``None``). Returns those three and the
+        (R, 10) state after sample k1 - 1."""
+        from ehafdi.plant import _kernels  # lazy: numba is imported only when a run is simulated
+
+        R = len(self.idx)
+        if out is None:
+            out = (
+                np.empty((R, len(MEASUREMENTS), self.n_out)),
+                np.empty((R, len(STATES), self.n_out)),
+                np.zeros((R, 3), dtype=np.int64),
+            )
+        meas, states, counts = out
+        final = np.empty((R, 10))
+        ft = self.scenario.faults
+        _call_kernel(
+            _kernels,
+            self.threads,
+            self.params,
+            self.y0,
+            self.ref_u,
+            self.sens_z,
+            self.sigma,
+            self.proc_amp,
+            self.proc,
+            self.n_out,
+            self.decim,
+            self.steps_per_hold,
+            self.scenario.timing.integrator == "euler",
+            fault_code(fault),
+            float(fault.magnitude),
+            float(ft.onset),
+            float(ft.full),
+            k0,
+            k1,
+            init,
+            *self.items,
+            meas,
+            states,
+            counts,
+            final,
+        )
+        return meas, states, counts, final
+
+    def simulation(
+        self, fault: FaultCase, meas: np.ndarray, states: np.ndarray, counts: np.ndarray
+    ) -> Simulation:
+        return Simulation(
+            measurements=SignalSet(MEASUREMENTS, meas, self.T_out, 0.0),
+            states=SignalSet(STATES, states, self.T_out, 0.0),
+            counts=counts,
+            runs=self.idx,
+            scenario=self.scenario,
+            fault=fault,
+        )
+
+
+def branch_sample(scenario: Scenario) -> int:
+    """The number of output samples every fault case shares with NF, bit for bit, on the plant.
+
+    The largest k such that every plant step before output sample k (steps 0 .. k·decim − 1)
+    evaluates the fault ramp only at stage times t, t + h/2, t + h ≤ onset, computed as the
+    kernel computes them (``t = step·h``): there the ramp is an exact 0, a plant fault adds
+    ±0.0 to K_SD or β (which leaves them as they are) and a sensor bias adds ±0.0 to its channel.
+    """
+    n_out, decim, _ = timing_grid(scenario)
+    h = scenario.timing.dt
+    onset = scenario.faults.onset
+
+    def quiet_before(k: int) -> bool:  # steps 0 .. k·decim − 1 all before the ramp starts
+        if k == 0:
+            return True
+        t = (k * decim - 1) * h  # the last step; the stage times grow with the step
+        return t <= onset and t + 0.5 * h <= onset and t + h <= onset
+
+    k = min(n_out, max(0, int(onset / (decim * h)) + 2))
+    while k > 0 and not quiet_before(k):
+        k -= 1
+    return k
+
+
+def simulate_branches(
+    scenario: Scenario,
+    faults: Sequence[FaultCase],
+    runs: int | Sequence[int] | range = 1,
+    *,
+    threads: int | None = None,
+    block: int = 16,
+) -> list[Simulation]:
+    """:func:`simulate` for several fault cases on the same runs, the pre-onset prefix once.
+
+    Before the fault's onset the plant of a plant fault (F4, F5) is NF's, bit for bit
+    (:func:`branch_sample`): the runs are simulated under NF up to that sample, their state is
+    saved, and each case continues from it. Every result has the bits of
+    ``simulate(scenario, fault, runs)`` (``tests/plant/test_branches.py``). A sensor bias
+    (F1–F3) is simulated from sample 0 (its measurement prefix adds ±0.0 to a channel, which can
+    differ from NF's ``+ 0.0`` in the sign of an exact zero): for those,
+    :func:`~ehafdi.plant.sensors.sensor_biased` on NF's measurements is cheaper.
+
+    Parameters
+    ----------
+    scenario, runs, threads, block
+        As :func:`simulate`.
+    faults
+        The fault cases, at least one; NF may be among them.
+
+    Returns
+    -------
+    list of Simulation
+        One per case of ``faults``, in that order.
+    """
+    if not isinstance(scenario, Scenario):
+        raise ConfigError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
+    validate_scenario(scenario)
+    faults = list(faults)
+    if not faults:
+        raise ConfigError("faults: expected at least one fault case")
+    for fault in faults:
+        if not isinstance(fault, FaultCase):
+            raise ConfigError(f"fault: expected a FaultCase, got {fault!r}")
+        validate_fault(fault, scenario)
+    idx = _run_indices(runs)
+    if isinstance(block, bool) or not isinstance(block, int) or not 1 <= block <= 256:
+        raise ConfigError(f"block = {block!r}: expected an integer in 1..256")
+    n_out, decim, steps_per_hold = timing_grid(scenario)
+    run = _Runs(scenario, idx, threads, block, n_out, decim, steps_per_hold)
+    k_b = branch_sample(scenario)
+    shared = [f for f in faults if f.fault is None or FAULTS[f.fault].kind != "bias"]
+    prefix = None
+    if k_b > 0 and len(shared) > 1:
+        prefix = run.step(NF, 0, k_b, run.start())
+    out: dict[FaultCase, Simulation] = {}
+    for fault in faults:
+        if fault in out:
+            continue
+        if prefix is None or fault not in shared:
+            res = run.step(fault, 0, n_out, run.start())
+        else:
+            meas, states, counts, state = prefix
+            arrays = (np.empty_like(meas), np.empty_like(states), np.zeros_like(counts))
+            arrays[0][:, :, :k_b] = meas[:, :, :k_b]
+            arrays[1][:, :, :k_b] = states[:, :, :k_b]
+            res = run.step(fault, k_b, n_out, state, arrays)
+        out[fault] = run.simulation(fault, *res[:3])
+    return [out[f] for f in faults]
 
 
 # A work item is a vector block of up to 16 runs, stepped in 8-lane groups (one AVX-512 vector
@@ -395,8 +542,9 @@ def _call_kernel(kernels, threads: int | None, *args) -> None:
     import numba
 
     p, y0, ref_u, sens_z, sig, _amp, proc = args[:7]
-    start, length, vector = args[-6:-3]
-    meas, states, counts = args[-3:]
+    k0, k1, init = args[-10:-7]
+    start, length, vector = args[-7:-4]
+    meas, states, counts, final = args[-4:]
     R = meas.shape[0]
     n_out = meas.shape[2]
     # the kernel trusts its inputs: check the packing, the shapes it indexes and the work items
@@ -411,9 +559,13 @@ def _call_kernel(kernels, threads: int | None, *args) -> None:
         (meas, (R, 4)),
         (states, (R, 7, n_out)),
         (counts, (R, 3)),
+        (init, (R, 10)),
+        (final, (R, 10)),
     ):
         if arr.shape[: len(lead)] != lead or not arr.flags.c_contiguous:
             raise AssertionError(f"plant kernel: array of shape {arr.shape}, expected {lead}+")
+    if not 0 <= k0 < k1 <= n_out:
+        raise AssertionError(f"plant kernel: output samples {k0}..{k1} of {n_out}")
     if proc.shape[1:] not in ((n_out, 6), (1, 6)):
         raise AssertionError(f"plant kernel: process noise of shape {proc.shape}")
     covered = np.zeros(R, dtype=np.int64)

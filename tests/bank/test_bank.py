@@ -255,14 +255,16 @@ def test_sensor_bias_on_the_nf_plant_is_bit_identical_to_simulating_it(sc, defau
 
 
 def test_one_plant_simulation_serves_nf_and_the_sensor_biases(tmp_path, sc, monkeypatch):
-    # NF, F1 and F3 of the same chunk are one task (one plant call); the residuals equal the
-    # direct computation of each case
+    # every case of a chunk is one task: one plant call, NF's simulation serving F1 and F3 and
+    # F4 branching from NF's pre-onset prefix; the residuals equal the direct computation
     import ehafdi.plant as plant
 
     calls = []
-    real = plant.simulate
+    real = plant.simulate_branches
     monkeypatch.setattr(
-        plant, "simulate", lambda *a, **k: calls.append(k["fault"]) or real(*a, **k)
+        plant,
+        "simulate_branches",
+        lambda s, faults, **k: calls.append([f.label for f in faults]) or real(s, faults, **k),
     )
     from ehafdi.bank import Request
 
@@ -270,7 +272,7 @@ def test_one_plant_simulation_serves_nf_and_the_sensor_biases(tmp_path, sc, monk
     cases = [NF, FaultCase("F1", 0.05), FaultCase("F3", -1.0), FaultCase("F4", 100.0)]
     bank = ResidualBank(tmp_path, chunk_runs=2)
     got = bank.residuals_many([Request(sc, c, 4, ests) for c in cases])
-    assert sorted(c.label for c in calls) == sorted(["NF", "NF", "F4=+100", "F4=+100"])
+    assert calls == [["NF", "F4=+100"]] * 2  # one call per chunk (2 chunks of 2 runs)
     assert bank.last_runs_computed == 4 * 4  # case-runs: 4 cases × 4 runs
     assert bank.computed_chunks == 4 * 2  # (case, chunk) pairs
     # entries: NF and F4 both estimators, F1 FAKEPOS only, F3 FAKECUR only (the rest is NF's)
