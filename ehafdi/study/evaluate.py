@@ -9,8 +9,10 @@ outcomes (:mod:`ehafdi.system`) and returns the §4 figures as an :class:`Evalua
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Sequence
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -44,7 +46,9 @@ __all__ = [
 EVALUATION_RUNS_FROM = 10_000
 """First run index of the default evaluation block (design runs start at 0)."""
 
-_BLOCK_CASE_RUNS = 1600  # case-runs read from the bank at once: ~1 GB for 6 residuals of 12 s
+# case-runs read from the bank at once, over all cases: ~1 GB for 6 residuals of 12 s (and as
+# much again for the chunks the bank computes in a block, which it keeps until it assembles)
+_BLOCK_CASE_RUNS = 1600
 
 
 def table1_cases(faults: Sequence[str] | None = None) -> tuple[FaultCase, ...]:
@@ -180,6 +184,51 @@ def _int(value: Any, param: str, minimum: int) -> int:
     return int(value)
 
 
+class _HeldPool(Executor):
+    """The local process pool of ``jobs`` workers, made at the first chunk to compute and kept
+    for the whole evaluation: its blocks of runs would otherwise each start (and compile or
+    load numba's kernels in) a pool of their own."""
+
+    def __init__(self, jobs: int | None) -> None:
+        self._jobs = jobs
+        self._pool: Executor | None = None
+
+    def submit(self, fn: Any, /, *args: Any, **kwargs: Any) -> Future:
+        if self._pool is None:
+            from ehafdi.bank import make_executor
+
+            self._pool = make_executor(self._jobs, None)
+        return self._pool.submit(fn, *args, **kwargs)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=wait, cancel_futures=cancel_futures)
+
+
+def _compute(session: Session, requests: list[Any], pool: _HeldPool | None) -> list[Any]:
+    """``session.compute(requests)``, on ``pool`` when the session has no executor of its own."""
+    if pool is None:
+        return session.compute(requests)
+    from ehafdi.scenario.checks import check_for_residuals
+
+    check_for_residuals(session.scenario)
+    n = sum(len(r.runs) for r in requests)
+    session.check_memory(session.requests_bytes(requests), f"{n} case-runs of residuals")
+    return session.bank.residuals_many(requests, executor=pool, progress=session.progress)
+
+
+def _run_blocks(runs: range, chunk: int, n_cases: int) -> list[range]:
+    """``runs`` cut at the bank's chunk boundaries into blocks of about
+    :data:`_BLOCK_CASE_RUNS` case-runs over all ``n_cases`` cases: each block's missing chunks
+    are computed together (all cases of a chunk in one bank task, the plant's and the filters'
+    pre-onset prefix shared), and no chunk is split between two blocks."""
+    per = max(1, round(_BLOCK_CASE_RUNS / (chunk * n_cases))) * chunk
+    base = -(-runs.start // chunk) * chunk  # the first chunk boundary at or after the start
+    edges = [runs.start, *range(base + per, runs.stop, per), runs.stop]
+    return [range(a, b) for a, b in itertools.pairwise(edges)]
+
+
 def _evaluate_runs(
     session: Session,
     system: System,
@@ -189,22 +238,24 @@ def _evaluate_runs(
     persistence: int,
     level: float,
     timings: dict[str, float],
+    pool: _HeldPool | None = None,
 ) -> Evaluation:
     from ehafdi.bank import Request
 
     sc = session.scenario
     onset, t_end, steady0 = sc.faults.onset, sc.timing.t_end, sc.timing.steady_start
     wanted = list(system.residuals)
-    outcomes: dict[str, RunOutcomes] = {}
-    per_block = max(1, _BLOCK_CASE_RUNS // len(runs))
+    parts: dict[str, list[RunOutcomes]] = {c.label: [] for c in cases}
     dt = None
-    for b in range(0, len(cases), per_block):
-        block = cases[b : b + per_block]
+    blocks = _run_blocks(runs, session.bank.chunk_runs, len(cases))
+    for block in blocks:
         t0 = time.perf_counter()
-        sets = session.compute([Request(sc, c, runs, estimators, residuals=wanted) for c in block])
+        sets = _compute(
+            session, [Request(sc, c, block, estimators, residuals=wanted) for c in cases], pool
+        )
         timings["residuals"] += time.perf_counter() - t0
         t0 = time.perf_counter()
-        for i, case in enumerate(block):
+        for i, case in enumerate(cases):
             sig = sets[i]
             dt = sig.dt
             # W = [onset, t_end): the same samples as ehafdi roc's per-run window
@@ -218,20 +269,23 @@ def _evaluate_runs(
             # decisions in W read samples from W's start minus the warm-up (trailing windows)
             lo = max(0, min(window.start, steady.start) - system.warmup(sig.rate))
             data = {name: sig[name][:, lo:] for name in wanted}
-            outcomes[case.label] = mode_outcomes(
-                system,
-                data,
-                fault=case.fault,
-                window=window,
-                steady=steady,
-                rate=sig.rate,
-                persistence=persistence,
-                offset=lo,
+            parts[case.label].append(
+                mode_outcomes(
+                    system,
+                    data,
+                    fault=case.fault,
+                    window=window,
+                    steady=steady,
+                    rate=sig.rate,
+                    persistence=persistence,
+                    offset=lo,
+                )
             )
             sets[i] = None  # release this case's residuals before the next one
         timings["evaluation"] += time.perf_counter() - t0
-        session.progress("evaluate", min(b + per_block, len(cases)), len(cases))
+        session.progress("evaluate", block.stop - runs.start, len(runs))
     t0 = time.perf_counter()
+    outcomes = {label: RunOutcomes.concatenate(p) for label, p in parts.items()}
     results = [
         mode_result(
             c.label, c.fault, c.magnitude, outcomes[c.label], system.columns, dt, level=level
@@ -306,35 +360,43 @@ def evaluate_study(
     registry = session.registry
     classes = registry.for_residuals(system.residuals)
     estimators = [cls(sc) for cls in classes]
+    if options.also_in_sample and design is None:
+        raise ConfigError(
+            f"also_in_sample: {system.path or system.name} states no design runs "
+            "(a [design] table with runs_from and runs)",
+            param="also_in_sample",
+        )
     timings = {"residuals": 0.0, "evaluation": 0.0}
-    held = _evaluate_runs(
-        session,
-        system,
-        cases,
-        range(start, start + runs),
-        estimators,
-        persistence,
-        options.level,
-        timings,
-    )
-    ins = None
-    if options.also_in_sample:
-        if design is None:
-            raise ConfigError(
-                f"also_in_sample: {system.path or system.name} states no design runs "
-                "(a [design] table with runs_from and runs)",
-                param="also_in_sample",
-            )
-        ins = _evaluate_runs(
+    # local jobs: one pool for every block of runs (a session's own executor serves as it is)
+    pool = _HeldPool(session.jobs) if session.executor() is None and session.jobs != 1 else None
+    try:
+        held = _evaluate_runs(
             session,
             system,
             cases,
-            range(design.runs_from, design.stop),
+            range(start, start + runs),
             estimators,
             persistence,
             options.level,
             timings,
+            pool,
         )
+        ins = None
+        if options.also_in_sample:
+            ins = _evaluate_runs(
+                session,
+                system,
+                cases,
+                range(design.runs_from, design.stop),
+                estimators,
+                persistence,
+                options.level,
+                timings,
+                pool,
+            )
+    finally:
+        if pool is not None:
+            pool.shutdown()
     fp = sc.fingerprint()
     return EvaluateStudy(
         system=system,

@@ -139,3 +139,20 @@ def test_rank_starts_at_the_smallest_reachable_magnitude():
     assert [k.tolist() for k in keys] == [[0.98, 1.0], [0.05, 0.99]]
     keys, focus = _rank_arrays(cases, pd, ("F2", "F4"), np.array([False, False]))
     assert focus == "F2=+2/F4=+40"  # nothing reachable: the largest rank
+
+
+def test_blocks_of_runs_do_not_change_the_figures(session, designed, monkeypatch):
+    # evaluate_study reads (and computes) the runs block by block over all cases; a split into
+    # blocks of one 8-run chunk, starting off a chunk boundary, gives the figures of one block
+    import ehafdi.study.evaluate as ev
+
+    sy = designed.system
+    faults = (FaultCase("F1", 0.11), FaultCase("F4", 100.0))
+    opts = EvaluateOptions(faults=faults, runs=RUNS, runs_from=10_003)
+    whole = evaluate_study(session, sy, opts).held_out.as_dict()
+    assert len(ev._run_blocks(range(10_003, 10_003 + RUNS), 8, 3)) == 1
+    monkeypatch.setattr(ev, "_BLOCK_CASE_RUNS", 1)
+    blocks = ev._run_blocks(range(10_003, 10_003 + RUNS), 8, 3)
+    # the first block runs to the second chunk boundary (no chunk is split between blocks)
+    assert [(b.start, b.stop) for b in blocks] == [(10_003, 10_016), (10_016, 10_019)]
+    assert evaluate_study(session, sy, opts).held_out.as_dict() == whole
