@@ -66,6 +66,82 @@ def split_bank_time() -> dict[str, float]:
     return {"plant_cpu_s_per_run": plant, "estimators_cpu_s_per_run": est}
 
 
+def profile_chunk(n_runs: int = 8) -> dict[str, float]:
+    """One bank chunk of NF + the 25 Table 1 cases with E1-E3, in this process (compiled first).
+
+    CPU seconds of (a) the tasks as the bank grouped them before (one per plant simulation: NF
+    with the sensor biases, then each F4 and F5 case alone) and (b) one task for every case (the
+    plant's and the filters' pre-onset prefix once), the plant alone both ways, and writing the
+    chunks to a bank store; the bits of (a) and (b) are compared.
+    """
+    import numpy as np
+
+    from ehafdi.bank import effective_case
+    from ehafdi.bank.cache import ChunkStore
+    from ehafdi.bank.compute import compute_chunks
+    from ehafdi.estimators.registry import load_registry
+    from ehafdi.plant import simulate, simulate_branches
+    from ehafdi.plant.sensors import plant_case
+    from ehafdi.scenario import NF, Scenario
+    from ehafdi.study.evaluate import table1_cases
+
+    sc = Scenario()
+    reg = load_registry()
+    ests = [reg.get(n)(sc) for n in ("E1", "E2", "E3")]
+    runs = tuple(range(10_000, 10_000 + n_runs))
+    parts: dict = {}
+    for case in (NF, *table1_cases()):
+        for e in ests:  # as the bank asks: an estimator blind to the fault reuses NF's entry
+            parts.setdefault(effective_case(case, e), []).append(e)
+    parts = {c: tuple(dict.fromkeys(es)) for c, es in parts.items()}
+    groups: dict = {}
+    for c, es in parts.items():
+        groups.setdefault(plant_case(c), []).append((c, es))
+    plants = list(groups)
+    compute_chunks(sc, runs[:1], ((NF, tuple(ests)),))  # compile or load numba's kernels
+    t = time.process_time()
+    old = {}
+    for group in groups.values():
+        for (c, _), res in zip(group, compute_chunks(sc, runs, tuple(group)), strict=True):
+            old[c] = res
+    t_old = time.process_time() - t
+    t = time.process_time()
+    new = dict(zip(parts, compute_chunks(sc, runs, tuple(parts.items())), strict=True))
+    t_new = time.process_time() - t
+    for c in parts:
+        for (_, a, _, _), (_, b, _, _) in zip(old[c], new[c], strict=True):
+            if not np.array_equal(a.view(np.uint64), b.view(np.uint64)):
+                raise SystemExit(f"profile_chunk: {c.label}: one task and separate tasks differ")
+    t = time.process_time()
+    for c in plants:
+        simulate(sc, c, runs=runs)
+    p_old = time.process_time() - t
+    t = time.process_time()
+    simulate_branches(sc, plants, runs=runs)
+    p_new = time.process_time() - t
+    with tempfile.TemporaryDirectory() as tmp:
+        store = ChunkStore(Path(tmp))
+        t0, t = time.perf_counter(), time.process_time()
+        for c, res in new.items():
+            for e, (names, values, dt, t0_) in zip(parts[c], res, strict=True):
+                store.write_chunk(f"{c.label}-{e.name}", 0, values, names, dt, t0_, runs)
+        w_cpu, w_wall = time.process_time() - t, time.perf_counter() - t0
+        nbytes = sum(v.nbytes for res in new.values() for _, v, _, _ in res)
+    case_runs = (1 + len(table1_cases())) * n_runs
+    return {
+        "case_runs": case_runs,
+        "entries": sum(len(es) for es in parts.values()),
+        "separate_tasks_cpu_s": t_old,
+        "one_task_cpu_s": t_new,
+        "plant_separate_cpu_s": p_old,
+        "plant_branched_cpu_s": p_new,
+        "plant_sims": len(plants),
+        "write_cpu_s": w_cpu,
+        "write_wall_s": w_wall,
+        "write_bytes": nbytes,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--system", default="hypotheses/systems/paper.toml")
@@ -75,6 +151,8 @@ def main() -> None:
     ap.add_argument("--skip-cold", action="store_true")
     ap.add_argument("--skip-design", action="store_true")
     ap.add_argument("--skip-split", action="store_true")
+    ap.add_argument("--skip-profile", action="store_true", help="skip the one-chunk profile")
+    ap.add_argument("--only-profile", action="store_true", help="only the one-chunk profile")
     ap.add_argument(
         "--bank", default=None, help="reuse this bank directory for the warm runs (no cold run)"
     )
@@ -86,6 +164,9 @@ def main() -> None:
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"python {sys.version.split()[0]}, load average at start {' '.join(load)}"
     )
+    if a.only_profile:
+        a.skip_cold = a.skip_design = a.skip_split = True
+        a.warm = 0
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ)
         env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba")
@@ -122,6 +203,24 @@ def main() -> None:
                     f"design --hyp (paper's four) {label}: {wall:.1f} s wall, {cpu:.1f} s CPU; "
                     f"ROC studies {t['roc']:.1f} s"
                 )
+    if not a.skip_profile:
+        p = profile_chunk()
+        n = p["case_runs"]
+        est = p["one_task_cpu_s"] - p["plant_branched_cpu_s"]
+        print(
+            f"one bank chunk (8 runs × NF + 25 cases = {n} case-runs, E1-E3 where the case "
+            f"needs them, {p['entries']} entries), in-process CPU:\n"
+            f"  one task per plant simulation (before): {p['separate_tasks_cpu_s']:.2f} s "
+            f"({1000 * p['separate_tasks_cpu_s'] / n:.1f} ms per case-run)\n"
+            f"  one task, prefix shared (now):          {p['one_task_cpu_s']:.2f} s "
+            f"({1000 * p['one_task_cpu_s'] / n:.1f} ms per case-run), ratio "
+            f"{p['separate_tasks_cpu_s'] / p['one_task_cpu_s']:.2f}, same bits\n"
+            f"  of which plant: {p['plant_branched_cpu_s']:.2f} s branched vs "
+            f"{p['plant_separate_cpu_s']:.2f} s as {p['plant_sims']} simulations; estimators "
+            f"{est:.2f} s\n"
+            f"  writing the chunks: {p['write_cpu_s']:.2f} s CPU, {p['write_wall_s']:.2f} s wall "
+            f"({p['write_bytes'] / 2**20:.0f} MiB)"
+        )
     if not a.skip_split:
         s = split_bank_time()
         tot = s["plant_cpu_s_per_run"] + s["estimators_cpu_s_per_run"]

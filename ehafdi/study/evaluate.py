@@ -12,7 +12,7 @@ from __future__ import annotations
 import itertools
 import time
 from collections.abc import Sequence
-from concurrent.futures import Executor, Future
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -138,8 +138,10 @@ class EvaluateStudy:
     estimators
         Fingerprints of the estimators that produced the residuals.
     timings
-        Seconds: ``"residuals"`` (bank: plant + estimators, or reading the cache) and
-        ``"evaluation"`` (detectors, diagnosis, outcomes, figures).
+        Seconds: ``"residuals"`` (waiting for the bank: plant + estimators, or reading the
+        cache), ``"residuals_bank"`` (the bank's own time; the next block of runs is read or
+        computed while one is evaluated, so it exceeds the wait) and ``"evaluation"``
+        (detectors, diagnosis, outcomes, figures).
     """
 
     system: System
@@ -229,6 +231,50 @@ def _run_blocks(runs: range, chunk: int, n_cases: int) -> list[range]:
     return [range(a, b) for a, b in itertools.pairwise(edges)]
 
 
+def _outcomes_of_block(
+    system: System,
+    cases: Sequence[FaultCase],
+    sets: list[Any],
+    parts: dict[str, list[RunOutcomes]],
+    persistence: int,
+    onset: float,
+    t_end: float,
+    steady0: float,
+) -> float:
+    """Each case's per-run outcomes on one block of runs, appended to ``parts[label]``; each
+    case's residuals are released (``sets[i] = None``) once used. Returns their sample period."""
+    wanted = list(system.residuals)
+    dt = 0.0
+    for i, case in enumerate(cases):
+        sig = sets[i]
+        dt = sig.dt
+        # W = [onset, t_end): the same samples as ehafdi roc's per-run window
+        window = sig.window(onset, t_end)
+        steady = sig.window(steady0, t_end)
+        if window.stop <= window.start or steady.stop <= steady.start:
+            raise ConfigError(
+                f"the evaluation window [{onset:g} s, {t_end:g} s) or the steady window "
+                f"[{steady0:g} s, {t_end:g} s) holds no residual sample"
+            )
+        # decisions in W read samples from W's start minus the warm-up (trailing windows)
+        lo = max(0, min(window.start, steady.start) - system.warmup(sig.rate))
+        data = {name: sig[name][:, lo:] for name in wanted}
+        parts[case.label].append(
+            mode_outcomes(
+                system,
+                data,
+                fault=case.fault,
+                window=window,
+                steady=steady,
+                rate=sig.rate,
+                persistence=persistence,
+                offset=lo,
+            )
+        )
+        sets[i] = None  # release this case's residuals before the next one
+    return dt
+
+
 def _evaluate_runs(
     session: Session,
     system: System,
@@ -248,42 +294,39 @@ def _evaluate_runs(
     parts: dict[str, list[RunOutcomes]] = {c.label: [] for c in cases}
     dt = None
     blocks = _run_blocks(runs, session.bank.chunk_runs, len(cases))
-    for block in blocks:
+
+    def fetch(block: range) -> tuple[list[Any], float]:
         t0 = time.perf_counter()
-        sets = _compute(
-            session, [Request(sc, c, block, estimators, residuals=wanted) for c in cases], pool
-        )
-        timings["residuals"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        for i, case in enumerate(cases):
-            sig = sets[i]
-            dt = sig.dt
-            # W = [onset, t_end): the same samples as ehafdi roc's per-run window
-            window = sig.window(onset, t_end)
-            steady = sig.window(steady0, t_end)
-            if window.stop <= window.start or steady.stop <= steady.start:
-                raise ConfigError(
-                    f"the evaluation window [{onset:g} s, {t_end:g} s) or the steady window "
-                    f"[{steady0:g} s, {t_end:g} s) holds no residual sample"
+        reqs = [Request(sc, c, block, estimators, residuals=wanted) for c in cases]
+        return _compute(session, reqs, pool), time.perf_counter() - t0
+
+    # the next block is read (or computed) in a thread while this one is evaluated: reading
+    # and checksumming a chunk release the GIL, and one bank call runs at a time
+    with ThreadPoolExecutor(1, thread_name_prefix="ehafdi-evaluate") as reader:
+        ahead = reader.submit(fetch, blocks[0])
+        try:
+            for b, block in enumerate(blocks):
+                t0 = time.perf_counter()
+                sets, t_read = ahead.result()
+                if b + 1 < len(blocks):
+                    ahead = reader.submit(fetch, blocks[b + 1])
+                # the wait for this block's residuals; the bank's own time is t_read
+                timings["residuals"] += time.perf_counter() - t0
+                timings["residuals_bank"] += t_read
+                t0 = time.perf_counter()
+                dt = _outcomes_of_block(
+                    system, cases, sets, parts, persistence, onset, t_end, steady0
                 )
-            # decisions in W read samples from W's start minus the warm-up (trailing windows)
-            lo = max(0, min(window.start, steady.start) - system.warmup(sig.rate))
-            data = {name: sig[name][:, lo:] for name in wanted}
-            parts[case.label].append(
-                mode_outcomes(
-                    system,
-                    data,
-                    fault=case.fault,
-                    window=window,
-                    steady=steady,
-                    rate=sig.rate,
-                    persistence=persistence,
-                    offset=lo,
-                )
-            )
-            sets[i] = None  # release this case's residuals before the next one
-        timings["evaluation"] += time.perf_counter() - t0
-        session.progress("evaluate", block.stop - runs.start, len(runs))
+                timings["evaluation"] += time.perf_counter() - t0
+                session.progress("evaluate", block.stop - runs.start, len(runs))
+                del sets
+        except BaseException:
+            # stop a block in flight (chunks already written are kept) before the reader is
+            # joined: a block being computed would otherwise hold the error back for minutes
+            ahead.cancel()
+            if pool is not None:
+                pool.shutdown(wait=False, cancel_futures=True)
+            raise
     t0 = time.perf_counter()
     outcomes = {label: RunOutcomes.concatenate(p) for label, p in parts.items()}
     results = [
@@ -366,7 +409,7 @@ def evaluate_study(
             "(a [design] table with runs_from and runs)",
             param="also_in_sample",
         )
-    timings = {"residuals": 0.0, "evaluation": 0.0}
+    timings = {"residuals": 0.0, "residuals_bank": 0.0, "evaluation": 0.0}
     # local jobs: one pool for every block of runs (a session's own executor serves as it is)
     pool = _HeldPool(session.jobs) if session.executor() is None and session.jobs != 1 else None
     try:

@@ -156,3 +156,25 @@ def test_blocks_of_runs_do_not_change_the_figures(session, designed, monkeypatch
     # the first block runs to the second chunk boundary (no chunk is split between blocks)
     assert [(b.start, b.stop) for b in blocks] == [(10_003, 10_016), (10_016, 10_019)]
     assert evaluate_study(session, sy, opts).held_out.as_dict() == whole
+
+
+def test_an_error_in_a_block_read_ahead_reaches_the_caller(session, designed, monkeypatch):
+    # the next block is read in a thread while one is evaluated: its error must come out of
+    # evaluate_study as it is (and nothing hangs on the reader)
+    import ehafdi.study.evaluate as ev
+
+    calls = []
+    real = ev._compute
+
+    def failing(session_, requests, pool):
+        calls.append(requests[0].runs)
+        if len(calls) == 2:
+            raise ev.ConfigError("block two failed")
+        return real(session_, requests, pool)
+
+    monkeypatch.setattr(ev, "_BLOCK_CASE_RUNS", 1)
+    monkeypatch.setattr(ev, "_compute", failing)
+    opts = EvaluateOptions(faults=(FaultCase("F1", 0.11),), runs=RUNS, runs_from=10_000)
+    with pytest.raises(ev.ConfigError, match="block two failed"):
+        evaluate_study(session, designed.system, opts)
+    assert calls == [range(10_000, 10_008), range(10_008, 10_016)]
