@@ -269,6 +269,9 @@ def _outcomes_of_block(
                 rate=sig.rate,
                 persistence=persistence,
                 offset=lo,
+                # one thread: the reader fills the next block on the other core meanwhile (and
+                # a pool per hypothesis call costs more CPU than it saves on blocks this size)
+                threads=1,
             )
         )
         sets[i] = None  # release this case's residuals before the next one
