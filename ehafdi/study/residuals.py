@@ -136,6 +136,11 @@ class ResidualStudy:
         }
 
 
+def _shown(value: str) -> str:
+    """``value`` as typed, or quoted when it holds a character that would break a one-line error."""
+    return value if value.isprintable() else repr(value)
+
+
 def _json_float(v: Any) -> Any:
     if isinstance(v, float) and not math.isfinite(v):
         return None
@@ -306,20 +311,20 @@ def estimator_configs(
             est, _, preset = (v.strip() for v in item.partition("="))
             if est not in classes:
                 raise ConfigError(
-                    f"presets {item!r}: estimator {est!r} is not run; running {list(classes)}",
+                    f"presets {_shown(item)}: estimator {est!r} is not run; running {list(classes)}",
                     param="presets",
                 )
             try:
                 classes[est].Config.preset(preset)
             except ConfigError as exc:
-                raise ConfigError(f"presets {item!r}: {exc}", param="presets") from None
+                raise ConfigError(f"presets {_shown(item)}: {exc}", param="presets") from None
             chosen[est] = preset
         else:
             preset = item.strip()
             having = [n for n, c in classes.items() if preset in getattr(c.Config, "PRESETS", {})]
             if not having:
                 raise ConfigError(
-                    f"presets {item!r}: no estimator among {list(classes)} has a preset {preset!r}",
+                    f"presets {_shown(item)}: no estimator among {list(classes)} has a preset {preset!r}",
                     param="presets",
                 )
             chosen.update(dict.fromkeys(having, preset))
@@ -329,17 +334,17 @@ def estimator_configs(
         est, dot, field = key.strip().partition(".")
         if not (eq and dot and est and field):
             raise ConfigError(
-                f"sets {item!r}: expected NAME.FIELD=VALUE such as E1.tau_K=10", param="sets"
+                f"sets {_shown(item)}: expected NAME.FIELD=VALUE such as E1.tau_K=10", param="sets"
             )
         if est not in classes:
             raise ConfigError(
-                f"sets {item!r}: estimator {est!r} is not run; running {list(classes)}",
+                f"sets {_shown(item)}: estimator {est!r} is not run; running {list(classes)}",
                 param="sets",
             )
         fields = {f.name: f for f in dataclasses.fields(classes[est].Config)}
         if field not in fields:
             raise ConfigError(
-                f"sets {item!r}: {est} has no setting {field!r}; settings: {', '.join(fields)}",
+                f"sets {_shown(item)}: {est} has no setting {field!r}; settings: {', '.join(fields)}",
                 param="sets",
             )
         default = getattr(classes[est].Config(), field)
