@@ -336,6 +336,7 @@ class ResidualBank:
         self._memo: dict[tuple[str, int], np.ndarray] | None = None
         self._entries: dict[str, tuple[Entry | None, set[int]]] = {}
         self._layouts: dict[str, tuple[Layout | None, dict[str, Any]]] = {}
+        self._scope: set[int] | None = None  # the chunks of the call in progress
         self._twins: dict[str, str] = {}  # a fault entry's key → its NF twin's
         self._workers_write = False
         self._waiting: set[tuple[str, int]] = set()  # (key, chunk) another builder holds
@@ -397,6 +398,7 @@ class ResidualBank:
         self._memo, self._entries, self._waiting, self._blocks = {}, {}, set(), {}
         try:
             plans = [self._plan(req) for req in requests]
+            self._scope = self._chunks_of(plans)
             tasks = self._missing(plans, fill=True)
             self.last_runs_computed = sum(t.case_runs for t in tasks)
             if tasks:
@@ -424,15 +426,21 @@ class ResidualBank:
                     self.last_prune = self.store.prune(max_bytes=self.max_bytes, keep=used)
             return out
         finally:
-            self._memo, self._entries, self._blocks = None, {}, {}
+            self._memo, self._entries, self._blocks, self._scope = None, {}, {}, None
 
     def missing_runs(self, requests: Sequence[Request]) -> int:
         """How many case-runs (whole chunks) the requests would compute; 0 when all cached."""
         self._entries = {}
         try:
-            return sum(t.case_runs for t in self._missing([self._plan(r) for r in requests]))
+            plans = [self._plan(r) for r in requests]
+            self._scope = self._chunks_of(plans)
+            return sum(t.case_runs for t in self._missing(plans))
         finally:
-            self._entries = {}
+            self._entries, self._scope = {}, None
+
+    def _chunks_of(self, plans: list[dict[str, Any]]) -> set[int]:
+        """Every chunk the plans' runs fall in: the only chunks a call checks on disk."""
+        return {r // self.chunk_runs for plan in plans for r in plan["runs"]}
 
     def entry_url(self, scenario: Scenario, case: FaultCase, estimator: Estimator) -> str:
         """Where the entry of ``estimator`` under ``case`` lives: what ``xarray.open_zarr`` takes."""
@@ -606,10 +614,10 @@ class ResidualBank:
         elif create:
             entry = self.store.create_entry(key, layout, attrs)
             old = self._entries.get(key)
-            got = (entry, old[1] if old else entry.present())
+            got = (entry, old[1] if old else entry.present(self._scope))
         else:
             entry = self.store.open_entry(key, layout, attrs)
-            got = (entry, entry.present() if entry is not None else set())
+            got = (entry, entry.present(self._scope) if entry is not None else set())
         entry = got[0]
         if entry is not None and key in self._twins:
             entry.nf, entry.nf_present = self._entry(self._twins[key])

@@ -49,7 +49,7 @@ import math
 import os
 import socket
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -932,8 +932,12 @@ class Entry:
             res.append(bytes(v))
         return res
 
-    def present(self) -> set[int]:
-        """The chunks whose run marker, block flags and every own residual chunk are on disk."""
+    def present(self, only: Iterable[int] | None = None) -> set[int]:
+        """The chunks whose run marker, block flags and every own residual chunk are on disk.
+
+        ``only`` limits the check to those chunks (a bank call's: a warm read of a few chunks
+        of a large entry then lists only their folders, not the whole entry's).
+        """
         lay, st = self.layout, self.store
         n_chunks = self.n_runs // lay.chunk_runs
         if n_chunks == 0:
@@ -944,11 +948,20 @@ class Entry:
                 tail = p.rstrip("/").rsplit("/", 1)[-1]
                 if tail.isdigit() and int(tail) < n_chunks:
                     marked.add(int(tail))
+        if only is not None:
+            marked &= set(only)
         if not marked:
             return set()
         files: dict[int, set[tuple[int, int]]] = {}
         base = st._p(self.key, "residuals", "c") + "/"
-        if st.local:  # os.walk: fsspec's find stats every file
+        if st.local and only is not None:  # the marked chunks' folders only
+            found = [
+                os.path.join(d, f)[len(base) :]
+                for c in sorted(marked)
+                for d, _, fs in os.walk(base + str(c))
+                for f in fs
+            ]
+        elif st.local:  # os.walk: fsspec's find stats every file
             found = [os.path.join(d, f)[len(base) :] for d, _, fs in os.walk(base) for f in fs]
         else:
             found = []

@@ -10,6 +10,7 @@ outcomes (:mod:`ehafdi.system`) and returns the §4 figures as an :class:`Evalua
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from collections.abc import Sequence
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
@@ -220,6 +221,16 @@ def _compute(session: Session, requests: list[Any], pool: _HeldPool | None) -> l
     return session.bank.residuals_many(requests, executor=pool, progress=session.progress)
 
 
+def read_from(system: System, scenario: Any) -> int:
+    """The first residual sample the evaluation needs: the earlier of the onset and the steady
+    window's start, less the detectors' warm-up and a two-sample margin (the residuals' first
+    sample may lie at t = 0 or one period later). The run's samples before it are never read:
+    about half of every run in the default scenario."""
+    rate = scenario.timing.output_rate
+    first = min(scenario.faults.onset, scenario.timing.steady_start)
+    return max(0, math.floor(first * rate) - system.warmup(rate) - 2)
+
+
 def _run_blocks(runs: range, chunk: int, n_cases: int) -> list[range]:
     """``runs`` cut at the bank's chunk boundaries into blocks of about
     :data:`_BLOCK_CASE_RUNS` case-runs over all ``n_cases`` cases: each block's missing chunks
@@ -240,17 +251,21 @@ def _outcomes_of_block(
     onset: float,
     t_end: float,
     steady0: float,
+    cut: int = 0,
 ) -> float:
     """Each case's per-run outcomes on one block of runs, appended to ``parts[label]``; each
     case's residuals are released (``sets[i] = None``) once used. Returns their sample period."""
     wanted = list(system.residuals)
     dt = 0.0
     for i, case in enumerate(cases):
-        sig = sets[i]
+        sig = sets[i]  # its samples from ``cut`` on (the bank read only those)
         dt = sig.dt
-        # W = [onset, t_end): the same samples as ehafdi roc's per-run window
-        window = sig.window(onset, t_end)
-        steady = sig.window(steady0, t_end)
+        # W = [onset, t_end): the same samples as ehafdi roc's per-run window; indices made
+        # absolute (sample 0 = the run's first), as if the whole run had been read
+        window, steady = (
+            slice(w.start + cut, w.stop + cut)
+            for w in (sig.window(onset, t_end), sig.window(steady0, t_end))
+        )
         if window.stop <= window.start or steady.stop <= steady.start:
             raise ConfigError(
                 f"the evaluation window [{onset:g} s, {t_end:g} s) or the steady window "
@@ -258,7 +273,9 @@ def _outcomes_of_block(
             )
         # decisions in W read samples from W's start minus the warm-up (trailing windows)
         lo = max(0, min(window.start, steady.start) - system.warmup(sig.rate))
-        data = {name: sig[name][:, lo:] for name in wanted}
+        if lo < cut:  # read_from() leaves a margin; reaching this would be a bug
+            raise RuntimeError(f"residuals read from sample {cut}, but sample {lo} is needed")
+        data = {name: sig[name][:, lo - cut :] for name in wanted}
         parts[case.label].append(
             mode_outcomes(
                 system,
@@ -297,10 +314,14 @@ def _evaluate_runs(
     parts: dict[str, list[RunOutcomes]] = {c.label: [] for c in cases}
     dt = None
     blocks = _run_blocks(runs, session.bank.chunk_runs, len(cases))
+    cut = read_from(system, sc)
 
     def fetch(block: range) -> tuple[list[Any], float]:
         t0 = time.perf_counter()
-        reqs = [Request(sc, c, block, estimators, residuals=wanted) for c in cases]
+        reqs = [
+            Request(sc, c, block, estimators, residuals=wanted, samples=slice(cut, None))
+            for c in cases
+        ]
         return _compute(session, reqs, pool), time.perf_counter() - t0
 
     # the next block is read (or computed) in a thread while this one is evaluated: reading
@@ -318,7 +339,7 @@ def _evaluate_runs(
                 timings["residuals_bank"] += t_read
                 t0 = time.perf_counter()
                 dt = _outcomes_of_block(
-                    system, cases, sets, parts, persistence, onset, t_end, steady0
+                    system, cases, sets, parts, persistence, onset, t_end, steady0, cut
                 )
                 timings["evaluation"] += time.perf_counter() - t0
                 session.progress("evaluate", block.stop - runs.start, len(runs))

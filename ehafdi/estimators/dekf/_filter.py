@@ -18,9 +18,11 @@ No ``fastmath``: every number here feeds a threshold decision. Call through
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 from numba import njit, types
+from numba.core.errors import NumbaIRAssumptionWarning
 from numba.extending import overload
 
 from ehafdi.errors import ConfigError
@@ -51,6 +53,14 @@ from ehafdi.estimators.dekf._simd import (
     vsqrt,
 )
 from ehafdi.estimators.dekf.model import DekfModel
+
+# numba's IR inliner, inlining call_fj/call_aux into the filter, trips a pedantic scope check
+# ("variable '_ov_sel…' is not in scope") that it asks users to report; the compiled code is
+# unaffected (tests/estimators/test_dekf_reference.py: E1-E3 bit for bit), and a first compile
+# would otherwise print pages of it. Only that message is silenced.
+warnings.filterwarnings(
+    "ignore", message=r"variable '.*' is not in scope", category=NumbaIRAssumptionWarning
+)
 
 MODE_DUAL, MODE_DUAL_STATIC, MODE_JOINT = 0, 1, 2
 
