@@ -76,9 +76,10 @@ def profile_chunk(n_runs: int = 8) -> dict[str, float]:
     """
     import numpy as np
 
-    from ehafdi.bank import effective_case
-    from ehafdi.bank.cache import ChunkStore
+    from ehafdi.bank import DEFAULT_STORAGE, effective_case
+    from ehafdi.bank.bank import DEFAULT_SAMPLE_CHUNK
     from ehafdi.bank.compute import compute_chunks
+    from ehafdi.bank.store import Layout, ZarrStore
     from ehafdi.estimators.registry import load_registry
     from ehafdi.plant import simulate, simulate_branches
     from ehafdi.plant.sensors import plant_case
@@ -120,11 +121,19 @@ def profile_chunk(n_runs: int = 8) -> dict[str, float]:
     simulate_branches(sc, plants, runs=runs)
     p_new = time.process_time() - t
     with tempfile.TemporaryDirectory() as tmp:
-        store = ChunkStore(Path(tmp))
+        # the bank's own store and storage dtype (NF-prefix sharing left out: an upper bound)
+        store = ZarrStore(Path(tmp))
         t0, t = time.perf_counter(), time.process_time()
         for c, res in new.items():
             for e, (names, values, dt, t0_) in zip(parts[c], res, strict=True):
-                store.write_chunk(f"{c.label}-{e.name}", 0, values, names, dt, t0_, runs)
+                n = values.shape[2]
+                lay = Layout(
+                    tuple(names), tuple(e.unit_of(r) for r in names), n, dt, t0_,
+                    DEFAULT_STORAGE, len(runs), min(DEFAULT_SAMPLE_CHUNK, n),
+                )  # fmt: skip
+                entry = store.create_entry(f"{c.label}-{e.name}", lay, {})
+                chunk = runs[0] // len(runs)
+                entry.write(chunk, np.ascontiguousarray(values, dtype=DEFAULT_STORAGE), runs)
         w_cpu, w_wall = time.process_time() - t, time.perf_counter() - t0
         nbytes = sum(v.nbytes for res in new.values() for _, v, _, _ in res)
     case_runs = (1 + len(table1_cases())) * n_runs
