@@ -233,16 +233,7 @@ def simulate(
     Run r's reference, sensor noise and process noise come from
     ``SeedSequence([seed, r, stream])`` and do not depend on the fault, the batch or the threads.
     """
-    if not isinstance(scenario, Scenario):
-        raise ConfigError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
-    validate_scenario(scenario)
-    if not isinstance(fault, FaultCase):
-        raise ConfigError(f"fault: expected a FaultCase, got {fault!r}")
-    validate_fault(fault, scenario)
-    idx = _run_indices(runs)
-    if isinstance(block, bool) or not isinstance(block, int) or not 1 <= block <= 256:
-        raise ConfigError(f"block = {block!r}: expected an integer in 1..256")
-    n_out, decim, steps_per_hold = timing_grid(scenario)
+    idx, (n_out, decim, steps_per_hold) = _checked(scenario, [fault], runs, block)
     R = len(idx)
     need = (
         R
@@ -257,6 +248,24 @@ def simulate(
             f"runs = {R}: {R} runs of {n_out} samples need about {need / 2**30:.1f} GiB; "
             "expected fewer runs per call (simulate them in chunks)"
         ) from None
+
+
+def _checked(
+    scenario: object, faults: Sequence[object], runs: object, block: object
+) -> tuple[tuple[int, ...], tuple[int, int, int]]:
+    """The checks :func:`simulate` and :func:`simulate_branches` share: the scenario, each
+    fault case, the runs and the block size; returns the run indices and the timing grid."""
+    if not isinstance(scenario, Scenario):
+        raise ConfigError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
+    validate_scenario(scenario)
+    for fault in faults:
+        if not isinstance(fault, FaultCase):
+            raise ConfigError(f"fault: expected a FaultCase, got {fault!r}")
+        validate_fault(fault, scenario)
+    idx = _run_indices(runs)
+    if isinstance(block, bool) or not isinstance(block, int) or not 1 <= block <= 256:
+        raise ConfigError(f"block = {block!r}: expected an integer in 1..256")
+    return idx, timing_grid(scenario)
 
 
 def _simulate(
@@ -435,20 +444,10 @@ def simulate_branches(
     list of Simulation
         One per case of ``faults``, in that order.
     """
-    if not isinstance(scenario, Scenario):
-        raise ConfigError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
-    validate_scenario(scenario)
     faults = list(faults)
     if not faults:
         raise ConfigError("faults: expected at least one fault case")
-    for fault in faults:
-        if not isinstance(fault, FaultCase):
-            raise ConfigError(f"fault: expected a FaultCase, got {fault!r}")
-        validate_fault(fault, scenario)
-    idx = _run_indices(runs)
-    if isinstance(block, bool) or not isinstance(block, int) or not 1 <= block <= 256:
-        raise ConfigError(f"block = {block!r}: expected an integer in 1..256")
-    n_out, decim, steps_per_hold = timing_grid(scenario)
+    idx, (n_out, decim, steps_per_hold) = _checked(scenario, faults, runs, block)
     run = _Runs(scenario, idx, threads, block, n_out, decim, steps_per_hold)
     k_b = branch_sample(scenario)
     shared = [f for f in faults if f.fault is None or FAULTS[f.fault].kind != "bias"]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
 import time
 
 import numpy as np
@@ -11,28 +10,12 @@ import pytest
 from bank_fakes import CurrentResidual, PosResidual, markers, short_scenario
 
 from ehafdi.bank import Request, ResidualBank
-from ehafdi.cli.app import main
 from ehafdi.scenario import NF, FaultCase
 
 
 @pytest.fixture
 def sc():
     return short_scenario()
-
-
-@pytest.fixture
-def cli(monkeypatch, capsys):
-    def run(*args: str) -> tuple[int, str, str]:
-        monkeypatch.setattr(sys, "argv", ["ehafdi", *args])
-        code = 0
-        try:
-            main()
-        except SystemExit as exc:
-            code = exc.code or 0
-        out, err = capsys.readouterr()
-        return code, out, err
-
-    return run
 
 
 def _three_entries(root, sc):

@@ -8,8 +8,6 @@ from collections.abc import Callable
 
 import pytest
 
-from ehafdi.cli.app import main
-
 # the console script's entry point, for a real process with this interpreter
 ENTRY = "from ehafdi.cli.app import main; main()"
 
@@ -19,26 +17,6 @@ def _bank_in_tmp(tmp_path_factory, monkeypatch):
     """Every command's residual bank in one temporary folder of this test session, never the
     user's cache (``ehafdi residuals`` reads its runs through the bank too)."""
     monkeypatch.setenv("EHAFDI_CACHE", str(tmp_path_factory.getbasetemp() / "bank"))
-
-
-@pytest.fixture
-def cli(monkeypatch, capsys) -> Callable[..., tuple[int, str, str]]:
-    """``cli(*args)``: run ``ehafdi *args`` in-process through ``main()``.
-
-    Returns (exit code, stdout, stderr); a run that ends without ``SystemExit`` counts as exit 0.
-    """
-
-    def run(*args: str) -> tuple[int, str, str]:
-        monkeypatch.setattr(sys, "argv", ["ehafdi", *args])
-        code = 0
-        try:
-            main()
-        except SystemExit as exc:
-            code = exc.code or 0
-        out, err = capsys.readouterr()
-        return code, out, err
-
-    return run
 
 
 @pytest.fixture
