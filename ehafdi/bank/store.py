@@ -48,6 +48,7 @@ import logging
 import math
 import os
 import socket
+import threading
 import time
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -458,6 +459,30 @@ class ZarrStore:
     def _p(self, *parts: str) -> str:
         return "/".join([self.base, *parts])
 
+    def put(self, rel: str, data: bytes) -> None:
+        """Write the file ``rel`` (relative to ``bank-v2``) whole: a local one through a
+        temporary name in its folder and a rename (a reader or a killed writer never sees part
+        of it); a URL's by one ``pipe_file`` (object stores write an object whole)."""
+        path = self._p(rel)
+        if not self.local:
+            self.fs.pipe_file(path, data)
+            return
+        folder = os.path.dirname(path)
+        tmp = f"{path}.{os.getpid()}.{threading.get_ident()}.partial"
+        try:
+            f = open(tmp, "wb")
+        except FileNotFoundError:
+            os.makedirs(folder, exist_ok=True)
+            f = open(tmp, "wb")
+        try:
+            with f:
+                f.write(data)
+            os.replace(tmp, path)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+
     @property
     def zstore(self) -> Any:
         """The Zarr store rooted at ``bank-v2`` (made on first use)."""
@@ -837,12 +862,8 @@ class ZarrStore:
 
     def grow(self, entry: Entry, n_runs: int) -> Entry:
         """Make ``residuals`` and ``run`` hold at least ``n_runs`` runs (never shrinks)."""
-        import zarr
-        from zarr.core.buffer import default_buffer_prototype
-
         if entry.n_runs >= n_runs:
             return entry
-        proto = default_buffer_prototype()
         with self._grow_lock(entry.key):
             for name in (
                 ("residuals", "run", "nf_blocks") if entry.layout.twin else ("residuals", "run")
@@ -856,8 +877,7 @@ class ZarrStore:
                 if isinstance(have, int) and have >= n_runs:
                     continue
                 doc["shape"][0] = n_runs
-                data = proto.buffer.from_bytes(json.dumps(doc, indent=1).encode())
-                zarr.core.sync.sync(self.zstore.set(f"{entry.key}/{name}/zarr.json", data))
+                self.put(f"{entry.key}/{name}/zarr.json", json.dumps(doc, indent=1).encode())
         return Entry(self, entry.key, entry.layout, max(entry.n_runs, n_runs))
 
 
@@ -1115,21 +1135,57 @@ class Entry:
                     flags[b] = 1
         entry = self.store.grow(self, lo + lay.chunk_runs)
         entry.last_shared = tuple(int(b) for b in np.nonzero(flags == 1)[0])
+        # the chunk files are encoded here, by the codec chain of the validated metadata, and
+        # written whole (a local file through a temporary name): Zarr's array assignment costs
+        # about 1.8 ms of CPU per 96 KiB chunk file, this about a tenth (bench/bench_bank.py
+        # --write); tests/bank/test_hostile_chunks.py checks the bytes equal Zarr's own
+        sc, put = lay.sample_chunk, self.store.put
         try:
-            res = entry.array("residuals")
-            for b0, b1 in _runs_of([int(b) for b in np.nonzero(flags == 0)[0]]):
-                s0, s1 = b0 * lay.sample_chunk, min(b1 * lay.sample_chunk, lay.n_samples)
-                res[lo : lo + lay.chunk_runs, :, s0:s1] = values[..., s0:s1]
+            for b in np.nonzero(flags == 0)[0]:
+                s0, s1 = int(b) * sc, min((int(b) + 1) * sc, lay.n_samples)
+                for r in range(len(lay.names)):
+                    put(
+                        f"{self.key}/residuals/c/{c}/{r}/{int(b)}",
+                        _encode_chunk(values[:, r, s0:s1], lay.dtype, sc),
+                    )
             if lay.twin:
-                entry.array("nf_blocks")[lo : lo + lay.chunk_runs] = np.broadcast_to(
-                    flags, (lay.chunk_runs, lay.sample_blocks)
-                )
-            entry.array("run")[lo : lo + lay.chunk_runs] = np.arange(lo, lo + lay.chunk_runs)
+                row = np.broadcast_to(flags, (lay.chunk_runs, lay.sample_blocks))
+                put(f"{self.key}/nf_blocks/c/{c}/0", _with_crc(row.astype("<i1").tobytes()))
+            # the run marker last: a chunk with one is whole
+            marker = np.arange(lo, lo + lay.chunk_runs, dtype="<i8").tobytes()
+            put(f"{self.key}/run/c/{c}", _with_crc(marker))
         except OSError as exc:
             raise BankError(
                 f"cannot write cache entry {self.store.entry_url(self.key)}: {exc}"
             ) from None
         return entry
+
+
+def _with_crc(data: bytes) -> bytes:
+    """``data`` followed by its CRC-32C, little-endian: Zarr's ``crc32c`` codec."""
+    import crc32c
+
+    return data + crc32c.crc32c(data).to_bytes(4, "little")
+
+
+@lru_cache(maxsize=2)
+def _blosc(typesize: int) -> Any:
+    from numcodecs import Blosc
+
+    return Blosc(cname="zstd", clevel=ZSTD_LEVEL, shuffle=Blosc.BITSHUFFLE, typesize=typesize)
+
+
+def _encode_chunk(values: np.ndarray, dtype: str, sample_chunk: int) -> bytes:
+    """One ``residuals`` chunk file: ``values`` ``(chunk_runs, samples)`` at ``dtype``, padded
+    with NaN (the fill value) to ``sample_chunk`` samples as Zarr pads an edge chunk, through
+    the entry's codecs: bytes little-endian, Blosc (zstd, bit shuffle), CRC-32C."""
+    dt = np.dtype(dtype).newbyteorder("<")
+    if values.shape[1] < sample_chunk:
+        full = np.full((values.shape[0], sample_chunk), np.nan, dtype=dt)
+        full[:, : values.shape[1]] = values
+        values = full
+    data = np.ascontiguousarray(values, dtype=dt)
+    return _with_crc(bytes(_blosc(dt.itemsize).encode(data)))
 
 
 def _decode_chunk(raw: bytes, dtype: np.dtype, n: int) -> np.ndarray:

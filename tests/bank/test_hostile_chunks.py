@@ -21,6 +21,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 from bank_fakes import PosResidual, short_scenario
 
@@ -204,3 +205,51 @@ def test_the_metadata_the_store_expects_is_what_zarr_writes(twin, dtype):
 
     lay = Layout(("Rx1", "Rp1", "K1"), ("V", "-", "-"), 12000, 1e-3, 0.0, dtype, 8, 3000, twin)
     assert _expected_arrays(lay) == _zarr_expected_arrays(lay)
+
+
+@pytest.mark.parametrize("twin", [False, True])
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_the_chunk_files_the_store_writes_are_what_zarr_writes(tmp_path, twin, dtype):
+    # Entry.write encodes the chunk files itself (no Zarr on the write path); every file must be
+    # the bytes Zarr writes for the same assignment into the same arrays, the edge chunk of a
+    # run length that is not a multiple of the sample chunk included (Zarr pads it with NaN)
+    import zarr
+
+    from ehafdi.bank.store import Layout, ZarrStore
+
+    lay = Layout(("Rx1", "Rp1", "K1"), ("V", "-", "-"), 7000, 1e-3, 0.0, dtype, 8, 3000, twin)
+    rng = np.random.default_rng(5)
+    values = (rng.standard_normal((8, 3, 7000)) * 1e-3).astype(dtype)
+    values[2, 1, 100] = -0.0  # a signed zero and a NaN survive the codecs as they are
+    values[3, 0, 6999] = np.nan
+    ours = ZarrStore(tmp_path / "ours")
+    entry = ours.create_entry("k", lay, {"what": "test"})
+    entry = entry.write(1, values, range(8, 16))
+    theirs = ZarrStore(tmp_path / "zarr")
+    theirs.create_entry("k", lay, {"what": "test"})
+    group = zarr.open_group(theirs.zstore, path="k", mode="r+")
+    group["residuals"].resize((16, 3, 7000))
+    group["run"].resize((16,))
+    group["residuals"][8:16] = values
+    if twin:
+        group["nf_blocks"].resize((16, lay.sample_blocks))
+        group["nf_blocks"][8:16] = np.zeros((8, lay.sample_blocks), dtype=np.int8)
+    group["run"][8:16] = np.arange(8, 16)
+
+    def files(store):
+        root = Path(store.base) / "k"
+        return {
+            str(p.relative_to(root)): p.read_bytes()
+            for p in sorted(root.rglob("*"))
+            if p.is_file() and "/c/" in str(p.relative_to(root)).replace("\\", "/") + "/"
+            and not str(p.relative_to(root)).startswith(("residual/", "time/"))
+        }
+
+    mine, zarrs = files(ours), files(theirs)
+    assert len(mine) == 3 * 3 + 1 + twin  # 3 residuals × 3 time blocks, the marker, the flags
+    assert mine == zarrs
+    # and the store reads back what it was given, bit for bit
+    back = ours.open_entry("k", lay, {"what": "test"})
+    assert back.present() == {1}
+    got = back.read([1], [0, 1, 2], slice(0, 7000))[1]
+    assert got.tobytes() == values.tobytes()
