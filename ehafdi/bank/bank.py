@@ -688,8 +688,19 @@ class ResidualBank:
         sel, col = plan["sels"][j], plan["cols"][j]
         self._alloc(plan, lay.n_samples, lay.dt, lay.t0)
         lo, hi, _ = (plan["req"].samples or slice(None)).indices(lay.n_samples)
-        blocks = entry.read(chunks, sel, slice(lo, max(lo, hi)))
-        self._scatter(plan, col, blocks)
+        out, rows, n = plan["out"], plan["rows"], lay.chunk_runs
+        placed: set[int] = set()
+
+        def dest(c: int) -> np.ndarray | None:
+            # a chunk whose runs are consecutive rows of the output decodes straight into them
+            first = rows.get(c * n, ())
+            if first and all(rows.get(c * n + i, ()) == [first[0] + i] for i in range(n)):
+                placed.add(c)
+                return out[first[0] : first[0] + n, col : col + len(sel)]
+            return None
+
+        blocks = entry.read(chunks, sel, slice(lo, max(lo, hi)), dest=dest)
+        self._scatter(plan, col, {c: b for c, b in blocks.items() if c not in placed})
         for c in chunks:
             if c not in blocks:
                 present.discard(c)

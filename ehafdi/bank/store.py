@@ -50,7 +50,7 @@ import os
 import socket
 import threading
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -1041,13 +1041,20 @@ class Entry:
             st.fs.rm(st._p(self.key, "residuals", "c", str(c)), recursive=True)
 
     def read(
-        self, chunks: Sequence[int], residuals: Sequence[int], samples: slice
+        self,
+        chunks: Sequence[int],
+        residuals: Sequence[int],
+        samples: slice,
+        dest: Callable[[int], np.ndarray | None] | None = None,
     ) -> dict[int, np.ndarray]:
         """Chunks ``chunks`` (present ones) of the wanted residual rows and samples.
 
-        Returns chunk → array ``(chunk_runs, len(residuals), len(samples))`` in the stored
-        dtype. A chunk that fails to decode (CRC-32C, Blosc, length) is rejected and left out;
-        a twin's chunk whose shared blocks the NF entry cannot give is left out (not rejected).
+        Returns chunk → array ``(chunk_runs, len(residuals), len(samples))``: ``dest(c)`` when
+        ``dest`` gives one for chunk ``c`` (a writable array of that shape, of the stored dtype
+        or a wider float: the values are decoded straight into it, widened exactly), else a new
+        array in the stored dtype. A chunk that fails to decode (CRC-32C, Blosc, length) is
+        rejected and left out (its ``dest`` array then holds part of it); a twin's chunk whose
+        shared blocks the NF entry cannot give is left out (not rejected).
         """
         lay = self.layout
         sel = list(residuals)
@@ -1058,30 +1065,38 @@ class Entry:
         sc = lay.sample_chunk
         blocks = range(lo_s // sc, -(-hi_s // sc)) if hi_s > lo_s else range(0)
         dtype = np.dtype(lay.dtype).newbyteorder("<")
-        for c in chunks:
-            shared = self.shared.get(c, frozenset())
-            keys = [(j, r, b) for j, r in enumerate(sel) for b in blocks if b not in shared]
-            cache = self.block_cache if self.block_cache is not None else {}
-            todo = [k for k in keys if (self.key, c, k[1], k[2]) not in cache]
-            try:
-                got = dict(zip(todo, self._raw([f"residuals/c/{c}/{r}/{b}" for _, r, b in todo]),
-                               strict=True))  # fmt: skip
-                raws = [got.get(k) for k in keys]
-                block = np.empty((lay.chunk_runs, len(sel), hi_s - lo_s), dtype=lay.dtype)
-                for (j, r, b), raw in zip(keys, raws, strict=True):
-                    ck = (self.key, c, r, b)
-                    if raw is None:  # decoded earlier in this call (a block twins share)
-                        vals = cache[ck]
-                    else:
-                        vals = _decode_chunk(raw, dtype, lay.chunk_runs * sc).reshape(-1, sc)
-                        if self.block_cache is not None and b in self.cache_blocks:
-                            self.block_cache[ck] = vals
-                    a0, a1 = max(b * sc, lo_s), min((b + 1) * sc, hi_s)
-                    block[:, j, a0 - lo_s : a1 - lo_s] = vals[:, a0 - b * sc : a1 - b * sc]
-            except (ValueError, FileNotFoundError, OSError) as exc:
-                self.reject_chunk(c, f"{type(exc).__name__}: {str(exc)[:120]}")
-                continue
-            out[c] = block
+        scratch = np.empty(lay.chunk_runs * sc, dtype=dtype)  # one decode buffer per call
+        with _blosc_one_thread():
+            for c in chunks:
+                shared = self.shared.get(c, frozenset())
+                keys = [(j, r, b) for j, r in enumerate(sel) for b in blocks if b not in shared]
+                cache = self.block_cache if self.block_cache is not None else {}
+                todo = [k for k in keys if (self.key, c, k[1], k[2]) not in cache]
+                try:
+                    files = self._raw([f"residuals/c/{c}/{r}/{b}" for _, r, b in todo])
+                    got = dict(zip(todo, files, strict=True))
+                    raws = [got.get(k) for k in keys]
+                    block = dest(c) if dest is not None else None
+                    if block is None:
+                        block = np.empty((lay.chunk_runs, len(sel), hi_s - lo_s), dtype=lay.dtype)
+                    for (j, r, b), raw in zip(keys, raws, strict=True):
+                        ck = (self.key, c, r, b)
+                        if raw is None:  # decoded earlier in this call (a block twins share)
+                            vals = cache[ck]
+                        else:
+                            keep = self.block_cache is not None and b in self.cache_blocks
+                            # a kept block gets its own array; the others share one buffer
+                            vals = _decode_chunk(
+                                raw, dtype, lay.chunk_runs * sc, None if keep else scratch
+                            ).reshape(-1, sc)
+                            if keep and self.block_cache is not None:
+                                self.block_cache[ck] = vals
+                        a0, a1 = max(b * sc, lo_s), min((b + 1) * sc, hi_s)
+                        block[:, j, a0 - lo_s : a1 - lo_s] = vals[:, a0 - b * sc : a1 - b * sc]
+                except (ValueError, FileNotFoundError, OSError) as exc:
+                    self.reject_chunk(c, f"{type(exc).__name__}: {str(exc)[:120]}")
+                    continue
+                out[c] = block
         # a twin's shared blocks: the NF entry's, bit for bit (checked when they were written)
         need = {c: self.shared.get(c, frozenset()) for c in out}
         need = {c: b for c, b in need.items() if b}
@@ -1141,13 +1156,14 @@ class Entry:
         # --write); tests/bank/test_hostile_chunks.py checks the bytes equal Zarr's own
         sc, put = lay.sample_chunk, self.store.put
         try:
-            for b in np.nonzero(flags == 0)[0]:
-                s0, s1 = int(b) * sc, min((int(b) + 1) * sc, lay.n_samples)
-                for r in range(len(lay.names)):
-                    put(
-                        f"{self.key}/residuals/c/{c}/{r}/{int(b)}",
-                        _encode_chunk(values[:, r, s0:s1], lay.dtype, sc),
-                    )
+            with _blosc_one_thread():
+                for b in np.nonzero(flags == 0)[0]:
+                    s0, s1 = int(b) * sc, min((int(b) + 1) * sc, lay.n_samples)
+                    for r in range(len(lay.names)):
+                        put(
+                            f"{self.key}/residuals/c/{c}/{r}/{int(b)}",
+                            _encode_chunk(values[:, r, s0:s1], lay.dtype, sc),
+                        )
             if lay.twin:
                 row = np.broadcast_to(flags, (lay.chunk_runs, lay.sample_blocks))
                 put(f"{self.key}/nf_blocks/c/{c}/0", _with_crc(row.astype("<i1").tobytes()))
@@ -1159,6 +1175,22 @@ class Entry:
                 f"cannot write cache entry {self.store.entry_url(self.key)}: {exc}"
             ) from None
         return entry
+
+
+@contextlib.contextmanager
+def _blosc_one_thread() -> Iterator[None]:
+    """Blosc without its thread pool while the store encodes or decodes: a 96 KiB chunk codes
+    faster on one thread (decode 0.07 against 0.09 ms, 0.07 against 0.11 ms of CPU, measured
+    on these residuals) and the bank's workers already keep every core busy. The flag is
+    numcodecs' documented switch, restored on exit."""
+    from numcodecs import blosc
+
+    old = blosc.use_threads
+    blosc.use_threads = False
+    try:
+        yield
+    finally:
+        blosc.use_threads = old
 
 
 def _with_crc(data: bytes) -> bytes:
@@ -1188,25 +1220,29 @@ def _encode_chunk(values: np.ndarray, dtype: str, sample_chunk: int) -> bytes:
     return _with_crc(bytes(_blosc(dt.itemsize).encode(data)))
 
 
-def _decode_chunk(raw: bytes, dtype: np.dtype, n: int) -> np.ndarray:
+def _decode_chunk(raw: bytes, dtype: np.dtype, n: int, out: np.ndarray | None = None) -> np.ndarray:
     """One ``residuals`` chunk file decoded by this entry's codec chain (validated metadata:
     bytes little-endian, Blosc, CRC-32C), without Zarr's per-chunk machinery: the CRC-32C of
-    the encoded bytes first, then Blosc, then the length. ValueError when any fails."""
+    the encoded bytes first, then the Blosc frame's length, then Blosc, into ``out`` (``n``
+    values of ``dtype``) when given. ValueError when any fails."""
     import crc32c
-    from numcodecs import Blosc
+    from numcodecs import blosc
 
     if len(raw) < 5:
         raise ValueError(f"chunk of {len(raw)} bytes")
-    if crc32c.crc32c(raw[:-4]) != int.from_bytes(raw[-4:], "little"):
+    frame = memoryview(raw)[:-4]
+    if crc32c.crc32c(frame) != int.from_bytes(raw[-4:], "little"):
         raise ValueError("CRC-32C of the chunk")
     try:
-        data = Blosc().decode(raw[:-4])
+        nbytes, cbytes, _ = blosc._cbuffer_sizes(frame)
+        if nbytes != n * dtype.itemsize or cbytes != len(frame):
+            raise ValueError(f"a frame of {nbytes} bytes ({cbytes} encoded), expected {n} values")
+        if out is None:
+            out = np.empty(n, dtype=dtype)
+        blosc.decompress(frame, out)
     except Exception as exc:  # a Blosc frame that does not decode (RuntimeError, ValueError)
         raise ValueError(f"Blosc: {exc}") from None
-    arr = np.frombuffer(data, dtype=dtype)
-    if arr.size != n:
-        raise ValueError(f"chunk of {arr.size} values, expected {n}")
-    return arr
+    return out
 
 
 def _runs_of(sorted_chunks: Sequence[int]) -> list[tuple[int, int]]:

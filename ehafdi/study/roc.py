@@ -284,6 +284,17 @@ def _compile_sweep_meanwhile(
     return thread
 
 
+def _read_from(window: tuple[float, float], onset: float, rate: float, back: int | None) -> int:
+    """The first residual sample a study of the per-sample ``window`` and the per-run window
+    from ``onset`` reads: the earlier start less ``back`` samples of warm-up (``None``: a
+    decision depends on every earlier sample, read from 0) and a two-sample margin (the first
+    residual sample may lie at t = 0 or one period later). Indices into the residuals read
+    from it are relative to it: rates and delays are differences of indices, unchanged."""
+    if back is None:
+        return 0
+    return max(0, math.floor(min(window[0], onset) * rate) - back - 2)
+
+
 def _window_slices(
     sig: SignalSet, window: tuple[float, float], onset: float, deadline: float
 ) -> tuple[slice, slice, int]:
@@ -488,7 +499,15 @@ def roc_of(
     all_cases = list(cases) + [c for c in fas if c not in cases]
     # only the rows the hypothesis reads are read from the bank (and verified)
     wanted = list(compiled.residuals)
-    requests = [Request(scenario, c, runs, estimators, residuals=wanted) for c in all_cases]
+    rate = scenario.timing.output_rate
+    # the samples before the earlier window less the hypothesis's warm-up are never read (a
+    # quarter of every run in the default scenario); a recursion (cusum) reads them all
+    back = None if compiled.lookback(rate) is None else compiled.warmup(rate)
+    cut = _read_from(window, onset, rate, back)
+    requests = [
+        Request(scenario, c, runs, estimators, residuals=wanted, samples=slice(cut, None))
+        for c in all_cases
+    ]
     n_grid = math.prod(len(v) for v in grid.values())
     # every case's residuals at once, plus its sweep counts: alarms and first alarm (int64) per
     # run and grid point, for two windows
@@ -714,7 +733,13 @@ def residual_roc_of(
     est = cls(scenario)
     cases = [NF, *faults]
     t0 = time.perf_counter()
-    sets = session.compute([Request(scenario, c, runs, [est], residuals=[residual]) for c in cases])
+    cut = _read_from(window, onset, scenario.timing.output_rate, 0)
+    sets = session.compute(
+        [
+            Request(scenario, c, runs, [est], residuals=[residual], samples=slice(cut, None))
+            for c in cases
+        ]
+    )
     t_res = time.perf_counter() - t0
     t0 = time.perf_counter()
     sample_win, run_win, _ = _window_slices(sets[0], window, onset, deadline)

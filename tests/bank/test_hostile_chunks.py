@@ -241,7 +241,8 @@ def test_the_chunk_files_the_store_writes_are_what_zarr_writes(tmp_path, twin, d
         return {
             str(p.relative_to(root)): p.read_bytes()
             for p in sorted(root.rglob("*"))
-            if p.is_file() and "/c/" in str(p.relative_to(root)).replace("\\", "/") + "/"
+            if p.is_file()
+            and "/c/" in str(p.relative_to(root)).replace("\\", "/") + "/"
             and not str(p.relative_to(root)).startswith(("residual/", "time/"))
         }
 
