@@ -17,6 +17,10 @@ Parts:
   (less timings): identical, or only continuous statistics moved (float32 storage).
 - ``paper`` (``--paper``): the paper study as seven commands (``PAPER``) on an empty cache,
   each version in ``--versions``: disk after each command.
+- ``write`` (``--write``): this tree only, in this process: the CPU time per chunk file of the
+  store's own writer (``Entry.write``) against Zarr's array assignment of the same values into
+  the same arrays, on float32 residual-like data (``--write-entries`` entries × 2 chunks ×
+  4 residuals × 4 time blocks); the files of the two are compared byte for byte.
 
 Rerun: ``python bench/bench_bank.py --snapshot`` (add ``--paper``; ``--versions new`` for one).
 """
@@ -111,6 +115,56 @@ def compare(a: str, b: str) -> str:
     )
 
 
+def write_part(n_entries: int) -> None:
+    """CPU per chunk file: Entry.write against Zarr's ``array[...] = values`` (same bytes)."""
+    import numpy as np
+    import zarr
+
+    from ehafdi.bank.store import Layout, ZarrStore
+
+    lay = Layout(("a", "b", "c", "d"), ("V",) * 4, 12000, 1e-3, 0.0, "float32", 8, 3000)
+    rng = np.random.default_rng(0)
+    # residual-like: a slow component plus noise, float32
+    t = np.linspace(0.0, 12.0, 12000)
+    vals = [
+        (1e-3 * np.sin(t * (i + 1)) + 1e-4 * rng.standard_normal((8, 4, 12000))).astype("f4")
+        for i in range(n_entries)
+    ]
+    n_files = n_entries * 2 * 4 * 4
+    with tempfile.TemporaryDirectory() as tmp:
+        ours, theirs = ZarrStore(Path(tmp) / "ours"), ZarrStore(Path(tmp) / "zarr")
+        e_ours = [ours.create_entry(f"k{i}", lay, {}) for i in range(n_entries)]
+        for i in range(n_entries):
+            theirs.create_entry(f"k{i}", lay, {})
+        groups = [zarr.open_group(theirs.zstore, path=f"k{i}", mode="r+") for i in range(n_entries)]
+        c0 = time.process_time()
+        for i, e in enumerate(e_ours):
+            e.write(0, vals[i], range(8)).write(1, vals[i], range(8, 16))
+        mine = time.process_time() - c0
+        c0 = time.process_time()
+        for i, g in enumerate(groups):
+            g["residuals"].resize((16, 4, 12000))
+            g["run"].resize((16,))
+            g["residuals"][0:16] = np.concatenate([vals[i], vals[i]])
+            g["run"][0:16] = np.arange(16)
+        zt = time.process_time() - c0
+
+        def files(store: ZarrStore) -> dict[str, bytes]:
+            base = Path(store.base)
+            return {
+                str(p.relative_to(base)): p.read_bytes()
+                for p in sorted(base.rglob("*"))
+                if p.is_file() and "/residuals/c/" in str(p)
+            }
+
+        same = files(ours) == files(theirs)
+    print(
+        f"write: {n_files} chunk files of 96 KiB; Entry.write {1e3 * mine / n_files:.2f} ms CPU "
+        f"a file, Zarr's assignment {1e3 * zt / n_files:.2f} ms ({zt / mine:.1f}x); "
+        f"files {'identical' if same else 'DIFFER'}"
+    )
+
+
 def mb(n: int) -> str:
     return f"{n / 1e6:.0f} MB"
 
@@ -126,7 +180,12 @@ def main() -> None:
     ap.add_argument("--warm", type=int, default=3, help="warm DH1 repetitions per version")
     ap.add_argument("--paper", action="store_true", help="the seven-command paper study")
     ap.add_argument("--work", type=Path, help="where caches go (default: a temporary folder)")
+    ap.add_argument("--write", action="store_true", help="only the in-process write part")
+    ap.add_argument("--write-entries", type=int, default=40)
     a = ap.parse_args()
+    if a.write:
+        write_part(a.write_entries)
+        return
     work = a.work or Path(tempfile.mkdtemp(prefix="bench-bank-"))
     if a.snapshot:
         a.old = a.old or snapshot(a.repo, a.old_ref, work / "old")

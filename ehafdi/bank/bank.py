@@ -810,13 +810,14 @@ class ResidualBank:
         futures: dict[Future, _Task] = {}
         try:
             if len(tasks) > 1:
-                # compile the plant in one worker and the estimators in another, then start
+                # compile the plant and each estimator in a worker of its own (the estimators
+                # first: each is 25-40 s of CPU on an empty numba cache, the plant 14 s), so
+                # that the workers share the compilation, then start the chunks
                 ests = tuple({id(e): e for t in tasks for es in t.parts.values()
                               for e, _, _ in es}.values())  # fmt: skip
                 sc, n = tasks[0].scenario, len(tasks[0].runs)
-                warm = [
-                    executor.submit(warm_up, sc, ests, part, n) for part in ("plant", "estimators")
-                ]
+                warm = [executor.submit(warm_up, sc, (e,), "estimators", n) for e in ests]
+                warm.append(executor.submit(warm_up, sc, (), "plant", n))
                 for fut in warm:
                     fut.result()
             for task in tasks:

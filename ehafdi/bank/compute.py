@@ -118,11 +118,12 @@ def warm_up(scenario: Scenario, estimators: tuple[Estimator, ...], part: str, n_
 
     A few samples of ``n_runs`` runs (a chunk's: the batch size picks the kernel, e.g. the dual
     EKF's SIMD lanes from 3 runs on) on short copies of the real inputs, so the kernels compiled
-    are the ones the real chunks use. :meth:`ResidualBank._run` sends one call per part to the
-    workers before the chunks: on a cold numba cache each part is compiled once, in one worker
-    (about 14 s of CPU each), and the other workers load it from the cache, instead of every
-    worker compiling both at the same time. Best effort: a failure here is left for the real
-    chunk to report.
+    are the ones the real chunks use. :meth:`ResidualBank._run` sends the workers one call for
+    the plant and one per estimator before the chunks: on a cold numba cache each is compiled
+    once, in one worker (the plant about 14 s of CPU, an estimator 25-40 s), the workers
+    sharing the calls, and every worker loads the others' kernels from the cache, instead of
+    every worker compiling all of them at the same time. Best effort: a failure here is left
+    for the real chunk to report.
     """
     from ehafdi.plant import MEASUREMENTS, simulate
 

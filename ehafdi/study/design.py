@@ -349,11 +349,27 @@ def design_study(session: Session, options: DesignOptions | None = None) -> Desi
         raise ConfigError("no fault group has a detector: nothing to design")
     shares = split_budget(o.budget, [p[0] for p in plans], o.split)
 
+    # --- every detector's residuals, in one bank call ---------------------------------------
+    # before the first ROC, with an empty time window (nothing is read back): the bank runs
+    # one task per chunk for the cases of all detectors (the plant and the filters' pre-onset
+    # prefix shared among them), where one call per detector simulated NF and the sensor-bias
+    # plant once per detector and left the workers idle during each detector's sweeps
+    from ehafdi.bank import Request
+
+    cases_of = [_magnitudes(o.magnitudes, group, session) for _, group, _, _, _ in plans]
+    ahead = []
+    for (_, _, hf, _, _), cases in zip(plans, cases_of, strict=True):
+        wanted = list(hf.compile(residuals).residuals)
+        ests = [cls(sc) for cls in session.registry.for_residuals(wanted)]
+        ahead += [
+            Request(sc, c, runs, ests, residuals=wanted, samples=slice(0, 0)) for c in [NF, *cases]
+        ]
+    session.compute(ahead)
+
     # --- each detector's ROC on the design runs and its §5 choice ------------------------------
     designs: list[DetectorDesign] = []
     detectors: list[Detector] = []
-    for name, group, hf, source, path in plans:
-        cases = _magnitudes(o.magnitudes, group, session)
+    for (name, group, hf, source, path), cases in zip(plans, cases_of, strict=True):
         t0 = time.perf_counter()
         roc = session.roc(hf, faults=tuple(cases), fas=(NF,), runs=runs, level=o.level)
         grids = {g.target: g for g in roc.grids}
