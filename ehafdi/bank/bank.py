@@ -823,7 +823,10 @@ class ResidualBank:
             for task in tasks:
                 futures[executor.submit(fn or compute_chunks, *args(task))] = task
             for fut in as_completed(futures):
-                finish(futures[fut], fut.result())
+                # a finished future keeps its result (a chunk's residuals of every case) for
+                # as long as it is referenced: dropped here, the call holds one at a time, not
+                # every chunk of the call (8.5 GB at the peak of a 400-run design)
+                finish(futures.pop(fut), fut.result())
         except BrokenExecutor as exc:
             for fut in futures:
                 fut.cancel()

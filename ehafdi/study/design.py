@@ -319,7 +319,7 @@ def design_study(session: Session, options: DesignOptions | None = None) -> Desi
         plans.append((hf.name, group, hf, str(hf.path or hf.name), hf.path))
     uncovered: dict[str, str] = {}
     logic = None
-    timings = {"logic": 0.0, "roc": 0.0}
+    timings = {"logic": 0.0, "residuals": 0.0, "roc": 0.0}
     if any(f not in covered for f in FAULTS):
         from ehafdi.hypotheses import parse_hyp
         from ehafdi.reports.dmatrix import hyp_skeleton
@@ -364,7 +364,9 @@ def design_study(session: Session, options: DesignOptions | None = None) -> Desi
         ahead += [
             Request(sc, c, runs, ests, residuals=wanted, samples=slice(0, 0)) for c in [NF, *cases]
         ]
+    t0 = time.perf_counter()
     session.compute(ahead)
+    timings["residuals"] = time.perf_counter() - t0
 
     # --- each detector's ROC on the design runs and its §5 choice ------------------------------
     designs: list[DetectorDesign] = []
