@@ -62,7 +62,28 @@ def delay_stats(first: np.ndarray, onset_index: int, stop_index: int, dt: float)
         # a cell where no run detected has an all-NaN column: its delay is NaN, by design
         warnings.simplefilter("ignore", RuntimeWarning)
         median = np.nanmedian(delay, axis=0)
-        p90 = np.nanpercentile(delay, 90.0, axis=0)
+    p90 = _nan_p90(delay, detected.sum(axis=0))
     return DelayStats(
         median=np.asarray(median), p90=np.asarray(p90), n_detected=detected.sum(axis=0)
     )
+
+
+def _nan_p90(delay: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``np.nanpercentile(delay, 90, axis=0)`` (``m``: the non-NaN count of each column), bit for
+    bit, on the whole array at once: numpy runs its 1-D routine per grid cell (9740 calls, 1 s
+    of a warm paper report). Its linear method: virtual index ``v = (m - 1) · 0.9`` into the
+    column's sorted values, interpolated between its neighbours as numpy's ``_lerp`` does
+    (from the upper one when the weight is ≥ 0.5); ``tests/analysis`` compares the two."""
+    xs = np.sort(delay, axis=0)  # NaN last: a column's m values come first
+    m = np.asarray(m, dtype=np.intp)
+    v = (m - 1) * 0.9
+    below = np.floor(v)
+    top = v >= m - 1  # the last value (and m = 1)
+    prev = np.where(top, m - 1, below).astype(np.intp)
+    nxt = np.where(top, m - 1, below + 1).astype(np.intp)
+    gamma = v - np.where(top, -1.0, below)
+    a = np.take_along_axis(xs, np.maximum(prev, 0)[None], axis=0)[0]
+    b = np.take_along_axis(xs, np.maximum(nxt, 0)[None], axis=0)[0]
+    diff = b - a
+    out = np.where(gamma >= 0.5, b - diff * (1 - gamma), a + diff * gamma)
+    return np.where(m > 0, out, np.nan)

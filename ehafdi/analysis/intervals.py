@@ -102,13 +102,16 @@ def binomial_interval(
     if k.size and (k.min() < 0 or k.max() > n):
         raise ConfigError(f"binomial counts must lie in [0, {n}], got [{k.min()}, {k.max()}]")
     ki = k.astype(np.int64)
-    # scipy computes each distinct count once (a grid holds at most n + 1 distinct counts).
+    # each distinct count once (a grid holds at most n + 1 distinct counts)
     uniq, inverse = np.unique(ki, return_inverse=True)
-    lo_u = np.empty(uniq.shape, float)
-    hi_u = np.empty(uniq.shape, float)
-    for i, kk in enumerate(uniq):
-        ci = binomtest(int(kk), n).proportion_ci(confidence_level=level, method=method)
-        lo_u[i], hi_u[i] = ci.low, ci.high
+    if method == "wilson":
+        lo_u, hi_u = _wilson_scipy(uniq, int(n), level)
+    else:
+        lo_u = np.empty(uniq.shape, float)
+        hi_u = np.empty(uniq.shape, float)
+        for i, kk in enumerate(uniq):
+            ci = binomtest(int(kk), n).proportion_ci(confidence_level=level, method=method)
+            lo_u[i], hi_u[i] = ci.low, ci.high
     shape = ki.shape
     return Interval(
         estimate=ki / n,
@@ -118,6 +121,24 @@ def binomial_interval(
         level=level,
         method=method,
     )
+
+
+def _wilson_scipy(k: np.ndarray, n: int, level: float) -> tuple[np.ndarray, np.ndarray]:
+    """Two-sided Wilson score bounds for counts ``k`` (1-D) of ``n`` trials: scipy's
+    ``binomtest(k, n).proportion_ci(method="wilson")``, the same operations in the same order
+    on arrays (bit for bit: ``tests/analysis`` compares every count), without constructing a
+    test per count (its p-value alone, a sum of binomial pmfs, was 4.7 s of a warm report)."""
+    from scipy.special import ndtri
+
+    p = k / n
+    z = float(ndtri(0.5 + 0.5 * level))
+    denom = 2 * (n + z**2)
+    center = (2 * n * p + z**2) / denom
+    q = 1 - p
+    delta = z / denom * np.sqrt(4 * n * p * q + z**2)
+    lo = np.where(k == 0, 0.0, center - delta)
+    hi = np.where(k == n, 1.0, center + delta)
+    return lo, hi
 
 
 def _wilson(p: np.ndarray, n: int, level: float) -> tuple[np.ndarray, np.ndarray]:

@@ -460,3 +460,30 @@ def grid_cuts_rows(grid, s, k0, right, nan_cut, out):
                 while c > 0 and not (grid[c - 1] < v):
                     c -= 1
             out[r, k] = c
+
+
+@nb.njit(cache=True, nogil=True)
+def sorted_exceedances(xs, runmax, t, start, alarms, first):
+    """For every row r and ascending threshold t[j]: ``alarms[r, j]`` = #{samples > t[j]} from
+    the row's sorted samples ``xs[r]``, and ``first[r, j]`` = ``start`` + the first index where
+    the running maximum ``runmax[r]`` exceeds t[j] (−1: none), by one merge of each sorted row
+    with the thresholds: ``np.searchsorted(·, t, side="right")`` with numpy's order (a NaN sorts
+    last, above every number, and a NaN threshold lies above every sample).
+    """
+    rows, n = xs.shape
+    g = t.size
+    for r in range(rows):
+        i = 0
+        k = 0
+        for j in range(g):
+            tj = t[j]
+            if tj != tj:  # every sample lies at or below a NaN threshold
+                alarms[r, j] = 0
+                first[r, j] = -1
+                continue
+            while i < n and xs[r, i] <= tj:
+                i += 1
+            alarms[r, j] = n - i
+            while k < n and runmax[r, k] <= tj:
+                k += 1
+            first[r, j] = start + k if k < n else -1

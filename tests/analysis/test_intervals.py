@@ -33,6 +33,21 @@ def test_wilson_matches_closed_form():
     assert (round(float(iv.lo[1, 0]), 3), round(float(iv.hi[1, 0]), 3)) == (0.057, 0.111)
 
 
+@pytest.mark.parametrize("n", [1, 2, 20, 199, 400])
+@pytest.mark.parametrize("level", [0.9, 0.95, 0.99])
+def test_wilson_is_scipys_proportion_ci_bit_for_bit(n, level):
+    # binomial_interval computes Wilson bounds on arrays; every count must give exactly the
+    # bounds scipy's binomtest(k, n).proportion_ci(method="wilson") gives, so that no printed
+    # interval moves with the vectorisation
+    from scipy.stats import binomtest
+
+    k = np.arange(n + 1)
+    iv = binomial_interval(k, n, level=level, method="wilson")
+    for kk in k:
+        ci = binomtest(int(kk), n).proportion_ci(confidence_level=level, method="wilson")
+        assert (iv.lo[kk], iv.hi[kk]) == (ci.low, ci.high), (kk, n, level)
+
+
 def test_clopper_pearson_matches_beta_quantiles():
     k = np.arange(0, 51)
     n = 50
@@ -148,3 +163,29 @@ def test_t_interval_never_collapses_when_all_runs_agree():
     _, hi = _wilson_closed_form(np.zeros(2), 60, 0.95)
     np.testing.assert_allclose(iv.hi, hi, atol=1e-12)
     assert (iv.hi > 0.05).all() and (iv.lo == 0).all()
+
+
+def test_delay_p90_is_numpys_nanpercentile_bit_for_bit():
+    # delay_stats computes the 90th percentile on the whole grid at once; it must equal
+    # np.nanpercentile(…, 90, axis=0) exactly, for every count of detecting runs (none, one,
+    # all), with ties, on delays that are multiples of the sample period
+    import warnings
+
+    from ehafdi.analysis.delays import delay_stats
+
+    rng = np.random.default_rng(3)
+    n_runs = 41
+    first = rng.integers(5990, 7000, size=(n_runs, 60))
+    for j in range(60):  # column j: a random number of detecting runs, some never
+        first[rng.permutation(n_runs)[: rng.integers(0, n_runs + 1)], j] = -1
+    first[:, 0] = -1
+    first[1:, 1] = -1
+    first[:, 2] = 6500  # all tied
+    d = delay_stats(first, 6000, 6900, 1e-3)
+    detected = (first >= 6000) & (first < 6900)
+    delay = np.where(detected, (first - 6000) * 1e-3, np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        want = np.nanpercentile(delay, 90.0, axis=0)
+    np.testing.assert_array_equal(d.p90, want)
+    assert np.isnan(d.p90[0]) and d.n_detected[0] == 0

@@ -439,3 +439,26 @@ def test_cli_fas_all_and_deadline(roc_cli):
     pfa_max = np.asarray(rates["pfa_max"]["estimate"])
     per_case = np.stack([np.asarray(rates["pfa"][c]["estimate"]) for c in doc["fas"]])
     np.testing.assert_array_equal(pfa_max, per_case.max(axis=0))
+
+
+def test_residual_sweep_counts_match_a_direct_count():
+    # the single-residual sweep (a histogram of threshold ranks) against counting x > T and the
+    # first such sample directly, run by run and threshold by threshold; ties with a threshold,
+    # NaN samples and thresholds outside the data included
+    from ehafdi.study.roc import residual_sweep_counts
+
+    rng = np.random.default_rng(11)
+    x = rng.standard_normal((7, 300))
+    x[1, 5:9] = 0.25  # exactly on a threshold: not > T
+    x[2, 40] = np.nan
+    t = np.array([-5.0, -1.0, 0.0, 0.25, 0.5, 1.7, 9.0])
+    win = slice(20, 260)
+    sw = residual_sweep_counts(x, t, win, 1e-3)
+    alarms, first = np.asarray(sw.alarms), np.asarray(sw.first)
+    for r in range(x.shape[0]):
+        seg = x[r, win]
+        for j, tj in enumerate(t):
+            over = ~(seg <= tj)  # NaN counts as over, as a comparison x > T is not False for it
+            assert alarms[r, j] == over.sum()
+            hits = np.nonzero(over)[0]
+            assert first[r, j] == (win.start + hits[0] if hits.size else -1)
