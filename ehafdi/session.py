@@ -326,6 +326,8 @@ class Session:
                 else [n for e in r.estimators for n in type(e).residuals]
             )
             n_out = round(r.scenario.timing.t_end * r.scenario.timing.output_rate)
+            if r.samples is not None:  # a time window: only its samples are returned
+                n_out = len(range(n_out)[r.samples])
             total += float(n_runs) * max(1, len(names)) * n_out * 8
         return total
 

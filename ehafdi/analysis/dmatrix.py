@@ -232,7 +232,7 @@ def compute_dmatrix(
     DMatrix
         Rows ``faults`` then ``"NF"``.
     """
-    from scipy.stats import norm
+    from scipy.special import ndtri  # norm.isf(q) = -ndtri(q), without importing scipy.stats
 
     from ehafdi.analysis.intervals import binomial_interval
 
@@ -265,7 +265,7 @@ def compute_dmatrix(
     w_nf = nf[:, :, window]
     sigma_s = np.moveaxis(w_nf, 1, 0).reshape(n_res, -1).std(axis=1, ddof=1)
     # two-sided window-mean detector at false-alarm level α (Gaussian window means)
-    thr = norm.isf(rule.alpha / 2.0) * sd_rr
+    thr = -ndtri(rule.alpha / 2.0) * sd_rr
     # |r − μ_NF| of the independent NF block: the "no fault" population for the AUCs
     ref_dev = np.abs(nf_ref[:, :, window] - mu[None, :, None])
 

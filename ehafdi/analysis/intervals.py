@@ -143,9 +143,9 @@ def _wilson_scipy(k: np.ndarray, n: int, level: float) -> tuple[np.ndarray, np.n
 
 def _wilson(p: np.ndarray, n: int, level: float) -> tuple[np.ndarray, np.ndarray]:
     """Wilson score bounds for proportions ``p`` of ``n`` trials (closed form, vectorised)."""
-    from scipy.stats import norm
+    from scipy.special import ndtri
 
-    z = norm.isf((1.0 - level) / 2.0)
+    z = -ndtri((1.0 - level) / 2.0)  # norm.isf, without importing scipy.stats (about 1 s)
     centre = (p + z**2 / (2 * n)) / (1 + z**2 / n)
     half = z * np.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / (1 + z**2 / n)
     return np.clip(centre - half, 0.0, 1.0), np.clip(centre + half, 0.0, 1.0)
@@ -180,7 +180,7 @@ def run_mean_interval(
     Interval
         Arrays of the grid shape; ``n`` is the number of runs.
     """
-    from scipy.stats import t as student_t
+    from scipy.special import stdtrit  # t.ppf(q, df) = stdtrit(df, q), as scipy.stats defines it
 
     _check_level(level)
     if method not in RUN_MEAN_METHODS:
@@ -194,7 +194,7 @@ def run_mean_interval(
     mean = f.mean(axis=0)
     if method == "t":
         sd = f.std(axis=0, ddof=1)
-        half = student_t.ppf(0.5 + level / 2.0, n_runs - 1) * sd / np.sqrt(n_runs)
+        half = stdtrit(n_runs - 1, 0.5 + level / 2.0) * sd / np.sqrt(n_runs)
         lo, hi = np.clip(mean - half, 0.0, 1.0), np.clip(mean + half, 0.0, 1.0)
         # All runs equal (typically all 0 or all 1): the t-interval collapses to a point. Fall
         # back to the Wilson score interval with the R runs as trials, the bound a Bernoulli run

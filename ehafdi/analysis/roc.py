@@ -433,14 +433,16 @@ def consec_gaussian_roc(
     ndarray
         P_D of ``pfa``'s shape.
     """
-    from scipy.stats import norm
+    # scipy.special, not scipy.stats (whose import is about 1 s): norm.isf(q) is -ndtri(q)
+    # and norm.sf(x) is ndtr(-x) in scipy's own definitions
+    from scipy.special import ndtr, ndtri
 
     if sigma <= 0 or n < 1:
         raise ConfigError(f"Gaussian ROC needs sigma > 0 and n ≥ 1, got sigma={sigma}, n={n}")
     p = np.clip(np.asarray(pfa, float), 0.0, 1.0)
-    z = norm.isf(p ** (1.0 / n))
+    z = -ndtri(p ** (1.0 / n))
     d = np.atleast_1d(np.asarray(shift, float)).reshape((-1,) + (1,) * p.ndim)
-    return np.mean(norm.sf(z[None, ...] - d / sigma) ** n, axis=0)
+    return np.mean(ndtr(-(z[None, ...] - d / sigma)) ** n, axis=0)
 
 
 def shift_and_sigma(

@@ -376,27 +376,44 @@ class _ResidualMemo:
             return list(range(int(runs)))
         return [int(r) for r in runs]
 
+    @staticmethod
+    def _start(req: Any) -> int | None:
+        """The first sample a request asks for (``None``: a window with an end, which the memo
+        leaves to the bank)."""
+        win = req.samples
+        if win is None:
+            return 0
+        if win.stop is not None:
+            return None
+        return int(win.start or 0)
+
     def _lookup(self, req: Any) -> Any:
         from ehafdi.signals import SignalSet
 
         sfp = self._sfp(req.scenario)
         runs = self._runs(req.runs)
         names = self._names(req)
+        lo = self._start(req)
+        if lo is None:
+            return None
         if not names or (req.residuals is not None and len(names) != len(set(req.residuals))):
             return None  # a residual the estimators do not produce: the bank says so
         arrays, base = [], None
         for r, efp in names:
             found = None
-            for where, arr, dt, t0 in self._rows.get((sfp, req.case, efp, r), ()):
-                if all(k in where for k in runs):
-                    found = (where, arr, dt, t0)
+            for where, arr, dt, t0, first in self._rows.get((sfp, req.case, efp, r), ()):
+                # rows read from sample `first` serve any request from `first` on
+                if first <= lo and all(k in where for k in runs):
+                    found = (where, arr[:, lo - first :], dt, t0 + (lo - first) * dt)
                     break
             if found is None:
                 return None
             where, arr, dt, t0 = found
-            if base is not None and (base[0] != dt or base[1] != t0):
+            # the time base of rows read from different samples agrees to rounding (index_of
+            # is tolerant to it); the first row's is the set's
+            if base is not None and (base[0] != dt or not math.isclose(base[1], t0, abs_tol=1e-9)):
                 return None
-            base = (dt, t0)
+            base = base or (dt, t0)
             pick = [where[k] for k in runs]
             same = pick == list(range(arr.shape[0]))
             arrays.append(arr if same else arr[pick])
@@ -408,12 +425,15 @@ class _ResidualMemo:
 
     def _store(self, req: Any, sig: Any) -> None:
         sfp = self._sfp(req.scenario)
+        first = self._start(req)
+        if first is None:
+            return
         where = {k: i for i, k in enumerate(self._runs(req.runs))}
         for j, (r, efp) in enumerate(self._names(req)):
             if sig.names[j] != r:  # not the order expected: keep nothing rather than guess
                 return
             self._rows.setdefault((sfp, req.case, efp, r), []).append(
-                (where, sig.values[:, j, :], sig.dt, sig.t0)
+                (where, sig.values[:, j, :], sig.dt, sig.t0, first)
             )
 
     def compute(self, requests: Sequence[Any], *, keep: Sequence[bool] | None = None) -> list:
@@ -495,7 +515,7 @@ def paper_study(
         evaluate_study,
     )
     from ehafdi.study.residuals import ResidualStudy, residual_stats
-    from ehafdi.study.roc import RocOptions
+    from ehafdi.study.roc import RocOptions, _read_from
 
     options = options or PaperOptions()
     scenario = session.scenario
@@ -585,27 +605,40 @@ def paper_study(
         last = (t_end - 10.0 / scenario.timing.output_rate, t_end)
         opts = RocOptions(faults=tuple(mine), runs=runs, window=last)
         roc_plan[f"small.{k}"] = (k, opts, [NF, *mine])
-    need: dict[FaultCase, list[str]] = {}
+    # what each ROC stage reads: (case, residual) → the first sample it needs (the studies
+    # read from the earlier of their windows less their hypothesis's warm-up, as roc.py's
+    # _read_from says; a recursion such as CUSUM from 0): the first bank call reads each row
+    # from the earliest sample any stage needs, and the memo serves every later start
+    rate, onset = scenario.timing.output_rate, scenario.faults.onset
+    full = (scenario.timing.steady_start, scenario.timing.t_end)
+    need: dict[FaultCase, dict[str, int]] = {}
 
-    def want(case: FaultCase, residuals: Sequence[str]) -> None:
-        got = need.setdefault(case, [])
-        got += [r for r in residuals if r not in got]
+    def want(case: FaultCase, residuals: Sequence[str], cut: int) -> None:
+        got = need.setdefault(case, {})
+        for r in residuals:
+            got[r] = min(got.get(r, cut), cut)
 
     for c in [NF, *f1]:
-        want(c, ("Rx3", "Rx1"))
-    for hk, _, cases in roc_plan.values():
+        want(c, ("Rx3", "Rx1"), _read_from(full, onset, rate, 0))
+    for hk, opts, cases in roc_plan.values():
+        comp = hyps[hk].compile(names)
+        back = None if comp.lookback(rate) is None else comp.warmup(rate)
+        cut = _read_from(opts.window or full, onset, rate, back)
         for c in cases:
-            want(c, res_of[hk])
+            want(c, res_of[hk], cut)
 
-    def request(sc: Any, case: FaultCase, n: Any, residuals: Sequence[str] | None) -> Any:
+    def request(
+        sc: Any, case: FaultCase, n: Any, residuals: Sequence[str] | None, cut: int = 0
+    ) -> Any:
+        win = slice(cut, None) if cut else None
         if residuals is None:
-            return Request(sc, case, n, ests)
+            return Request(sc, case, n, ests, samples=win)
         classes = registry.for_residuals(list(residuals))
         mine = [e for e in ests if type(e) in classes] + [
             cls(sc) for cls in classes if cls not in {type(e) for e in ests}
         ]
         order = [r for e in mine for r in e.residuals if r in residuals]
-        return Request(sc, case, n, mine, residuals=order)
+        return Request(sc, case, n, mine, residuals=order, samples=win)
 
     ref_sc = dataclasses.replace(
         scenario,
@@ -616,7 +649,10 @@ def paper_study(
     dm_cases = [NF, *(FaultCase(c, FAULTS[c].largest) for c in FAULTS)]
     # Everything the studies below read, in one bank call: one executor queue, one plant
     # simulation per chunk for NF and all sensor-bias cases; the memo then serves every stage
-    plan = [request(scenario, c, runs, rs) for c, rs in need.items()]
+    plan = []
+    for c, cuts in need.items():
+        for cut in sorted(set(cuts.values())):
+            plan.append(request(scenario, c, runs, [r for r in cuts if cuts[r] == cut], cut))
     plan += [request(scenario, c, dm_runs, None) for c in dm_cases]
     plan.append(request(ref_sc, NF, dm_runs, None))
     plan += [request(scenario, c, fig_run + 1, None) for c in FIGURE_CASES.values()]
