@@ -53,6 +53,7 @@ __all__ = [
     "per_sample_rate",
     "recommend",
     "shift_and_sigma",
+    "sorted_quantiles",
     "sweep_counts",
 ]
 
@@ -526,3 +527,40 @@ class GridRoc:
             _point(i, self.axes, self.values, pd, pfa, bool(ok[i]))
             for i in pareto_front(pd.estimate, pfa.estimate)
         ]
+
+
+def sorted_quantiles(xs: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``np.quantile(x, q)`` (its default linear method) of the ascending ``xs = np.sort(x)``,
+    bit for bit: the virtual index ``(n − 1)·q`` between two order statistics, interpolated as
+    numpy's ``_lerp`` does (from the upper one when the weight is ≥ 0.5); all NaN when ``x``
+    holds a NaN, as numpy. With the sort done once, it costs one gather: ``np.quantile`` with
+    200 levels selects 400 order statistics of 9.6 million samples (half a second) each call.
+
+    Parameters
+    ----------
+    xs
+        Sorted samples, shape ``(n,)``, ``n ≥ 1`` (NaN last, as ``np.sort`` puts them).
+    q
+        Levels in ``[0, 1]``, shape ``(m,)``.
+
+    Returns
+    -------
+    ndarray
+        Shape ``(m,)``.
+    """
+    xs = np.asarray(xs, dtype=float)
+    q = np.asarray(q, dtype=float)
+    n = xs.shape[0]
+    if n == 0:
+        raise ConfigError("sorted_quantiles: no samples")
+    if np.isnan(xs[-1]):
+        return np.full(q.shape, np.nan)
+    v = (n - 1) * q
+    below = np.floor(v)
+    top = v >= n - 1
+    prev = np.where(top, n - 1, below).astype(np.intp)
+    nxt = np.where(top, n - 1, below + 1).astype(np.intp)
+    gamma = v - np.where(top, -1.0, below)
+    a, b = xs[prev], xs[nxt]
+    diff = b - a
+    return np.where(gamma >= 0.5, b - diff * (1 - gamma), a + diff * gamma)

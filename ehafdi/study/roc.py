@@ -38,6 +38,7 @@ from ehafdi.analysis.roc import (
     per_run_rate,
     per_sample_rate,
     shift_and_sigma,
+    sorted_quantiles,
     sweep_counts,
 )
 from ehafdi.errors import ConfigError, HypothesisError
@@ -752,7 +753,10 @@ def residual_roc_of(
     # per-run maxima over the per-run window: the thresholds where per-run rates change
     maxima = np.concatenate([s[residual][:, run_win].max(axis=1) for s in sets])
     q = np.linspace(0.0, 1.0, n_thresholds)
-    grid = np.unique(np.concatenate([np.quantile(pooled, q), np.quantile(maxima, q)]))
+    # np.quantile's values, from one sort of each (sorted_quantiles: the same bits)
+    grid = np.unique(
+        np.concatenate([sorted_quantiles(np.sort(pooled), q), sorted_quantiles(np.sort(maxima), q)])
+    )
     name = query.threshold_name(residual)
     rates: dict[str, dict[str, Any]] = {}
     for c, s in zip(cases, sets, strict=True):

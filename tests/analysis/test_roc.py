@@ -270,3 +270,24 @@ def test_sweep_counts_validate_shapes():
         per_run_rate(c, 9)
     with pytest.raises(ConfigError):
         Acceptance(on="median")
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 10, 401, 9999])
+def test_sorted_quantiles_are_numpys_quantile_bit_for_bit(n):
+    # the single-residual ROC takes its threshold grid from sorted_quantiles of one sort; it
+    # must be np.quantile's grid exactly (ties, a constant run, n = 1, both ends of [0, 1])
+    from ehafdi.analysis.roc import sorted_quantiles
+
+    rng = np.random.default_rng(n)
+    for x in (
+        rng.standard_normal(n),
+        np.round(rng.standard_normal(n), 1),  # ties
+        np.full(n, 0.25),
+        rng.exponential(size=n) * 1e-3,
+    ):
+        for q in (np.linspace(0.0, 1.0, 200), np.array([0.0, 0.1, 0.5, 0.9, 0.999, 1.0])):
+            np.testing.assert_array_equal(sorted_quantiles(np.sort(x), q), np.quantile(x, q))
+    with_nan = rng.standard_normal(n)
+    with_nan[0] = np.nan
+    q = np.linspace(0, 1, 5)
+    np.testing.assert_array_equal(sorted_quantiles(np.sort(with_nan), q), np.quantile(with_nan, q))
