@@ -138,7 +138,12 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Recompute the paper's tables, figures and claims into one report (HTML, MD, CSV, JSON)."""
         from ehafdi.errors import ConfigError
-        from ehafdi.reports.paper_report import check_out_dir, write_paper_report
+        from ehafdi.reports.paper_report import (
+            EarlyFigures,
+            check_out_dir,
+            residual_figure_jobs,
+            write_paper_report,
+        )
         from ehafdi.study.paper_report import PaperOptions, paper_cases, paper_study
 
         if runs is not None and runs < 2:
@@ -152,16 +157,25 @@ def register(app: typer.Typer) -> None:
         )
         paper_cases(session.scenario)  # every fault case the report needs, before any work
         t0 = time.perf_counter()
-        with session, StageProgress(disable=as_json) as progress:
-            # the sizes and every input are checked first, then the output folder, then the
-            # bank is touched
-            study = paper_study(
-                session,
-                PaperOptions(runs=runs),
-                progress=progress,
-                ready=lambda: check_out_dir(out, force=force),
+        workers = _workers(jobs)
+        # Figures 3, 4, 10, 11 are drawn in a forked process while the study goes on
+        early = EarlyFigures(out, workers)
+        try:
+            with session, StageProgress(disable=as_json) as progress:
+                # the sizes and every input are checked first, then the output folder, then
+                # the bank is touched
+                study = paper_study(
+                    session,
+                    PaperOptions(runs=runs),
+                    progress=progress,
+                    ready=lambda: check_out_dir(out, force=force),
+                    on_figures=lambda figs: early.start(residual_figure_jobs(figs)),
+                )
+            report, files = write_paper_report(
+                study, out, force=force, workers=workers, early=early
             )
-        report, files = write_paper_report(study, out, force=force, workers=_workers(jobs))
+        finally:
+            early.discard()
         if as_json:
             echo_json(json.loads((out / "report.json").read_text()))
             return

@@ -13,7 +13,10 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing
+import os
 import re
+import shutil
+import signal
 from collections.abc import Callable, Mapping, Sequence
 from functools import partial
 from pathlib import Path
@@ -494,6 +497,83 @@ def _draw_one(i: int) -> str:
     return fig_id
 
 
+def _draw_early(n: int) -> None:
+    # a forked child: Ctrl-C is the parent's to handle (it terminates this process), and a
+    # failure is reported by the exit code alone: the sink then draws these figures itself,
+    # where any error reaches the user as one line
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        _deterministic_matplotlib()
+        for i in range(n):
+            _draw_one(i)
+    except BaseException:
+        os._exit(1)
+
+
+class EarlyFigures:
+    """Figures drawn by one forked process while the study goes on (Figures 3, 4, 10, 11 are
+    ready after the study's second stage and are a third of the drawing): :meth:`start` forks
+    it, the report's figure sink :meth:`take` s the files when it draws the others.
+
+    The child writes into a private folder of the report folder (``.early-figures-<pid>``),
+    whose files are moved into ``figures/`` only once all are there; :meth:`discard` ends the
+    child and removes the folder (a failed study leaves nothing of it). Where the platform
+    does not fork, or ``workers`` is 1, nothing is drawn early.
+    """
+
+    def __init__(self, out_dir: str | Path, workers: int = 2):
+        self.out = Path(out_dir)
+        self.workers = int(workers)
+        self.proc: Any = None
+        self.ids: tuple[str, ...] = ()
+        self.tmp: Path | None = None
+
+    def start(self, jobs: Sequence[tuple[str, Callable[[], Any], str]]) -> None:
+        """Fork the process drawing ``jobs`` ((figure id, how to draw it, caption))."""
+        global _JOBS
+        if self.workers < 2 or "fork" not in multiprocessing.get_all_start_methods():
+            return
+        self.tmp = self.out / f".early-figures-{os.getpid()}"
+        _JOBS = [(fid, make, self.tmp) for fid, make, _ in jobs]
+        try:
+            self.proc = multiprocessing.get_context("fork").Process(
+                target=_draw_early, args=(len(_JOBS),), daemon=True
+            )
+            self.proc.start()
+        finally:
+            _JOBS = []
+        self.ids = tuple(fid for fid, _, _ in jobs)
+
+    def take(self) -> set[str]:
+        """Wait for the child; move its files into ``figures/``; the ids it drew (none if it
+        failed: the sink then draws them itself)."""
+        done: set[str] = set()
+        if self.proc is None or self.tmp is None:
+            return done
+        self.proc.join()
+        src = self.tmp / "figures"
+        files = [src / f"{fid}.{ext}" for fid in self.ids for ext in ("png", "svg")]
+        if self.proc.exitcode == 0 and all(f.is_file() for f in files):
+            dst = self.out / "figures"
+            dst.mkdir(parents=True, exist_ok=True)
+            for f in files:
+                os.replace(f, dst / f.name)
+            done = set(self.ids)
+        self.discard()
+        return done
+
+    def discard(self) -> None:
+        """End the child if it still runs and remove its folder."""
+        if self.proc is not None:
+            if self.proc.is_alive():
+                self.proc.terminate()
+            self.proc.join()
+            self.proc = None
+        if self.tmp is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            self.tmp = None
+
+
 class _FigureSink:
     """The report's figures: :meth:`add` records how to draw one and returns its page block;
     :meth:`draw` draws them all, in ``workers`` forked processes where the platform forks (each
@@ -507,9 +587,18 @@ class _FigureSink:
         self.jobs.append((fig_id, make))
         return Figure(fig_id, caption, f"figures/{fig_id}.png", f"figures/{fig_id}.svg")
 
-    def draw(self, workers: int = 1) -> None:
+    def draw(self, workers: int = 1, early: EarlyFigures | None = None) -> None:
+        """Draw every figure not drawn by ``early`` (those are taken from it)."""
         global _JOBS
-        _JOBS = [(fid, make, self.out) for fid, make in self.jobs]
+        skip = set(early.ids) if early is not None else set()
+        self._draw([(f, m) for f, m in self.jobs if f not in skip], workers)
+        if early is not None:
+            done = early.take()
+            self._draw([(f, m) for f, m in self.jobs if f in skip and f not in done], workers)
+
+    def _draw(self, jobs: list[tuple[str, Callable[[], Any]]], workers: int) -> None:
+        global _JOBS
+        _JOBS = [(fid, make, self.out) for fid, make in jobs]
         try:
             n = min(int(workers), len(_JOBS))
             if n > 1 and "fork" in multiprocessing.get_all_start_methods():
@@ -630,12 +719,17 @@ def _cell_any(v: Any) -> Cell:
     return Cell(str(v), str(v))
 
 
-def _residuals_section(study: Any, out: _FigureSink) -> Section:
+_FIGURE_NAMES = {"fig3": "Figure 3", "fig4": "Figure 4", "fig10": "Figure 10", "fig11": "Figure 11"}
+
+
+def residual_figure_jobs(figures: Sequence[Any]) -> list[tuple[str, Callable[[], Any], str]]:
+    """Figures 3, 4, 10, 11 of the study's ``figures`` (``ResidualFigure``): (figure id, how to
+    draw it, caption) each; the report's section and :class:`EarlyFigures` draw the same."""
     from ehafdi.reports.paper_figures import decimation, residual_grid_figure
 
-    blocks: list[Any] = []
-    names = {"fig3": "Figure 3", "fig4": "Figure 4", "fig10": "Figure 10", "fig11": "Figure 11"}
-    for f in study.figures:
+    names = _FIGURE_NAMES
+    jobs = []
+    for f in figures:
         mark = "" if f.in_table1 else " (the paper's magnitude, beyond Table 1's range)"
         k = decimation(f.study.fault.n_samples)
         make = partial(
@@ -648,7 +742,15 @@ def _residuals_section(study: Any, out: _FigureSink) -> Section:
             f"the fault's ramp; dashed: start of the steady window; {every}seed "
             f"{f.study.seed})."
         )
-        blocks.append(out.add(make, f.key, cap))
+        jobs.append((f.key, make, cap))
+    return jobs
+
+
+def _residuals_section(study: Any, out: _FigureSink) -> Section:
+    blocks: list[Any] = []
+    names = _FIGURE_NAMES
+    for key, make, cap in residual_figure_jobs(study.figures):
+        blocks.append(out.add(make, key, cap))
     # the largest shifts in each figure, in NF σ (one run: a picture, not a statistic)
     rows = []
     for f in study.figures:
@@ -1458,9 +1560,10 @@ def build_report(
     meta: Mapping[str, Any] | None = None,
     *,
     workers: int = 1,
+    early: EarlyFigures | None = None,
 ) -> Report:
-    """Draw the figures under ``out_dir`` (in ``workers`` processes) and return the report of
-    ``study``."""
+    """Draw the figures under ``out_dir`` (in ``workers`` processes; those ``early`` drew are
+    taken from it) and return the report of ``study``."""
     _deterministic_matplotlib()
     out = _FigureSink(Path(out_dir))
     meta = dict(meta) if meta is not None else dict(study.meta)
@@ -1494,7 +1597,7 @@ def build_report(
         f"Scenario seed {sc.monte_carlo.seed}; {study.runs} runs per ROC case, "
         f"{study.dmatrix_runs} per D-matrix case. **{len(claims)} claims: {summary}.**",
     )
-    out.draw(workers)
+    out.draw(workers, early)
     return Report("The paper, reproduced by ehafdi", lead, claims, VERDICT_RULE, sections, meta)
 
 
@@ -1527,7 +1630,7 @@ def check_out_dir(out_dir: str | Path, *, force: bool = False) -> tuple[Path, li
         for p in sorted(out.rglob("*")):
             if p.is_file():
                 rel = p.relative_to(out).as_posix()
-                if rel not in ours:
+                if rel not in ours and not rel.startswith(".early-figures-"):  # EarlyFigures
                     others.append(rel)
         if others and not force:
             more = f" and {len(others) - 3} more" if len(others) > 3 else ""
@@ -1555,15 +1658,16 @@ def write_paper_report(
     force: bool = False,
     meta: Mapping[str, Any] | None = None,
     workers: int = 1,
+    early: EarlyFigures | None = None,
 ) -> tuple[Report, list[str]]:
-    """Build the report of ``study`` into ``out_dir`` (figures drawn in ``workers`` processes);
-    returns it and the files written.
+    """Build the report of ``study`` into ``out_dir`` (figures drawn in ``workers`` processes,
+    and taken from ``early`` for those it drew); returns it and the files written.
 
     A previous report's files that this one no longer writes are removed (only those listed in
     its ``report.json``); nothing else in the folder is touched.
     """
     out, previous = check_out_dir(out_dir, force=force)
-    report = build_report(study, out, meta, workers=workers)
+    report = build_report(study, out, meta, workers=workers, early=early)
     files = write_report(report, out)
     for rel in set(previous) - set(files):
         p = out / rel

@@ -479,6 +479,7 @@ def paper_study(
     *,
     progress: Progress | None = None,
     ready: Callable[[], Any] | None = None,
+    on_figures: Callable[[tuple[ResidualFigure, ...]], Any] | None = None,
 ) -> PaperStudy:
     """Compute the whole paper on ``session`` (scenario, registry, bank, executor).
 
@@ -495,6 +496,9 @@ def paper_study(
     ready
         Called once every input and the size are checked, before the bank is touched (the
         command checks its output folder there, so that a refused report writes nothing).
+    on_figures
+        Called with the residual figures' studies (Figures 3, 4, 10, 11) as soon as they are
+        computed, while the rest of the study goes on (the command starts drawing them).
 
     Raises
     ------
@@ -758,6 +762,8 @@ def paper_study(
     computed_total += computed()
     st.finish(stage_names[1], computed())
     del sets, nf_set
+    if on_figures is not None:
+        on_figures(tuple(figures))
 
     # 2. D-matrix and logic: the D-matrix study itself
     st.start(stage_names[2])

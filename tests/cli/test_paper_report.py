@@ -316,11 +316,14 @@ def test_force_keeps_other_files_and_a_rerun_replaces_only_the_reports(setup, tm
 
 @pytest.mark.slow  # a second report (about 40 s on the shared box); CI runs the slow tests too
 def test_figures_drawn_in_worker_processes_are_the_same_files(setup, tmp_path):
-    """``--jobs 2`` draws the figures in two forked processes: the same bytes as one process."""
+    """``--jobs 2`` draws the figures in two forked processes, and Figures 3, 4, 10, 11 in a
+    third while the study goes on (EarlyFigures): the same bytes as one process, and nothing of
+    the early process's folder left."""
     common = [a if a != "1" else "2" for a in setup["common"]]  # --jobs 1 -> --jobs 2
     out = tmp_path / "two"
     code, _, err = run_cli("paper", *common, "--out", str(out), "--runs", str(RUNS), "--json")
     assert code == 0, err
+    assert not [p for p in out.iterdir() if p.name.startswith(".early-figures-")]
     figures = sorted(p.name for p in (setup["out"] / "figures").iterdir())
     assert figures == sorted(p.name for p in (out / "figures").iterdir()) and figures
     for name in figures:
