@@ -89,8 +89,6 @@ def binomial_interval(
     Interval
         ``estimate = k / n`` and the bounds, arrays of ``k``'s shape.
     """
-    from scipy.stats import binomtest
-
     _check_level(level)
     if method not in BINOMIAL_METHODS:
         raise ConfigError(
@@ -107,6 +105,8 @@ def binomial_interval(
     if method == "wilson":
         lo_u, hi_u = _wilson_scipy(uniq, int(n), level)
     else:
+        from scipy.stats import binomtest  # only here: importing scipy.stats takes 0.7 s
+
         lo_u = np.empty(uniq.shape, float)
         hi_u = np.empty(uniq.shape, float)
         for i, kk in enumerate(uniq):
