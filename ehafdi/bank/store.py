@@ -1152,8 +1152,8 @@ class Entry:
         entry.last_shared = tuple(int(b) for b in np.nonzero(flags == 1)[0])
         # the chunk files are encoded here, by the codec chain of the validated metadata, and
         # written whole (a local file through a temporary name): Zarr's array assignment costs
-        # about 1.8 ms of CPU per 96 KiB chunk file, this about a tenth (bench/bench_bank.py
-        # --write); tests/bank/test_hostile_chunks.py checks the bytes equal Zarr's own
+        # 1.58 ms of CPU per 96 KiB chunk file, this 0.43 ms (bench/bench_bank.py --write);
+        # tests/bank/test_hostile_chunks.py checks the bytes equal Zarr's own
         sc, put = lay.sample_chunk, self.store.put
         try:
             with _blosc_one_thread():
