@@ -627,7 +627,7 @@ def residual_sweep_counts(
 
     n_runs = x.shape[0]
 
-    if t.size > 1 and not np.all(t[:-1] <= t[1:]):
+    if t.size > 1 and np.any(t[1:] < t[:-1]):  # (a NaN threshold, np.unique's last, passes)
         raise ConfigError("residual_sweep_counts: thresholds must be ascending")
     # count of samples > T = n − #(samples ≤ T) from each run's sorted window, and the first
     # sample with x > T = the first index where the running max > T: numpy's SIMD sort (3×

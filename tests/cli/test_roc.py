@@ -451,14 +451,16 @@ def test_residual_sweep_counts_match_a_direct_count():
     x = rng.standard_normal((7, 300))
     x[1, 5:9] = 0.25  # exactly on a threshold: not > T
     x[2, 40] = np.nan
-    t = np.array([-5.0, -1.0, 0.0, 0.25, 0.5, 1.7, 9.0])
+    t = np.array([-5.0, -1.0, 0.0, 0.25, 0.5, 1.7, 9.0, np.nan])  # NaN last, as np.unique
     win = slice(20, 260)
     sw = residual_sweep_counts(x, t, win, 1e-3)
     alarms, first = np.asarray(sw.alarms), np.asarray(sw.first)
     for r in range(x.shape[0]):
         seg = x[r, win]
         for j, tj in enumerate(t):
-            over = ~(seg <= tj)  # NaN counts as over, as a comparison x > T is not False for it
+            # numpy's order: a NaN sample lies above every number, a NaN threshold above every
+            # sample (np.searchsorted's convention, which the sort-based count followed)
+            over = np.zeros(seg.size, bool) if np.isnan(tj) else ~(seg <= tj)
             assert alarms[r, j] == over.sum()
             hits = np.nonzero(over)[0]
             assert first[r, j] == (win.start + hits[0] if hits.size else -1)
