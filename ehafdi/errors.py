@@ -30,12 +30,22 @@ __all__ = [
 ]
 
 
+def one_line(text: str) -> str:
+    """``text`` with every non-printable character escaped as Python writes it (``\\n``,
+    ``\\x1b``, ``\\u2028``): a value echoed from the user's input (a path holding a newline, a
+    terminal escape) cannot split an error line or reach the terminal raw."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 class EhafdiError(Exception):
     """Base class of every error a user can cause."""
 
     def render(self) -> str:
-        """The message as the CLI prints it (may span several lines for source excerpts)."""
-        return str(self)
+        """The message as the CLI prints it: one line (:func:`one_line`); a
+        :class:`HypothesisError` adds a two-line source excerpt under it."""
+        return one_line(str(self))
 
 
 class ConfigError(EhafdiError, ValueError):
@@ -151,7 +161,7 @@ class HypothesisError(EhafdiError):
         return f"{self.filename}:{self.span.line}:{self.span.column}: {self.message}"
 
     def render(self) -> str:
-        head = str(self)
+        head = one_line(str(self))
         if self.span is None or self.source is None:
             return head
         lines = self.source.splitlines() or [""]

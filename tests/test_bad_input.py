@@ -366,3 +366,15 @@ def test_random_validator_text(text, guard):
             fn(text)
         except ConfigError as exc:
             assert "\n" not in str(exc) and len(str(exc)) < 600
+
+
+@pytest.mark.parametrize("value", ["\n", "a\nb.toml", "x\x1b[31m.toml", "dir\u2028name"])
+@pytest.mark.parametrize("command", ["paper", "dmatrix", "roc"])
+def test_a_value_with_a_control_character_is_echoed_on_one_line(
+    command, value, guard, monkeypatch, capsys
+):
+    # found by test_random_option_values: `--scenario '\n'` printed its path raw, splitting
+    # the error over two lines; every error's text now escapes non-printable characters
+    code, _, err = run_cli(monkeypatch, capsys, [*_BASE[command], "--scenario", value])
+    assert code == 2 and one_line_error(err), err[:400]
+    assert "\x1b" not in err and "\u2028" not in err
