@@ -891,7 +891,6 @@ class Entry:
 
     def __init__(self, store: ZarrStore, key: str, layout: Layout, n_runs: int) -> None:
         self.store, self.key, self.layout, self.n_runs = store, key, layout, n_runs
-        self._arrays: dict[str, Any] = {}
         self.nf: Entry | None = None
         self.nf_present: set[int] = set()
         self.shared: dict[int, frozenset[int]] = {}  # chunk → time blocks stored in the NF entry
@@ -900,16 +899,6 @@ class Entry:
         # (key, chunk, residual, block) → values; only blocks in cache_blocks are kept
         self.block_cache: dict[tuple[str, int, int, int], np.ndarray] | None = None
         self.cache_blocks: set[int] = set()
-
-    def array(self, name: str) -> Any:
-        """The Zarr array ``name`` of this entry (opened from its validated metadata)."""
-        arr = self._arrays.get(name)
-        if arr is None:
-            import zarr
-
-            arr = zarr.open_array(self.store.zstore, path=f"{self.key}/{name}", mode="r+")
-            self._arrays[name] = arr
-        return arr
 
     def _small(self, name: str, chunks: set[int]) -> dict[int, np.ndarray]:
         """Chunk → rows of the small per-chunk array ``name`` (run markers, block flags: codecs
@@ -1242,17 +1231,6 @@ def _decode_chunk(raw: bytes, dtype: np.dtype, n: int, out: np.ndarray | None = 
         blosc.decompress(frame, out)
     except Exception as exc:  # a Blosc frame that does not decode (RuntimeError, ValueError)
         raise ValueError(f"Blosc: {exc}") from None
-    return out
-
-
-def _runs_of(sorted_chunks: Sequence[int]) -> list[tuple[int, int]]:
-    """Consecutive stretches ``[lo, hi)`` of sorted chunk indices."""
-    out: list[tuple[int, int]] = []
-    for c in sorted_chunks:
-        if out and out[-1][1] == c:
-            out[-1] = (out[-1][0], c + 1)
-        else:
-            out.append((c, c + 1))
     return out
 
 
