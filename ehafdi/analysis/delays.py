@@ -9,7 +9,7 @@ import numpy as np
 
 from ehafdi.errors import ConfigError
 
-__all__ = ["DelayStats", "delay_stats"]
+__all__ = ["DelayStats", "delay_stats", "sorted_linear_quantile"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,22 +68,50 @@ def delay_stats(first: np.ndarray, onset_index: int, stop_index: int, dt: float)
     )
 
 
+def sorted_linear_quantile(
+    xs: np.ndarray, m: np.ndarray | int, q: np.ndarray | float
+) -> np.ndarray:
+    """numpy's default (linear) quantile ``q`` of the first ``m`` values of ``xs``, sorted along
+    axis 0, bit for bit ``np.quantile``: the virtual index ``v = (m − 1)·q`` between two order
+    statistics, interpolated as numpy's ``_lerp`` does (from the upper one when the weight is
+    ≥ 0.5). With the sort done once, it costs one gather.
+
+    Parameters
+    ----------
+    xs
+        Sorted along axis 0 (NaN last, as ``np.sort`` puts them): shape ``(n,)``, or
+        ``(n, *grid)`` with one column per grid cell.
+    m
+        How many leading values count, ``1 ≤ m ≤ n``: an int, or an int array of the grid
+        shape (a column's non-NaN count).
+    q
+        Levels in ``[0, 1]``: a float, or an array (with ``xs`` 1-D, any shape; else the grid
+        shape).
+
+    Returns
+    -------
+    ndarray
+        Shape of ``m`` and ``q`` broadcast.
+    """
+    m = np.asarray(m, dtype=np.intp)
+    v = (m - 1) * np.asarray(q, dtype=float)
+    below = np.floor(v)
+    top = v >= m - 1  # the last value (and m = 1)
+    prev = np.maximum(np.where(top, m - 1, below), 0).astype(np.intp)
+    nxt = np.maximum(np.where(top, m - 1, below + 1), 0).astype(np.intp)
+    gamma = v - np.where(top, -1.0, below)
+    if xs.ndim == 1:
+        a, b = xs[prev], xs[nxt]
+    else:
+        a = np.take_along_axis(xs, prev[None], axis=0)[0]
+        b = np.take_along_axis(xs, nxt[None], axis=0)[0]
+    diff = b - a
+    return np.where(gamma >= 0.5, b - diff * (1 - gamma), a + diff * gamma)
+
+
 def _nan_p90(delay: np.ndarray, m: np.ndarray) -> np.ndarray:
     """``np.nanpercentile(delay, 90, axis=0)`` (``m``: the non-NaN count of each column), bit for
     bit, on the whole array at once: numpy runs its 1-D routine per grid cell (9740 calls, 1 s
-    of a warm paper report). Its linear method: virtual index ``v = (m - 1) · 0.9`` into the
-    column's sorted values, interpolated between its neighbours as numpy's ``_lerp`` does
-    (from the upper one when the weight is ≥ 0.5); ``tests/analysis`` compares the two."""
+    of a warm paper report); ``tests/analysis`` compares the two."""
     xs = np.sort(delay, axis=0)  # NaN last: a column's m values come first
-    m = np.asarray(m, dtype=np.intp)
-    v = (m - 1) * 0.9
-    below = np.floor(v)
-    top = v >= m - 1  # the last value (and m = 1)
-    prev = np.where(top, m - 1, below).astype(np.intp)
-    nxt = np.where(top, m - 1, below + 1).astype(np.intp)
-    gamma = v - np.where(top, -1.0, below)
-    a = np.take_along_axis(xs, np.maximum(prev, 0)[None], axis=0)[0]
-    b = np.take_along_axis(xs, np.maximum(nxt, 0)[None], axis=0)[0]
-    diff = b - a
-    out = np.where(gamma >= 0.5, b - diff * (1 - gamma), a + diff * gamma)
-    return np.where(m > 0, out, np.nan)
+    return np.where(m > 0, sorted_linear_quantile(xs, m, 0.9), np.nan)

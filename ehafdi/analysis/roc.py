@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ehafdi.analysis.delays import DelayStats, delay_stats
+from ehafdi.analysis.delays import DelayStats, delay_stats, sorted_linear_quantile
 from ehafdi.analysis.intervals import Interval, binomial_interval, run_mean_interval
 from ehafdi.errors import ConfigError
 
@@ -531,8 +531,7 @@ class GridRoc:
 
 def sorted_quantiles(xs: np.ndarray, q: np.ndarray) -> np.ndarray:
     """``np.quantile(x, q)`` (its default linear method) of the ascending ``xs = np.sort(x)``,
-    bit for bit: the virtual index ``(n − 1)·q`` between two order statistics, interpolated as
-    numpy's ``_lerp`` does (from the upper one when the weight is ≥ 0.5); all NaN when ``x``
+    bit for bit (:func:`~ehafdi.analysis.delays.sorted_linear_quantile`); all NaN when ``x``
     holds a NaN, as numpy. With the sort done once, it costs one gather: ``np.quantile`` with
     200 levels selects 400 order statistics of 9.6 million samples (half a second) each call.
 
@@ -555,12 +554,4 @@ def sorted_quantiles(xs: np.ndarray, q: np.ndarray) -> np.ndarray:
         raise ConfigError("sorted_quantiles: no samples")
     if np.isnan(xs[-1]):
         return np.full(q.shape, np.nan)
-    v = (n - 1) * q
-    below = np.floor(v)
-    top = v >= n - 1
-    prev = np.where(top, n - 1, below).astype(np.intp)
-    nxt = np.where(top, n - 1, below + 1).astype(np.intp)
-    gamma = v - np.where(top, -1.0, below)
-    a, b = xs[prev], xs[nxt]
-    diff = b - a
-    return np.where(gamma >= 0.5, b - diff * (1 - gamma), a + diff * gamma)
+    return sorted_linear_quantile(xs, n, q)

@@ -357,9 +357,10 @@ def design_study(session: Session, options: DesignOptions | None = None) -> Desi
     from ehafdi.bank import Request
 
     cases_of = [_magnitudes(o.magnitudes, group, session) for _, group, _, _, _ in plans]
+    compiled_of = [hf.compile(residuals) for _, _, hf, _, _ in plans]
     ahead = []
-    for (_, _, hf, _, _), cases in zip(plans, cases_of, strict=True):
-        wanted = list(hf.compile(residuals).residuals)
+    for compiled, cases in zip(compiled_of, cases_of, strict=True):
+        wanted = list(compiled.residuals)
         ests = [cls(sc) for cls in session.registry.for_residuals(wanted)]
         ahead += [
             Request(sc, c, runs, ests, residuals=wanted, samples=slice(0, 0)) for c in [NF, *cases]
@@ -371,7 +372,9 @@ def design_study(session: Session, options: DesignOptions | None = None) -> Desi
     # --- each detector's ROC on the design runs and its §5 choice ------------------------------
     designs: list[DetectorDesign] = []
     detectors: list[Detector] = []
-    for (name, group, hf, source, path), cases in zip(plans, cases_of, strict=True):
+    for (name, group, hf, source, path), cases, compiled in zip(
+        plans, cases_of, compiled_of, strict=True
+    ):
         t0 = time.perf_counter()
         roc = session.roc(hf, faults=tuple(cases), fas=(NF,), runs=runs, level=o.level)
         grids = {g.target: g for g in roc.grids}
@@ -396,7 +399,6 @@ def design_study(session: Session, options: DesignOptions | None = None) -> Desi
             # per run, many points tie at P_FA 0 and saturated P_D: prefer the most margin
             tie=[roc.grids[0].pfa("sample").estimate] if o.rate == "run" else [],
         )
-        compiled = hf.compile(residuals)
         designs.append(
             DetectorDesign(name, group, hf.expression, source, path, choice, tuple(cases), roc, pd)
         )
