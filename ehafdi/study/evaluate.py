@@ -10,7 +10,6 @@ outcomes (:mod:`ehafdi.system`) and returns the §4 figures as an :class:`Evalua
 from __future__ import annotations
 
 import itertools
-import math
 import time
 from collections.abc import Sequence
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
@@ -222,13 +221,18 @@ def _compute(session: Session, requests: list[Any], pool: _HeldPool | None) -> l
 
 
 def read_from(system: System, scenario: Any) -> int:
-    """The first residual sample the evaluation needs: the earlier of the onset and the steady
-    window's start, less the detectors' warm-up and a two-sample margin (the residuals' first
-    sample may lie at t = 0 or one period later). The run's samples before it are never read:
-    about half of every run in the default scenario."""
+    """The first residual sample the evaluation needs (:func:`~ehafdi.study.roc.
+    first_needed_sample` of the steady window and the onset): the earlier start less the
+    detectors' lookback and a two-sample margin, or 0 when a detector depends on every earlier
+    sample (a CUSUM). The run's samples before it are never read: about half of every run in
+    the default scenario."""
+    from ehafdi.study.roc import first_needed_sample
+
     rate = scenario.timing.output_rate
-    first = min(scenario.faults.onset, scenario.timing.steady_start)
-    return max(0, math.floor(first * rate) - system.warmup(rate) - 2)
+    t = scenario.timing
+    return first_needed_sample(
+        (t.steady_start, t.t_end), scenario.faults.onset, rate, system.lookback(rate)
+    )
 
 
 def _run_blocks(runs: range, chunk: int, n_cases: int) -> list[range]:
@@ -271,8 +275,10 @@ def _outcomes_of_block(
                 f"the evaluation window [{onset:g} s, {t_end:g} s) or the steady window "
                 f"[{steady0:g} s, {t_end:g} s) holds no residual sample"
             )
-        # decisions in W read samples from W's start minus the warm-up (trailing windows)
-        lo = max(0, min(window.start, steady.start) - system.warmup(sig.rate))
+        # decisions in W read samples from W's start minus the lookback (trailing windows); a
+        # detector that depends on every earlier sample (a CUSUM) reads the run from its start
+        back = system.lookback(sig.rate)
+        lo = 0 if back is None else max(0, min(window.start, steady.start) - back)
         if lo < cut:  # read_from() leaves a margin; reaching this would be a bug
             raise RuntimeError(f"residuals read from sample {cut}, but sample {lo} is needed")
         data = {name: sig[name][:, lo - cut :] for name in wanted}

@@ -519,7 +519,7 @@ def paper_study(
         evaluate_study,
     )
     from ehafdi.study.residuals import ResidualStudy, residual_stats
-    from ehafdi.study.roc import RocOptions, _read_from
+    from ehafdi.study.roc import RocOptions, first_needed_sample
 
     options = options or PaperOptions()
     scenario = session.scenario
@@ -611,7 +611,7 @@ def paper_study(
         roc_plan[f"small.{k}"] = (k, opts, [NF, *mine])
     # what each ROC stage reads: (case, residual) → the first sample it needs (the studies
     # read from the earlier of their windows less their hypothesis's warm-up, as roc.py's
-    # _read_from says; a recursion such as CUSUM from 0): the first bank call reads each row
+    # first_needed_sample says; a recursion such as CUSUM from 0): the first bank call reads each row
     # from the earliest sample any stage needs, and the memo serves every later start
     rate, onset = scenario.timing.output_rate, scenario.faults.onset
     full = (scenario.timing.steady_start, scenario.timing.t_end)
@@ -623,11 +623,11 @@ def paper_study(
             got[r] = min(got.get(r, cut), cut)
 
     for c in [NF, *f1]:
-        want(c, ("Rx3", "Rx1"), _read_from(full, onset, rate, 0))
+        want(c, ("Rx3", "Rx1"), first_needed_sample(full, onset, rate, 0))
     for hk, opts, cases in roc_plan.values():
         comp = hyps[hk].compile(names)
         back = None if comp.lookback(rate) is None else comp.warmup(rate)
-        cut = _read_from(opts.window or full, onset, rate, back)
+        cut = first_needed_sample(opts.window or full, onset, rate, back)
         for c in cases:
             want(c, res_of[hk], cut)
 

@@ -285,7 +285,9 @@ def _compile_sweep_meanwhile(
     return thread
 
 
-def _read_from(window: tuple[float, float], onset: float, rate: float, back: int | None) -> int:
+def first_needed_sample(
+    window: tuple[float, float], onset: float, rate: float, back: int | None
+) -> int:
     """The first residual sample a study of the per-sample ``window`` and the per-run window
     from ``onset`` reads: the earlier start less ``back`` samples of warm-up (``None``: a
     decision depends on every earlier sample, read from 0) and a two-sample margin (the first
@@ -504,7 +506,7 @@ def roc_of(
     # the samples before the earlier window less the hypothesis's warm-up are never read (a
     # quarter of every run in the default scenario); a recursion (cusum) reads them all
     back = None if compiled.lookback(rate) is None else compiled.warmup(rate)
-    cut = _read_from(window, onset, rate, back)
+    cut = first_needed_sample(window, onset, rate, back)
     requests = [
         Request(scenario, c, runs, estimators, residuals=wanted, samples=slice(cut, None))
         for c in all_cases
@@ -739,7 +741,7 @@ def residual_roc_of(
     est = cls(scenario)
     cases = [NF, *faults]
     t0 = time.perf_counter()
-    cut = _read_from(window, onset, scenario.timing.output_rate, 0)
+    cut = first_needed_sample(window, onset, scenario.timing.output_rate, 0)
     sets = session.compute(
         [
             Request(scenario, c, runs, [est], residuals=[residual], samples=slice(cut, None))

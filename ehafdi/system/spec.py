@@ -365,6 +365,13 @@ class System:
         """Samples before which some detector's decision may be undefined (the largest warm-up)."""
         return max(d.hypothesis.warmup(rate) for d in self.detectors)
 
+    def lookback(self, rate: float | None) -> int | None:
+        """How many samples before k the detectors' decisions at k read, or ``None`` when one
+        depends on every earlier sample (cusum, ewma, latch: a run is then evaluated from its
+        first sample), as :meth:`Hypothesis.lookback`."""
+        backs = [d.hypothesis.lookback(rate) for d in self.detectors]
+        return None if any(b is None for b in backs) else max(b for b in backs if b is not None)
+
 
 # --- reading --------------------------------------------------------------------------------
 

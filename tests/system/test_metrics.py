@@ -83,3 +83,49 @@ def test_false_alarms_per_hour_scales_the_run_rate():
     # 10/400 alarms per 6 s run → ×600 runs per hour
     assert fah["estimate"] == pytest.approx(0.025 * 600, abs=1e-12)
     assert fah["hi"] == pytest.approx(float(iv.hi) * 600, abs=1e-12)
+
+
+def _system(expression: str, thresholds: str):
+    text = f"""
+name = "one"
+[[detector]]
+name = "D"
+expression = "{expression}"
+group = "F1"
+thresholds = {{ {thresholds} }}
+"""
+    return system_from_toml(text, "one.toml")
+
+
+def test_a_cusum_system_is_evaluated_from_each_runs_first_sample():
+    # a CUSUM's decision at k depends on every earlier sample: the study must read and evaluate
+    # the runs from sample 0 (as ehafdi roc does), while a windowed system reads from the
+    # window's start less its lookback; the study's block path against mode_outcomes on the
+    # whole runs
+    from ehafdi.scenario import NF, Scenario
+    from ehafdi.signals import SignalSet
+    from ehafdi.study.evaluate import _outcomes_of_block, read_from
+
+    sc = Scenario()
+    rate = sc.timing.output_rate
+    cusum = _system("cusum(Rx3, 0.5) > Tc", "Tc = 30.0")
+    windowed = _system("consec(Rx3 > Tx3, 2)", "Tx3 = 2.5")
+    assert cusum.lookback(rate) is None and read_from(cusum, sc) == 0
+    assert windowed.lookback(rate) == windowed.warmup(rate) and read_from(windowed, sc) > 0
+
+    n = round(sc.timing.t_end * rate)
+    rng = np.random.default_rng(2)
+    x = rng.standard_normal((16, n)) + 1.0  # the CUSUM climbs from the first sample on
+    onset, t_end, steady0 = sc.faults.onset, sc.timing.t_end, sc.timing.steady_start
+    sig = SignalSet(("Rx3",), x[:, None, :], 1 / rate, 0.0)
+    parts = {"NF": []}
+    _outcomes_of_block(cusum, [NF], [sig], parts, 1, onset, t_end, steady0, cut=0)
+    got = parts["NF"][0]
+    want = mode_outcomes(
+        cusum, {"Rx3": x}, fault=None, window=sig.window(onset, t_end),
+        steady=sig.window(steady0, t_end), rate=rate, persistence=1,
+    )  # fmt: skip
+    for field in ("decision", "t_d", "t_dp", "window_counts", "steady_counts"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
+    # the runs alarm from the window's start on: a recursion started there would not yet
+    assert (got.t_d == sig.window(onset, t_end).start).all()
