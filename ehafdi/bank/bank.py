@@ -43,10 +43,10 @@ from typing import Any
 
 import numpy as np
 
-from ehafdi.bank.compute import compute_chunks, plant_group, warm_up
+from ehafdi.bank.compute import compute_chunks, compute_stored, plant_group, warm_up
 from ehafdi.bank.executors import InlineExecutor
 from ehafdi.bank.store import CLAIM_TTL_S, Entry, Layout, ZarrStore, is_url, resolve_cache_dir
-from ehafdi.bank.validate import check_residuals, expected_time_base
+from ehafdi.bank.validate import expected_time_base
 from ehafdi.errors import ConfigError, ExecutorError, PluginError
 from ehafdi.estimators.base import Estimator
 from ehafdi.progress import Progress
@@ -335,6 +335,7 @@ class ResidualBank:
         self.last_prune: dict[str, Any] | None = None  # what the size budget removed last
         self._memo: dict[tuple[str, int], np.ndarray] | None = None
         self._entries: dict[str, tuple[Entry | None, set[int]]] = {}
+        self._grow_to: dict[str, int] = {}
         self._layouts: dict[str, tuple[Layout | None, dict[str, Any]]] = {}
         self._scope: set[int] | None = None  # the chunks of the call in progress
         self._twins: dict[str, str] = {}  # a fault entry's key → its NF twin's
@@ -735,6 +736,12 @@ class ResidualBank:
             progress(STAGE, 0, total)
         workers_write = self._workers_write
         claimed: list[tuple[str, int]] = []
+        self._grow_to = {}  # key → the runs its entry holds once this call's chunks are in
+        for t in tasks:
+            for ests in t.parts.values():
+                for _, key, _ in ests:
+                    end = (t.chunk + 1) * self.chunk_runs
+                    self._grow_to[key] = max(self._grow_to.get(key, 0), end)
 
         def claim(t: _Task) -> bool:
             # claim each (entry, chunk) of the task; one another live process holds is left to
@@ -762,12 +769,10 @@ class ResidualBank:
                 self._waiting.update(result)
             else:
                 for ests, res in zip(task.parts.values(), result, strict=True):
-                    for (est, key, _), (names, values, dt, t0) in zip(ests, res, strict=True):
-                        check_residuals(est, names, values, dt, t0, task.runs, task.scenario)
-                        # stored (and memoised) at the bank's storage dtype: a warm read gives
-                        # the same
-                        values = np.ascontiguousarray(values, dtype=self.storage)
-                        # each chunk is written as soon as it exists: a killed build keeps it
+                    for (_, key, _), (_, values, _, _) in zip(ests, res, strict=True):
+                        # validated and at the bank's storage dtype where it was computed
+                        # (compute_stored): stored and memoised as a warm read gives it, each
+                        # chunk as soon as it exists (a killed build keeps it)
                         self._write(key, task.chunk, values, task.runs)
                         values.setflags(write=False)
                         if self._memo is not None:  # what was just written need not be read
@@ -780,7 +785,7 @@ class ResidualBank:
 
         def args(task: _Task):
             parts = tuple((c, tuple(e for e, _, _ in ests)) for c, ests in task.parts.items())
-            return (task.scenario, task.runs, parts)
+            return (task.scenario, task.runs, parts, self.storage)
 
         def wargs(task: _Task):
             parts = tuple(
@@ -795,7 +800,7 @@ class ResidualBank:
                     # claimed just before it is computed: a second process building the same
                     # entries at the same time takes the chunks this one has not reached yet
                     if claim(task):
-                        finish(task, compute_chunks(*args(task)))
+                        finish(task, compute_stored(*args(task)))
                 return
             if not workers_write:  # the workers claim their own
                 tasks = [t for t in tasks if claim(t)]
@@ -821,7 +826,7 @@ class ResidualBank:
                 for fut in warm:
                     fut.result()
             for task in tasks:
-                futures[executor.submit(fn or compute_chunks, *args(task))] = task
+                futures[executor.submit(fn or compute_stored, *args(task))] = task
             for fut in as_completed(futures):
                 # a finished future keeps its result (a chunk's residuals of every case) for
                 # as long as it is referenced: dropped here, the call holds one at a time, not
@@ -852,6 +857,11 @@ class ResidualBank:
                 if nf_entry is not None and c in nf_present:
                     lay = nf_entry.layout
                     nf = nf_entry.read([c], range(len(lay.names)), slice(0, lay.n_samples)).get(c)
+        target = self._grow_to.pop(key, 0)
+        if entry.n_runs < target:
+            # sized once for every chunk this call writes, not once per chunk: each growth
+            # rewrites the arrays' metadata files (3 of them for a twin)
+            entry.n_runs = self.store.grow(entry, target).n_runs
         new = entry.write(c, values, runs, nf=nf)
         present.add(c)
         new.shared = {**entry.shared, c: frozenset(int(b) for b in new.last_shared)}

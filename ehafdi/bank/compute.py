@@ -22,7 +22,7 @@ from ehafdi.plant.sensors import plant_case, sensor_biased
 from ehafdi.scenario import NF, FaultCase, Scenario
 from ehafdi.signals import SignalSet
 
-__all__ = ["compute_chunks", "plant_group", "warm_up"]
+__all__ = ["compute_chunks", "compute_stored", "plant_group", "warm_up"]
 
 
 def plant_group(case: FaultCase) -> str:
@@ -86,6 +86,30 @@ def compute_chunks(
             ]
             for i, (_, ests) in enumerate(parts)
         ]
+
+
+def compute_stored(
+    scenario: Scenario,
+    runs: tuple[int, ...],
+    parts: tuple[tuple[FaultCase, tuple[Estimator, ...]], ...],
+    storage: str,
+) -> list[list[tuple[tuple[str, ...], np.ndarray, float, float]]]:
+    """:func:`compute_chunks`, each result validated (:func:`~ehafdi.bank.validate.check_residuals`)
+    and cast to the bank's ``storage`` dtype where it was computed.
+
+    What a worker sends back is then what the bank stores and memoises: at float32, half the
+    bytes of the float64 results through the pipe, and the checks and the cast run on the
+    workers, not in the one main process that writes every chunk (the same values, and a
+    plugin's bad output is the same one-line error, raised by the future).
+    """
+    from ehafdi.bank.validate import check_residuals
+
+    out = compute_chunks(scenario, runs, parts)
+    for (_, ests), res in zip(parts, out, strict=True):
+        for j, (est, (names, values, dt, t0)) in enumerate(zip(ests, res, strict=True)):
+            check_residuals(est, names, values, dt, t0, runs, scenario)
+            res[j] = (names, np.ascontiguousarray(values, dtype=storage), dt, t0)
+    return out
 
 
 def _origin(est: Estimator) -> str:

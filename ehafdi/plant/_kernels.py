@@ -639,6 +639,23 @@ def _scalar_run(
 
 
 @njit(cache=True, parallel=True)
+def simulate_vectors(
+    p, y0, ref_u, sens_z, sens_sig, proc_amp, proc_noise, n_out, decim, steps_per_hold, use_euler,
+    fault_code, fault_mag, onset, full, k0, k1, init, item_start, item_len, item_vector, meas,
+    states, counts, final,
+):  # pragma: no cover - compiled  # fmt: skip
+    """:func:`simulate_batch` for work items that are all vector blocks (``item_vector`` all
+    true, e.g. a bank chunk of 8 runs): the same bits, and a cold compile without the scalar
+    path (3.4 s of CPU, compiled only when a batch has a scalar item)."""
+    for b in prange(item_start.shape[0]):
+        _vector_block(
+            p, y0, ref_u, sens_z, sens_sig, proc_amp, proc_noise, n_out, decim, steps_per_hold,
+            use_euler, fault_code, fault_mag, onset, full, k0, k1, init, item_start[b],
+            item_len[b], meas, states, counts, final,
+        )  # fmt: skip
+
+
+@njit(cache=True, parallel=True)
 def simulate_batch(
     p,
     y0,

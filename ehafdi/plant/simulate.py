@@ -578,12 +578,15 @@ def _call_kernel(kernels, threads: int | None, *args) -> None:
     # no more threads than work items: an idle OpenMP thread only costs (measured: a single run
     # takes 7 % longer on 2 threads than on 1 when the other core is busy)
     n_threads = min(_threads(threads), len(start))
+    # all vector blocks (a bank chunk): the kernel without the scalar path, which then is
+    # compiled only when a batch needs it (the same bits either way)
+    kernel = kernels.simulate_vectors if np.all(vector) else kernels.simulate_batch
     before = numba.get_num_threads()
     if n_threads == before:
-        kernels.simulate_batch(*args)
+        kernel(*args)
         return
     numba.set_num_threads(n_threads)
     try:
-        kernels.simulate_batch(*args)
+        kernel(*args)
     finally:
         numba.set_num_threads(before)
