@@ -98,3 +98,40 @@ def test_validator_finds_the_first_non_finite_value_and_counts_them(sc):
     for bad_dt, bad_t0 in [(0.0, 0.0), (float("nan"), 0.0), (dt, float("inf"))]:
         with pytest.raises(PluginError, match="FAKEPOS returned a"):
             check_residuals(est, ("Ra", "Rb"), np.zeros((3, 2, n)), bad_dt, bad_t0, 3, sc)
+
+
+def test_a_worker_sends_its_chunk_validated_and_at_the_storage_dtype(sc):
+    from ehafdi.bank.compute import compute_chunks, compute_stored
+
+    good = PosResidual(sc)
+    parts = ((NF, (good,)),)
+    ref = compute_chunks(sc, (0, 1), parts)  # float64, as the estimator computed them
+    got = compute_stored(sc, (0, 1), parts, "float32")
+    (names, values, dt, t0), (rnames, rvalues, rdt, rt0) = got[0][0], ref[0][0]
+    assert (names, dt, t0) == (rnames, rdt, rt0)
+    assert values.dtype == np.float32 and values.flags.c_contiguous
+    np.testing.assert_array_equal(values, rvalues.astype(np.float32))  # the bank's own cast
+    bad = BadResidual(sc, BadConfig(mode="nan"))
+    with pytest.raises(PluginError, match="FAKEBAD: residual Rbad is nan at run 1, sample 5"):
+        compute_stored(sc, (0, 1), ((NF, (bad,)),), "float32")
+
+
+def test_an_entry_is_sized_once_for_every_chunk_a_call_writes(tmp_path, sc, monkeypatch):
+    from ehafdi.bank.store import ZarrStore
+
+    grown: list[int] = []
+    orig = ZarrStore.grow
+
+    def grow(self, entry, n_runs):
+        if entry.n_runs < n_runs:
+            grown.append(n_runs)
+        return orig(self, entry, n_runs)
+
+    monkeypatch.setattr(ZarrStore, "grow", grow)
+    bank = ResidualBank(tmp_path, chunk_runs=2, storage="float64")
+    first = bank.residuals(sc, NF, 6, [PosResidual(sc)])  # 3 chunks, inline, in order
+    assert grown == [6]  # once, to the call's last run (it had grown per chunk: 2, 4, 6)
+    warm = ResidualBank(tmp_path, chunk_runs=2, storage="float64")
+    again = warm.residuals(sc, NF, 6, [PosResidual(sc)])
+    assert warm.last_runs_computed == 0  # every chunk is found: the markers, not the size, count
+    np.testing.assert_array_equal(first.values, again.values)
