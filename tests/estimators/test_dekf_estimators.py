@@ -258,3 +258,19 @@ def test_importing_and_building_estimators_does_not_load_numba():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_the_beta_residual_is_libm_expm1_on_every_cpu():
+    """B = β_nom·(−expm1(θ)) by the C library's expm1, element for element (Python's math.expm1
+    is that libm): numpy's SIMD expm1 (SVML on AVX-512) differs in the last bit between CPUs."""
+    import math
+
+    from ehafdi.estimators.dekf._filter import neg_expm1_scaled
+
+    rng = np.random.default_rng(7)
+    theta = rng.normal(0.0, 0.3, size=(5, 997))
+    theta[0, :4] = (0.0, -0.0, 1e-300, -1e-12)
+    out = np.empty_like(theta)
+    neg_expm1_scaled(theta, 12.5, out)
+    want = np.array([[12.5 * -math.expm1(t) for t in row] for row in theta])
+    assert np.array_equal(out.view(np.uint64), want.view(np.uint64))

@@ -751,6 +751,19 @@ def eval_fj(model, x, u, th, prm, aux, f, A, Fth, Fu):
     call_fj(model, x, u, th, aux, prm, f, A, Fth, Fu)
 
 
+@njit(cache=True)
+def neg_expm1_scaled(theta, nom, out):
+    """``out = nom·(−expm1(θ))`` element by element, by the C library's ``expm1`` (``theta`` and
+    ``out`` of shape (runs, N)).
+
+    The β residual ``B = β_nom − β_nom·e^θ``. numpy's ``expm1`` is dispatched by CPU (SVML's on
+    AVX-512) and its last bit then differs between machines; this is the libm the kernels call.
+    """
+    for r in range(theta.shape[0]):
+        for k in range(theta.shape[1]):
+            out[r, k] = nom * -math.expm1(theta[r, k])
+
+
 # --- the filter -----------------------------------------------------------------------------------
 
 

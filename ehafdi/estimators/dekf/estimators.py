@@ -315,6 +315,8 @@ class DualEKFEstimator(Estimator):
 
     def _residuals(self, res, measurements: SignalSet) -> SignalSet:
         """The residual SignalSet of a :class:`~.engine.FilterResult` (innovations, K, B)."""
+        from ehafdi.estimators.dekf._filter import neg_expm1_scaled
+
         dec = self._decimation(measurements)
         p = self.scenario.plant
         rows = [res.innov[:, :, i] for i in range(res.innov.shape[2])]
@@ -323,7 +325,11 @@ class DualEKFEstimator(Estimator):
             if q.norm == "relative":
                 rows.append(-nom * res.theta[:, :, j])  # K = K_nom − K_nom(1 + θ_K)
             else:
-                rows.append(nom * -np.expm1(res.theta[:, :, j]))  # B = β_nom − β_nom·e^θ_β
+                # B = β_nom − β_nom·e^θ_β, through libm: the same bits on every CPU
+                th = np.ascontiguousarray(res.theta[:, :, j])
+                b = np.empty_like(th)
+                neg_expm1_scaled(th, float(nom), b)
+                rows.append(b)
         out = np.stack(rows, axis=1)
         if not measurements.batched:
             out = out[0]
