@@ -1,8 +1,8 @@
 """Workers that write their own chunks: what an executor runs when the store is shared.
 
 :func:`build_chunks` claims each (entry, chunk) of its task in the store, computes the claimed
-ones with :func:`ehafdi.bank.compute.compute_chunks` (one plant simulation), validates them
-(:func:`~ehafdi.bank.validate.check_residuals`), writes them (marker last) and releases the
+ones with :func:`ehafdi.bank.compute.compute_stored` (one plant simulation; validated by
+:func:`~ehafdi.bank.validate.check_residuals`), writes them (marker last) and releases the
 claims. It returns only the (key, chunk) pairs it left to another live builder: the client
 receives no residuals and writes nothing; it reads the chunks from the store when it assembles.
 """
@@ -13,9 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from ehafdi.bank.compute import compute_chunks
+from ehafdi.bank.compute import compute_stored
 from ehafdi.bank.store import Layout, ZarrStore
-from ehafdi.bank.validate import check_residuals
 from ehafdi.errors import PluginError
 from ehafdi.estimators.base import Estimator
 from ehafdi.scenario import FaultCase, Scenario
@@ -66,15 +65,17 @@ def build_chunks(
                 mine.append((case, keep))
         if not mine:
             return others
-        result = compute_chunks(
-            scenario, runs, tuple((case, tuple(e[0] for e in ests)) for case, ests in mine)
+        # validated and cast as a client-writing bank's workers do (every layout has the
+        # bank's storage dtype; an estimator without a layout fails below, after its check)
+        storage = next(
+            (e[2][0].dtype for _, ests in mine for e in ests if e[2][0] is not None), "float64"
+        )
+        result = compute_stored(
+            scenario, runs, tuple((case, tuple(e[0] for e in ests)) for case, ests in mine), storage
         )
         done: dict[str, np.ndarray] = {}  # key → this chunk's values as stored
         for (_case, ests), res in zip(mine, result, strict=True):
-            for (est, key, (layout, attrs), twin), (names, values, dt, t0) in zip(
-                ests, res, strict=True
-            ):
-                check_residuals(est, names, values, dt, t0, runs, scenario)
+            for (est, key, (layout, attrs), twin), (_, values, _, _) in zip(ests, res, strict=True):
                 if layout is None:
                     raise PluginError(f"estimator {est.name}: no valid time base for the bank")
                 stored = np.ascontiguousarray(values, dtype=layout.dtype)
