@@ -646,7 +646,8 @@ def simulate_vectors(
 ):  # pragma: no cover - compiled  # fmt: skip
     """:func:`simulate_batch` for work items that are all vector blocks (``item_vector`` all
     true, e.g. a bank chunk of 8 runs): the same bits, and a cold compile without the scalar
-    path (3.4 s of CPU, compiled only when a batch has a scalar item)."""
+    path, which is compiled only when a batch has a scalar item (the plant's cold compile 9.1 →
+    8.1 s of CPU: the helpers both paths share are compiled either way)."""
     for b in prange(item_start.shape[0]):
         _vector_block(
             p, y0, ref_u, sens_z, sens_sig, proc_amp, proc_noise, n_out, decim, steps_per_hold,
