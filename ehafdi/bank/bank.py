@@ -44,8 +44,9 @@ from typing import Any
 import numpy as np
 
 from ehafdi.bank.compute import compute_chunks, compute_stored, plant_group, warm_up
-from ehafdi.bank.executors import InlineExecutor
+from ehafdi.bank.executors import InlineExecutor, same_host
 from ehafdi.bank.store import CLAIM_TTL_S, Entry, Layout, ZarrStore, is_url, resolve_cache_dir
+from ehafdi.bank.transfer import Drop, compute_shared, receive
 from ehafdi.bank.validate import expected_time_base
 from ehafdi.errors import ConfigError, ExecutorError, PluginError
 from ehafdi.estimators.base import Estimator
@@ -724,6 +725,15 @@ class ResidualBank:
                 for row in rows.get(base + i, ()):
                     out[row, col : col + width] = block[i]  # float32 widened exactly
 
+    def _scatter_memo(
+        self, plan: dict[str, Any], col: int, c: int, values: np.ndarray, sel: Sequence[int]
+    ) -> None:
+        # memoised chunk c's residuals sel, one residual at a time: each a view of the chunk
+        # (values[:, sel] with a list would first copy every selected residual of the chunk)
+        lo, hi, _ = (plan["req"].samples or slice(None)).indices(values.shape[2])
+        for i, r in enumerate(sel):
+            self._scatter(plan, col + i, {c: values[:, r : r + 1, lo:hi]})
+
     # computing ----------------------------------------------------------------------------------
     def _run(
         self, tasks: list[_Task], executor: Executor | None, progress: Progress | None
@@ -768,6 +778,7 @@ class ResidualBank:
             if workers_write:  # the worker wrote and validated them; what it left to others
                 self._waiting.update(result)
             else:
+                result = receive(result)  # a local worker's chunk through shared memory
                 for ests, res in zip(task.parts.values(), result, strict=True):
                     for (_, key, _), (_, values, _, _) in zip(ests, res, strict=True):
                         # validated and at the bank's storage dtype where it was computed
@@ -783,9 +794,13 @@ class ResidualBank:
             if progress:
                 progress(STAGE, done, total)
 
+        # a local pool's workers hand their chunks over in shared memory, not the pipe
+        drop = Drop() if same_host(executor) and not workers_write else None
+
         def args(task: _Task):
             parts = tuple((c, tuple(e for e, _, _ in ests)) for c, ests in task.parts.items())
-            return (task.scenario, task.runs, parts, self.storage)
+            plain = (task.scenario, task.runs, parts, self.storage)
+            return plain if drop is None else (drop.path, *plain)  # compute_shared's
 
         def wargs(task: _Task):
             parts = tuple(
@@ -805,9 +820,11 @@ class ResidualBank:
             if not workers_write:  # the workers claim their own
                 tasks = [t for t in tasks if claim(t)]
             if tasks:
-                self._run_on(executor, tasks, finish, build_chunks if workers_write else None,
-                             wargs if workers_write else args)  # fmt: skip
+                fn = build_chunks if workers_write else compute_shared if drop else compute_stored
+                self._run_on(executor, tasks, finish, fn, wargs if workers_write else args)
         finally:
+            if drop is not None:
+                drop.close()
             for key, c in claimed:
                 self.store.release(key, c)
 
@@ -826,7 +843,7 @@ class ResidualBank:
                 for fut in warm:
                     fut.result()
             for task in tasks:
-                futures[executor.submit(fn or compute_stored, *args(task))] = task
+                futures[executor.submit(fn, *args(task))] = task
             for fut in as_completed(futures):
                 # a finished future keeps its result (a chunk's residuals of every case) for
                 # as long as it is referenced: dropped here, the call holds one at a time, not
@@ -896,8 +913,7 @@ class ResidualBank:
                 values = memo[(key, c)]
                 lay = self._layouts[key][0]
                 self._alloc(plan, values.shape[2], lay.dt, lay.t0)
-                lo, hi, _ = (plan["req"].samples or slice(None)).indices(values.shape[2])
-                self._scatter(plan, col, {c: values[:, sel, lo:hi]})
+                self._scatter_memo(plan, col, c, values, sel)
                 plan["filled"].add((key, c))
             todo = [c for c in todo if (key, c) not in plan["filled"]]
             if not todo:
@@ -938,8 +954,7 @@ class ResidualBank:
                 )
             lay = self._layouts[key][0]
             self._alloc(plan, values.shape[2], lay.dt, lay.t0)
-            lo, hi, _ = (plan["req"].samples or slice(None)).indices(values.shape[2])
-            self._scatter(plan, col, {c: values[:, sel, lo:hi]})
+            self._scatter_memo(plan, col, c, values, sel)
             plan["filled"].add((key, c))
 
 

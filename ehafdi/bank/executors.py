@@ -41,6 +41,7 @@ __all__ = [
     "available_cores",
     "local_pool",
     "make_executor",
+    "same_host",
 ]
 
 
@@ -239,6 +240,16 @@ class DaskExecutor(Executor):
                 self.client.close(timeout=2)
             else:
                 self.client.close()
+
+
+def same_host(executor: Executor | None) -> bool:
+    """Whether ``executor``'s workers are other processes of this machine: a
+    :class:`~concurrent.futures.ProcessPoolExecutor` (such as :class:`LocalPool`), or an executor
+    that says so with a true ``same_host`` attribute (one that wraps such a pool). The bank then
+    takes their chunks through shared memory (:mod:`ehafdi.bank.transfer`)."""
+    if isinstance(executor, ProcessPoolExecutor):
+        return True
+    return bool(getattr(executor, "same_host", False))
 
 
 def make_executor(jobs: int | None = None, scheduler: str | None = None) -> Executor:

@@ -1129,13 +1129,13 @@ class Entry:
         values = np.ascontiguousarray(values, dtype=lay.dtype)
         flags = np.zeros(lay.sample_blocks, dtype=np.int8)
         if lay.twin and nf is not None and nf.shape == values.shape:
+            nf = np.asarray(nf, dtype=values.dtype)
+            bits = np.dtype(f"u{values.dtype.itemsize}")
             for b in range(lay.sample_blocks):
                 blk = slice(b * lay.sample_chunk, (b + 1) * lay.sample_chunk)
-                # bit for bit (array_equal on floats would also equate -0.0 and 0.0)
-                if (
-                    values[..., blk].tobytes()
-                    == np.ascontiguousarray(nf[..., blk], lay.dtype).tobytes()
-                ):
+                # bit for bit, as unsigned integers (array_equal on the floats would equate -0.0
+                # and 0.0, and tell NaNs apart), on views: no copy of either block
+                if np.array_equal(values[..., blk].view(bits), nf[..., blk].view(bits)):
                     flags[b] = 1
         entry = self.store.grow(self, lo + lay.chunk_runs)
         entry.last_shared = tuple(int(b) for b in np.nonzero(flags == 1)[0])
@@ -1144,6 +1144,7 @@ class Entry:
         # 1.58 ms of CPU per 96 KiB chunk file, this 0.43 ms (bench/bench_bank.py --write);
         # tests/bank/test_hostile_chunks.py checks the bytes equal Zarr's own
         sc, put = lay.sample_chunk, self.store.put
+        scratch = np.empty((lay.chunk_runs, sc), dtype=np.dtype(lay.dtype).newbyteorder("<"))
         try:
             with _blosc_one_thread():
                 for b in np.nonzero(flags == 0)[0]:
@@ -1151,7 +1152,7 @@ class Entry:
                     for r in range(len(lay.names)):
                         put(
                             f"{self.key}/residuals/c/{c}/{r}/{int(b)}",
-                            _encode_chunk(values[:, r, s0:s1], lay.dtype, sc),
+                            _encode_chunk(values[:, r, s0:s1], lay.dtype, sc, scratch),
                         )
             if lay.twin:
                 row = np.broadcast_to(flags, (lay.chunk_runs, lay.sample_blocks))
@@ -1196,16 +1197,26 @@ def _blosc(typesize: int) -> Any:
     return Blosc(cname="zstd", clevel=ZSTD_LEVEL, shuffle=Blosc.BITSHUFFLE, typesize=typesize)
 
 
-def _encode_chunk(values: np.ndarray, dtype: str, sample_chunk: int) -> bytes:
+def _encode_chunk(
+    values: np.ndarray, dtype: str, sample_chunk: int, scratch: np.ndarray | None = None
+) -> bytes:
     """One ``residuals`` chunk file: ``values`` ``(chunk_runs, samples)`` at ``dtype``, padded
     with NaN (the fill value) to ``sample_chunk`` samples as Zarr pads an edge chunk, through
-    the entry's codecs: bytes little-endian, Blosc (zstd, bit shuffle), CRC-32C."""
+    the entry's codecs: bytes little-endian, Blosc (zstd, bit shuffle), CRC-32C. ``scratch``, a
+    ``(chunk_runs, sample_chunk)`` array of the little-endian ``dtype``, is where a
+    non-contiguous block is gathered (one buffer for a whole chunk's files, not one each)."""
     dt = np.dtype(dtype).newbyteorder("<")
-    if values.shape[1] < sample_chunk:
-        full = np.full((values.shape[0], sample_chunk), np.nan, dtype=dt)
-        full[:, : values.shape[1]] = values
-        values = full
-    data = np.ascontiguousarray(values, dtype=dt)
+    n = values.shape[1]
+    if n < sample_chunk or not (values.flags.c_contiguous and values.dtype == dt):
+        if scratch is None or scratch.shape != (values.shape[0], sample_chunk):
+            scratch = np.empty((values.shape[0], sample_chunk), dtype=dt)
+        data = scratch if n == sample_chunk else scratch[:, :n]
+        np.copyto(data, values, casting="unsafe")  # exact at the stored dtype already
+        if n < sample_chunk:
+            scratch[:, n:] = np.nan
+        data = scratch
+    else:
+        data = values
     return _with_crc(bytes(_blosc(dt.itemsize).encode(data)))
 
 

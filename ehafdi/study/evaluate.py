@@ -195,12 +195,23 @@ class _HeldPool(Executor):
         self._jobs = jobs
         self._pool: Executor | None = None
 
-    def submit(self, fn: Any, /, *args: Any, **kwargs: Any) -> Future:
+    def _made(self) -> Executor:
         if self._pool is None:
             from ehafdi.bank import make_executor
 
             self._pool = make_executor(self._jobs, None)
-        return self._pool.submit(fn, *args, **kwargs)
+        return self._pool
+
+    @property
+    def same_host(self) -> bool:
+        """Whether its workers are processes of this machine (the bank then hands chunks over in
+        shared memory: :func:`ehafdi.bank.executors.same_host`)."""
+        from ehafdi.bank.executors import same_host
+
+        return same_host(self._made())
+
+    def submit(self, fn: Any, /, *args: Any, **kwargs: Any) -> Future:
+        return self._made().submit(fn, *args, **kwargs)
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         pool, self._pool = self._pool, None
