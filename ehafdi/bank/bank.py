@@ -44,8 +44,16 @@ from typing import Any
 import numpy as np
 
 from ehafdi.bank.compute import compute_chunks, compute_stored, plant_group, warm_up
-from ehafdi.bank.executors import InlineExecutor, same_host
-from ehafdi.bank.store import CLAIM_TTL_S, Entry, Layout, ZarrStore, is_url, resolve_cache_dir
+from ehafdi.bank.executors import InlineExecutor, available_cores, same_host
+from ehafdi.bank.store import (
+    CLAIM_TTL_S,
+    Entry,
+    Layout,
+    ZarrStore,
+    _blosc_one_thread,
+    is_url,
+    resolve_cache_dir,
+)
 from ehafdi.bank.transfer import Drop, compute_shared, receive
 from ehafdi.bank.validate import expected_time_base
 from ehafdi.errors import ConfigError, ExecutorError, PluginError
@@ -632,26 +640,26 @@ class ResidualBank:
     def _missing(self, plans: list[dict[str, Any]], *, fill: bool = False) -> list[_Task]:
         # with fill, every valid chunk on disk is copied into its plan's output
         tasks: dict[tuple[str, int], _Task] = {}
+        jobs = []  # (plan, estimator index, its chunks, those present), every entry opened
         for plan in plans:
-            req = plan["req"]
             chunks = sorted({r // self.chunk_runs for r in plan["runs"]})
-            for j, (est, (key, info)) in enumerate(zip(plan["ests"], plan["keys"], strict=True)):
-                case = effective_case(req.case, est)
+            for j, (key, _) in enumerate(plan["keys"]):
                 _entry, present = self._entry(key)
-                if fill:
-                    filled = self._fill(plan, j, key, [c for c in chunks if c in present])
-                else:
-                    filled = [c for c in chunks if c in present]
-                for c in set(chunks) - set(filled):
-                    # one task per plant simulation (compute.plant_group): NF and the sensor
-                    # biases F1–F3 share one
-                    group = plant_group(case)
-                    tkey = (_digest([scenario_fingerprint(req.scenario), group]), c)
-                    runs = tuple(range(c * self.chunk_runs, (c + 1) * self.chunk_runs))
-                    task = tasks.setdefault(tkey, _Task(req.scenario, c, runs, {}))
-                    ests = task.parts.setdefault(case, [])
-                    if all(k != key for _, k, _ in ests):
-                        ests.append((est, key, info))
+                jobs.append((plan, j, chunks, [c for c in chunks if c in present]))
+        filled_all = self._fill_all(jobs) if fill else [have for *_, have in jobs]
+        for (plan, j, chunks, _), filled in zip(jobs, filled_all, strict=True):
+            req, est, (key, info) = plan["req"], plan["ests"][j], plan["keys"][j]
+            case = effective_case(req.case, est)
+            for c in set(chunks) - set(filled):
+                # one task per plant simulation (compute.plant_group): NF and the sensor
+                # biases F1–F3 share one
+                group = plant_group(case)
+                tkey = (_digest([scenario_fingerprint(req.scenario), group]), c)
+                runs = tuple(range(c * self.chunk_runs, (c + 1) * self.chunk_runs))
+                task = tasks.setdefault(tkey, _Task(req.scenario, c, runs, {}))
+                ests = task.parts.setdefault(case, [])
+                if all(k != key for _, k, _ in ests):
+                    ests.append((est, key, info))
         # NF first, in every task and among tasks: a fault chunk's time blocks equal to NF's are
         # stored once (Entry.write), which needs NF's chunk when the fault's is written
         for t in tasks.values():
@@ -674,6 +682,38 @@ class ResidualBank:
                 f"base ({n_samples} samples, dt {dt:g}; expected {plan['n_full']}, "
                 f"dt {plan['dt']:g})"
             )
+        return out
+
+    def _fill_all(self, jobs: list[tuple[dict[str, Any], int, list[int], list[int]]]) -> list:
+        """:meth:`_fill` of each job's present chunks, on up to 4 threads (the cores there are):
+        reading, checksumming, decoding and widening a chunk release the GIL, and a warm read
+        was one thread's work while the cores idled. Each job writes its own columns of its
+        plan's output, allocated here first; the entries were all opened before (``_entry``
+        is not called from the threads but to look one up). The chunks filled, per job."""
+        work = [i for i, (*_, have) in enumerate(jobs) if have]
+        for i in work:
+            plan, j = jobs[i][0], jobs[i][1]
+            entry, _ = self._entry(plan["keys"][j][0])
+            if entry is not None:
+                lay = entry.layout
+                self._alloc(plan, lay.n_samples, lay.dt, lay.t0)
+        out: list[list[int]] = [[] for _ in jobs]
+        threads = min(4, available_cores(), len(work))
+        if threads < 2:
+            for i in work:
+                plan, j, _, have = jobs[i]
+                out[i] = self._fill(plan, j, plan["keys"][j][0], have)
+            return out
+        from concurrent.futures import ThreadPoolExecutor
+
+        # Blosc's one-thread flag is process-wide: set once here, not toggled by each thread
+        with _blosc_one_thread(), ThreadPoolExecutor(threads, "ehafdi-bank-read") as pool:
+            futs = {}
+            for i in work:
+                plan, j, _, have = jobs[i]
+                futs[i] = pool.submit(self._fill, plan, j, plan["keys"][j][0], have)
+            for i, fut in futs.items():
+                out[i] = fut.result()
         return out
 
     def _fill(self, plan: dict[str, Any], j: int, key: str, chunks: list[int]) -> list[int]:

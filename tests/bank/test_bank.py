@@ -375,3 +375,49 @@ def test_a_fault_entry_stores_the_blocks_equal_to_nf_once(tmp_path, sc):
     (f4,) = b3.residuals_many([Request(sc, cases[0], 4, ests[:1])])
     np.testing.assert_array_equal(f4.values, got[0].values[:, :2])
     assert b3.computed_chunks == 1
+
+
+def test_a_warm_read_on_threads_gives_the_bits_of_one_thread(tmp_path, sc, monkeypatch):
+    # ResidualBank._fill_all reads the entries of a call on up to 4 threads: each writes its
+    # own columns of its request's output, twins read NF's shared blocks, and a chunk whose
+    # file is gone is rejected and rebuilt as on one thread
+    import threading
+
+    from ehafdi.bank import Request
+    from ehafdi.bank import bank as bank_mod
+
+    ests = [PosResidual(sc), CurrentResidual(sc)]
+    cases = [NF, FaultCase("F4", 100.0), FaultCase("F1", 0.05), FaultCase("F2", 5.0)]
+    reqs = [Request(sc, c, range(1, 7), ests, samples=slice(150, None)) for c in cases]
+    built = ResidualBank(tmp_path, chunk_runs=2, sample_chunk=200).residuals_many(reqs)
+    names = []
+    fill = ResidualBank._fill
+
+    def spy(self, *a, **k):
+        names.append(threading.current_thread().name)
+        return fill(self, *a, **k)
+
+    monkeypatch.setattr(ResidualBank, "_fill", spy)
+    got = {}
+    for cores in (1, 4):
+        monkeypatch.setattr(bank_mod, "available_cores", lambda cores=cores: cores)
+        names.clear()
+        bank = ResidualBank(tmp_path, chunk_runs=2, sample_chunk=200)
+        got[cores] = bank.residuals_many(reqs)
+        assert bank.computed_chunks == 0
+        threaded = {n.startswith("ehafdi-bank-read") for n in names}
+        assert threaded == {cores > 1}, names
+    for a, b, c in zip(built, got[1], got[4], strict=True):
+        assert a.values.tobytes() == b.values.tobytes() == c.values.tobytes()
+    for case, g in zip(cases, got[4], strict=True):
+        np.testing.assert_array_equal(g.values, direct(sc, case, range(1, 7), ests)[..., 150:])
+    # one chunk file of F1's FAKEPOS entry gone: rejected on a thread, rebuilt, same bits
+    entry = next(e for e in ResidualBank(tmp_path).info()["entries"]
+                 if e["case"] == "F1=+0.05" and e["estimator"] == "FAKEPOS")  # fmt: skip
+    victim = next(p for p in data_chunks(tmp_path) if p.parents[4].name == entry["key"])
+    victim.unlink()
+    bank = ResidualBank(tmp_path, chunk_runs=2, sample_chunk=200)
+    again = bank.residuals_many(reqs)
+    assert bank.computed_chunks == 1
+    for a, b in zip(got[1], again, strict=True):
+        assert a.values.tobytes() == b.values.tobytes()
