@@ -23,6 +23,13 @@ psutil = pytest.importorskip("psutil")
 ENTRY = "from ehafdi.cli.app import main; main()"
 
 
+def _sigint_default() -> None:
+    """SIGINT at its default in the child, as in a terminal's foreground job: a shell without
+    job control starts a background job (``pytest &``, a CI script's) with SIGINT ignored, and
+    the child would inherit that and rightly ignore a Ctrl-C."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _alive(p) -> bool:
     try:
         return p.is_running() and p.status() != psutil.STATUS_ZOMBIE
@@ -53,6 +60,7 @@ def _start(tmp_path: Path):
         stdout=subprocess.DEVNULL,
         stderr=err,
         start_new_session=True,
+        preexec_fn=_sigint_default,
     )  # fmt: skip
     err.close()
     me = psutil.Process(proc.pid)

@@ -49,6 +49,13 @@ if __name__ == "__main__":
 """
 
 
+def _sigint_default() -> None:
+    """SIGINT at its default in the child, as in a terminal's foreground job: a shell without
+    job control starts a background job (``pytest &``, a CI script's) with SIGINT ignored, and
+    the child would inherit that and rightly ignore a Ctrl-C."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _alive(p) -> bool:
     try:
         return p.is_running() and p.status() != psutil.STATUS_ZOMBIE
@@ -85,6 +92,7 @@ class Parent:
                 stderr=err,
                 env=env,
                 start_new_session=True,  # its own process group, as a shell job has
+                preexec_fn=_sigint_default,
             )  # fmt: skip
         self.procs: list = []
         self.me = psutil.Process(self.proc.pid)
