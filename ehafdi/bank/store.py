@@ -1210,10 +1210,8 @@ def _encode_chunk(
     if n < sample_chunk or not (values.flags.c_contiguous and values.dtype == dt):
         if scratch is None or scratch.shape != (values.shape[0], sample_chunk):
             scratch = np.empty((values.shape[0], sample_chunk), dtype=dt)
-        data = scratch if n == sample_chunk else scratch[:, :n]
-        np.copyto(data, values, casting="unsafe")  # exact at the stored dtype already
-        if n < sample_chunk:
-            scratch[:, n:] = np.nan
+        np.copyto(scratch[:, :n], values, casting="unsafe")  # exact: at the stored dtype already
+        scratch[:, n:] = np.nan  # Zarr's fill of an edge chunk (nothing for a whole one)
         data = scratch
     else:
         data = values

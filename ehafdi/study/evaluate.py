@@ -205,7 +205,8 @@ class _HeldPool(Executor):
     @property
     def same_host(self) -> bool:
         """Whether its workers are processes of this machine (the bank then hands chunks over in
-        shared memory: :func:`ehafdi.bank.executors.same_host`)."""
+        shared memory: :func:`ehafdi.bank.executors.same_host`). Makes the pool: the bank asks
+        only when it is about to submit chunks."""
         from ehafdi.bank.executors import same_host
 
         return same_host(self._made())

@@ -190,7 +190,22 @@ def test_killed_process_resumes_with_the_same_bits(tmp_path, sc):
     np.testing.assert_array_equal(got.values, whole.values)
 
 
-def test_process_pool_gives_the_same_bits(tmp_path, sc):
+def test_process_pool_gives_the_same_bits(tmp_path, sc, monkeypatch):
+    # and the pool's workers hand every chunk over in shared memory (ehafdi.bank.transfer),
+    # whose call folder is gone afterwards, nothing left in it
+    from ehafdi.bank import bank as bank_mod
+    from ehafdi.bank import transfer
+
+    shm = tmp_path / "shm"
+    shm.mkdir()
+    monkeypatch.setattr(transfer, "SHM_ROOT", shm)
+    kinds = []
+
+    def receive(result):
+        kinds.append(type(result).__name__)
+        return transfer.receive(result)
+
+    monkeypatch.setattr(bank_mod, "receive", receive)
     ests = [PosResidual(sc), CurrentResidual(sc)]
     case = FaultCase("F2", 5.0)
     inline = ResidualBank(tmp_path / "a", chunk_runs=2).residuals(sc, case, 6, ests)
@@ -202,6 +217,16 @@ def test_process_pool_gives_the_same_bits(tmp_path, sc):
     finally:
         ex.shutdown()
     np.testing.assert_array_equal(inline.values, pooled.values)
+    assert inline.values.tobytes() == pooled.values.tobytes()
+    # inline: 3 chunks computed here; the pool: every chunk in shared memory, none by the pipe
+    assert kinds == ["list"] * 3 + ["SharedChunk"] * 3
+    assert list(shm.iterdir()) == []
+
+    def files(root):  # the chunk files on disk, byte for byte the inline build's
+        return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+                if p.is_file() and ".state" not in p.parts}  # fmt: skip
+
+    assert files(tmp_path / "a") == files(tmp_path / "b")
 
 
 def test_not_writable_cache_dir(tmp_path, sc):

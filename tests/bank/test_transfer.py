@@ -3,8 +3,10 @@
 What a worker hands over in a file must be what it would have sent through the pipe, bit for bit;
 the file must be gone once received, the folder once the bank call ends (whatever is left in it),
 and a folder a killed process left must be removed by the next one. Without usable shared memory
-the worker falls back to the pipe. The twin entries' comparison with NF's blocks, rewritten on
-views, is held to the bit semantics it had: -0.0 is not 0.0, a NaN equals the same NaN.
+the worker falls back to the pipe. (A 2-worker pool through the bank, every chunk in shared
+memory and nothing left: ``test_bank.py::test_process_pool_gives_the_same_bits``.) The twin
+entries' comparison with NF's blocks, rewritten on views, is held to the bit semantics it had:
+-0.0 is not 0.0, a NaN equals the same NaN.
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ import numpy as np
 import pytest
 from bank_fakes import CurrentResidual, PosResidual, short_scenario
 
-from ehafdi.bank import ResidualBank, make_executor
 from ehafdi.bank import transfer as tr
 from ehafdi.bank.compute import compute_stored
 from ehafdi.scenario import NF, FaultCase
@@ -117,47 +118,6 @@ def test_a_dead_process_drop_is_removed_and_a_live_one_kept(tmp_path):
     assert not gone.exists() and live.exists() and other.exists()
     assert os.path.basename(drop.path).startswith(f"ehafdi-bank-{os.getpid()}-")
     drop.close()
-
-
-def test_a_pool_hands_its_chunks_over_in_shared_memory_and_leaves_nothing(tmp_path, sc,
-                                                                          monkeypatch):  # fmt: skip
-    from pathlib import Path
-
-    from ehafdi.bank import bank as bank_mod
-
-    here = str(Path(__file__).parent)
-    monkeypatch.setenv("PYTHONPATH", here + ":" + ":".join(p for p in sys.path if p))
-    shm = tmp_path / "shm"
-    shm.mkdir()
-    monkeypatch.setattr(tr, "SHM_ROOT", shm)
-    kinds = []
-
-    def receive(result):
-        kinds.append(type(result).__name__)
-        return tr.receive(result)
-
-    monkeypatch.setattr(bank_mod, "receive", receive)
-    ests = [PosResidual(sc), CurrentResidual(sc)]
-    case = FaultCase("F2", 5.0)
-    inline = ResidualBank(tmp_path / "a", chunk_runs=2).residuals(sc, case, 6, ests)
-    ex = make_executor(jobs=2)
-    try:
-        pooled = ResidualBank(tmp_path / "b", chunk_runs=2).residuals(
-            sc, case, 6, ests, executor=ex
-        )
-    finally:
-        ex.shutdown()
-    # inline: 3 chunks computed here; the pool: every chunk in shared memory, none by the pipe
-    assert kinds == ["list"] * 3 + ["SharedChunk"] * 3
-    assert _bits(inline.values) == _bits(pooled.values)
-    assert list(shm.iterdir()) == []  # the call's folder removed, nothing left in it
-
-    # and the files on disk are the inline build's, byte for byte
-    def files(root):
-        return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
-                if p.is_file() and ".state" not in p.parts}  # fmt: skip
-
-    assert files(tmp_path / "a") == files(tmp_path / "b")
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
